@@ -1,0 +1,63 @@
+"""Layout of the per-step record (one row of ``timeseries.csv`` before the controls)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .spec import NetworkSpec
+
+__all__ = ["record_layout"]
+
+
+def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.ndarray]:
+    """Return ``(groups, columns, offsets)``.
+
+    ``groups`` maps a group name to its slice of the record row; ``columns`` names every
+    column; ``offsets`` is the int64 array of group starts the kernel uses (same order as
+    ``GROUPS``).
+    """
+    A = spec.arrays
+    R, E = spec.region_names, spec.expressway_names
+    alt_routes = [y for routes in spec.od_route_index if len(routes) > 1 for y in routes]
+    cells = [f"{spec.expressway_names[A.g_exp[g]]}.{g - A.e_first[A.g_exp[g]] + 1}" for g in range(len(A.g_exp))]
+    spec_groups = [
+        ("region_acc", [f"acc_{r}" for r in R]),
+        ("exp_acc", [f"acc_{e}" for e in E]),
+        ("ramp_acc", [f"acc_ramps_{e}" for e in E]),
+        ("region_M", [f"completion_{r}" for r in R]),
+        ("region_F", [f"to_onramps_{r}" for r in R]),
+        ("region_done", [f"arrived_{r}" for r in R]),
+        ("exp_out", [f"outflow_{e}" for e in E]),
+        ("boundary_flow", [f"boundary_{b}" for b in spec.boundary_labels]),
+        ("onramp_flow", [f"onramp_{o}" for o in spec.onramp_labels]),
+        ("queue", [f"queue_{o}" for o in spec.origin_nodes]),
+        ("share", [f"share_{spec.routes[y].label}" for y in alt_routes]),
+        ("density", [f"density_{c}" for c in cells]),
+        ("tts", ["tts_veh_s"]),
+        ("cons_err", ["conservation_error_veh"]),
+    ]
+    groups, columns, offsets = {}, [], []
+    for name, cols in spec_groups:
+        groups[name] = slice(len(columns), len(columns) + len(cols))
+        offsets.append(len(columns))
+        columns.extend(cols)
+    offsets.append(len(columns))
+    return groups, columns, np.array(offsets, dtype=np.int64)
+
+
+GROUPS = (
+    "region_acc",
+    "exp_acc",
+    "ramp_acc",
+    "region_M",
+    "region_F",
+    "region_done",
+    "exp_out",
+    "boundary_flow",
+    "onramp_flow",
+    "queue",
+    "share",
+    "density",
+    "tts",
+    "cons_err",
+)

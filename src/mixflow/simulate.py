@@ -1,0 +1,105 @@
+"""Batched simulation: P copies of the model, each with its own control sequence."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .records import record_layout
+from .spec import NetworkSpec
+from .state import State
+
+__all__ = ["Rollout", "simulate", "ENGINES"]
+
+ENGINES = ("numba", "numpy")
+
+
+@dataclass(frozen=True, eq=False)
+class Rollout:
+    """What :func:`simulate` returns.
+
+    state        the state after the last step (batch P)
+    tts_veh_s    [P] total time spent over the window, eq. (35), origin queues included
+    max_error    [P] largest |entered - exited - inside - queued| seen after any step (veh)
+    records      [P, n_steps, n_cols] per-step record, or None (see records.record_layout)
+    """
+
+    state: State
+    tts_veh_s: np.ndarray
+    max_error: np.ndarray
+    records: np.ndarray | None
+
+
+def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) -> np.ndarray:
+    nc = -(-n_steps // spc)
+    if controls is None:
+        return np.ones((P, nc, spec.n_controls))
+    c = np.asarray(controls, dtype=np.float64)
+    if c.ndim == 1:
+        c = np.broadcast_to(c, (P, nc, c.shape[0]))
+    elif c.ndim == 2:
+        c = np.broadcast_to(c, (P,) + c.shape)
+    if c.shape[0] != P or c.shape[2] != spec.n_controls:
+        raise ValueError(f"controls of shape {c.shape} do not fit P={P} and {spec.n_controls} control variables")
+    if not np.all((c >= 0) & (c <= 1)):
+        raise ValueError("controls must lie in [0, 1]")
+    return np.ascontiguousarray(c)
+
+
+def simulate(
+    spec: NetworkSpec,
+    state: State,
+    *,
+    controls=None,
+    demand: np.ndarray | None = None,
+    start_step: int = 0,
+    n_steps: int | None = None,
+    mu_per_s: float | None = None,
+    compliance: float | None = None,
+    record: bool = True,
+    engine: str = "numba",
+    parallel: bool | None = None,
+) -> Rollout:
+    """Advance every row of ``state`` over ``n_steps`` steps of T_s.
+
+    ``controls`` is ``[P, n_control_steps, n_controls]`` (or 2-D / 1-D, broadcast over
+    the batch), piecewise constant over T_c; past its end the last row holds.
+    ``demand`` defaults to the scenario's, from ``start_step``. ``mu_per_s`` and
+    ``compliance`` default to the scenario's behaviour. The input state is not modified.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+    P = state.batch
+    if demand is None:
+        end = spec.n_steps if n_steps is None else start_step + n_steps
+        demand = spec.demand[start_step:end]
+    demand = np.ascontiguousarray(demand, dtype=np.float64)
+    n_steps = demand.shape[0]
+    spc = spec.steps_per_control
+    ctrl = _as_controls(spec, controls, P, n_steps, spc)
+    mu = spec.mu_per_s if mu_per_s is None else float(mu_per_s)
+    eps = spec.compliance if compliance is None else float(compliance)
+    if engine == "numpy":
+        from . import reference
+
+        st, rec = reference.rollout(spec, state.copy(), ctrl, demand, mu, eps, steps_per_control=spc)
+        g, _, _ = record_layout(spec)
+        tts = rec[:, :, g["tts"]].sum(axis=(1, 2))
+        err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
+        return Rollout(st, tts, err, rec if record else None)
+
+    from . import kernel
+
+    st = state.copy()
+    groups, cols, roff = record_layout(spec)
+    rec = np.zeros((P, n_steps if record else 1, len(cols)))
+    tts = np.zeros(P)
+    err = np.zeros(P)
+    if parallel is None:
+        parallel = P >= 8 and (os.cpu_count() or 1) > 1
+    fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
+    fn(spec.arrays, st.n, st.K, st.Kon, st.Koff, st.queue, st.cum, ctrl, spc, demand, mu, eps,
+       bool(record), rec, roff, tts, err)
+    return Rollout(st, tts, err, rec if record else None)

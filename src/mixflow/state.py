@@ -1,0 +1,127 @@
+"""The model state: arrays with a leading batch axis (one row per particle / copy)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import equations as eq
+from .spec import NetworkSpec
+
+__all__ = ["State", "initial_state"]
+
+
+@dataclass(frozen=True, eq=False)
+class State:
+    """Vehicles in the network, by route.
+
+    n      [P, n_legs]               veh in each region leg (n_i^y of eq. (18))
+    K      [P, n_cells, C]           veh/m of each mainline class (K^y of eqs. (1)-(10))
+    Kon    [P, n_onramps, Con]       veh/m on each on-ramp cell, by class
+    Koff   [P, n_offramps, Coff]     veh/m on each off-ramp cell, by class
+    queue  [P, n_routes]             veh waiting at their origin
+    cum    [P, 2]                    cumulative veh entered (generated) and exited
+    """
+
+    n: np.ndarray
+    K: np.ndarray
+    Kon: np.ndarray
+    Koff: np.ndarray
+    queue: np.ndarray
+    cum: np.ndarray
+
+    @property
+    def batch(self) -> int:
+        return self.n.shape[0]
+
+    def repeat(self, P: int) -> State:
+        """This (single-row) state copied into P rows."""
+        return State(*(np.repeat(a[:1], P, axis=0) for a in self.arrays()))
+
+    def row(self, i: int) -> State:
+        return State(*(a[i : i + 1].copy() for a in self.arrays()))
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.n, self.K, self.Kon, self.Koff, self.queue, self.cum)
+
+    def copy(self) -> State:
+        return State(*(a.copy() for a in self.arrays()))
+
+    def totals(self, spec: NetworkSpec) -> dict[str, np.ndarray]:
+        A = spec.arrays
+        ls = A.e_ls[A.g_exp]
+        inside = (
+            self.n.sum(1)
+            + (self.K.sum(2) * ls).sum(1)
+            + (self.Kon.sum(2) * A.e_lr[A.o_exp]).sum(1)
+            + (self.Koff.sum(2) * A.e_lr[A.f_exp]).sum(1)
+        )
+        return {"inside": inside, "queued": self.queue.sum(1), "entered": self.cum[:, 0], "exited": self.cum[:, 1]}
+
+    def conservation_error(self, spec: NetworkSpec) -> np.ndarray:
+        t = self.totals(spec)
+        return t["entered"] - t["exited"] - t["inside"] - t["queued"]
+
+
+def empty_state(spec: NetworkSpec, P: int = 1) -> State:
+    A = spec.arrays
+    return State(
+        n=np.zeros((P, len(A.leg_region))),
+        K=np.zeros((P, len(A.g_exp), A.c_route.shape[1])),
+        Kon=np.zeros((P, len(A.o_exp), A.o_cls_main.shape[1])),
+        Koff=np.zeros((P, len(A.f_exp), A.f_cls_leg.shape[1])),
+        queue=np.zeros((P, len(A.y_first_leg))),
+        cum=np.zeros((P, 2)),
+    )
+
+
+def initial_state(spec: NetworkSpec, P: int = 1) -> State:
+    """The scenario's initial state, split over routes.
+
+    A region's initial accumulation n_i(0) and an expressway's initial density are split
+    over the legs / classes present there in proportion to each route's demand at t = 0
+    (its OD's rate times its logit share at the initial state); where no route present
+    has demand at t = 0 the split is equal. The initial vehicles count as entered.
+    """
+    from .reference import route_travel_times
+
+    A = spec.arrays
+    st = empty_state(spec, 1)
+    nr0 = spec.initial["region_veh"]
+    k0 = spec.initial["density_veh_m"]
+    ktot = k0[A.g_exp] if len(A.g_exp) else np.zeros(0)
+    kon = np.zeros(len(A.o_exp))
+    koff = np.zeros(len(A.f_exp))
+    T = route_travel_times(spec, nr0[None], ktot[None], kon[None], koff[None])[0]
+    w = np.zeros(len(A.y_first_leg))
+    for d, routes in enumerate(spec.od_route_index):
+        r = np.array(routes)
+        w[r] = spec.demand[0, d] * eq.logit_shares(T[r], spec.mu_per_s)
+    n = np.zeros(len(A.leg_region))
+    for reg in range(len(nr0)):
+        legs = np.flatnonzero(A.leg_region == reg)
+        if len(legs) == 0:
+            continue
+        wt = w[A.leg_route[legs]]
+        wt = wt / wt.sum() if wt.sum() > 0 else np.full(len(legs), 1.0 / len(legs))
+        n[legs] = nr0[reg] * wt
+    K = np.zeros(st.K.shape[1:])
+    for g in range(len(A.g_exp)):
+        e = A.g_exp[g]
+        present = [c for c in range(A.e_ncls[e]) if _class_present(spec, e, c, g)]
+        if not present:
+            continue
+        wt = np.array([w[A.c_route[e, c]] for c in present])
+        wt = wt / wt.sum() if wt.sum() > 0 else np.full(len(present), 1.0 / len(present))
+        K[g, present] = ktot[g] * wt
+    st = State(n=n[None], K=K[None], Kon=st.Kon, Koff=st.Koff, queue=st.queue, cum=st.cum)
+    inside = st.totals(spec)["inside"]
+    st.cum[:, 0] = inside
+    return st.repeat(P) if P != 1 else st
+
+
+def _class_present(spec: NetworkSpec, e: int, c: int, g: int) -> bool:
+    A = spec.arrays
+    y = A.c_route[e, c]
+    return A.y_exp_a[y] <= g <= A.y_exp_b[y]
