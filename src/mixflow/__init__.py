@@ -1,0 +1,30 @@
+"""mixflow: mixed expressway / arterial network model with cooperative guidance and control.
+
+The model of Di et al., "Cooperative Route Guidance and Flow Control for Mixed Road
+Networks Comprising Expressway and Arterial Network": a multi-class cell transmission
+model of every expressway direction coupled with a route-specific MFD model of every
+arterial region, logit route choice and partial compliance with guidance.
+"""
+
+from .scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from .simulate import Rollout, simulate
+from .spec import NetworkSpec, compile_spec
+from .state import State, initial_state
+from .topology import Route, enumerate_routes
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "parse_scenario",
+    "NetworkSpec",
+    "compile_spec",
+    "State",
+    "initial_state",
+    "Route",
+    "enumerate_routes",
+    "Rollout",
+    "simulate",
+]

@@ -21,8 +21,24 @@ __all__ = ["rollout_serial", "rollout_parallel"]
 _send = njit(inline="always")(_eq.ctm_sending)
 _recv = njit(inline="always")(_eq.ctm_receiving)
 _mcap = njit(inline="always")(_eq.merge_capacity)
-_ctt = njit(inline="always")(_eq.cell_travel_time)
-_v = njit(inline="always")(_eq.mfd_speed)
+
+
+@njit(inline="always")
+def _ctt(length, K, vf, w, kj):
+    """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division."""
+    return length * max(1.0 / vf, K / max(w * (kj - K), 1e-300))
+
+
+
+@njit(inline="always")
+def _v(n, vf, ncr, xi, gamma):
+    """Eq. (13) on scalars (as equations.mfd_speed), skipping the power when gamma = 1."""
+    x = max(n, 0.0) / ncr
+    if gamma != 1.0:
+        x = x**gamma
+    return vf * np.exp(-xi * x)
+
+
 _rrecv = njit(inline="always")(_eq.region_receiving)
 
 
@@ -31,7 +47,7 @@ def _fifo(demand, supply):
     return supply / demand if demand > supply else 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff):  # noqa: C901
     """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
     ts = A.ts
@@ -52,6 +68,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
 
     nr = np.empty(nR)
     v = np.empty(nR)
+    vinv = np.empty(nR)
     R = np.empty(nR)
     Din = np.empty(nR)
     psi = np.empty(nR)
@@ -63,6 +80,9 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
     delta = np.empty(nC)
     room = np.empty(nC)
     tt = np.empty(nC)
+    ttc = np.empty(nC + 1)
+    tt_on = np.empty(nOn)
+    tt_off = np.empty(nOff)
     Kon_tot = np.empty(nOn)
     sig_on = np.empty(nOn)
     del_on = np.empty(nOn)
@@ -78,10 +98,15 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
     entry = np.empty(nY)
     admit = np.empty(nY)
     Mleg = np.empty(nLeg)
+    ent_fac = np.zeros(nE)
     Db = np.empty(nB)
     bfac = np.empty(nB)
     dn = np.empty(nLeg)
-    flow = np.empty((nC, Cm))
+    nS = A.s_cell.shape[0]
+    Ks = np.empty(nS)
+    flow = np.empty(nS)
+    for sl in range(nS):  # gather the dense state into slots
+        Ks[sl] = K[A.s_cell[sl], A.s_cls[sl]]
     off_out = np.empty((nOff, Coff))
     on_out = np.empty((nOn, Con))
     expw = np.empty(A.d_routes.shape[1])
@@ -103,10 +128,11 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             nr[A.leg_region[lg]] += n[lg]
         for r in range(nR):
             v[r] = _v(nr[r], A.r_vf[r], A.r_ncr[r], A.r_xi[r], A.r_gamma[r])
+            vinv[r] = 1.0 / v[r]
         for g in range(nC):
             s = 0.0
-            for c in range(Cm):
-                s += K[g, c]
+            for sl in range(A.g_s0[g], A.g_s1[g]):
+                s += Ks[sl]
             Ktot[g] = s
             e = A.g_exp[g]
             cap = A.e_c1[e]
@@ -124,6 +150,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             e = A.o_exp[o]
             sig_on[o] = _send(s, A.e_vf2[e], A.e_c2[e])
             del_on[o] = _recv(s, A.e_w2[e], A.e_kj2[e], A.e_c2[e])
+            tt_on[o] = _ctt(A.e_lr[e], s, A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
         for f in range(nOff):
             s = 0.0
             for j in range(Coff):
@@ -132,6 +159,10 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             e = A.f_exp[f]
             sig_off[f] = _send(s, A.e_vf2[e], A.e_c2[e])
             del_off[f] = _recv(s, A.e_w2[e], A.e_kj2[e], A.e_c2[e])
+            tt_off[f] = _ctt(A.e_lr[e], s, A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
+        ttc[0] = 0.0
+        for g in range(nC):
+            ttc[g + 1] = ttc[g] + tt[g]  # cumulative cell times: a route's mainline time is a difference
 
         # ---- 2. travel times (21)-(31), logit (32), compliance (33), split (34)
         for d in range(nD):
@@ -147,25 +178,21 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 t = 0.0
                 for j in range(A.y_nlegs[y]):
                     lg = A.y_legs[y, j]
-                    t += A.leg_atl[lg] / v[A.leg_region[lg]]
+                    t += A.leg_atl[lg] * vinv[A.leg_region[lg]]
                 if A.y_exp[y] >= 0:
-                    for g in range(A.y_exp_a[y], A.y_exp_b[y] + 1):
-                        t += tt[g]
-                    o = A.y_on[y]
-                    if o >= 0:
-                        e = A.o_exp[o]
-                        t += _ctt(A.e_lr[e], Kon_tot[o], A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
-                    f = A.y_off[y]
-                    if f >= 0:
-                        e = A.f_exp[f]
-                        t += _ctt(A.e_lr[e], Koff_tot[f], A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
+                    t += ttc[A.y_exp_b[y] + 1] - ttc[A.y_exp_a[y]]
+                    if A.y_on[y] >= 0:
+                        t += tt_on[A.y_on[y]]
+                    if A.y_off[y] >= 0:
+                        t += tt_off[A.y_off[y]]
                 T[y] = t
                 if t < tmin:
                     tmin = t
             zs = 0.0
             for jj in range(m):
                 y = A.d_routes[d, jj]
-                z = np.exp(-mu * (T[y] - tmin))
+                dt = T[y] - tmin
+                z = np.exp(-mu * dt) if dt > 0.0 else 1.0  # the fastest route's weight is 1
                 expw[jj] = z
                 zs += z
             rest = 1.0
@@ -178,7 +205,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 else:
                     hat = rest
                 th = expw[jj] / zs
-                shares[y] = th + eps * (hat - th)
+                shares[y] = th + eps[d] * (hat - th)
                 q[y] = shares[y] * dem[k, d]
 
         # ---- 3. arrivals join the origin queues (TTS and record use the state at k first)
@@ -234,17 +261,19 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 on_out[o, j] = ratio * Kon[o, j]
         for g in range(nC):
             e = A.g_exp[g]
+            s0 = A.g_s0[g]
+            s1 = A.g_s1[g]
             if Ktot[g] <= 0.0:
-                for c in range(Cm):
-                    flow[g, c] = 0.0
+                for sl in range(s0, s1):
+                    flow[sl] = 0.0
                 continue
             ratio = sigma[g] / Ktot[g]
             dx = 0.0
             dc = 0.0
-            for c in range(Cm):
-                dd = ratio * K[g, c]
-                flow[g, c] = dd
-                if A.g_exits[g, c] == 1:
+            for sl in range(s0, s1):
+                dd = ratio * Ks[sl]
+                flow[sl] = dd
+                if A.s_off_cls[sl] >= 0:
                     dx += dd
                 else:
                     dc += dd
@@ -254,8 +283,9 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             f = A.g_off[g]
             if f >= 0:
                 p = min(p, _fifo(dx, del_off[f]))
-            for c in range(Cm):
-                flow[g, c] *= p
+            if p < 1.0:
+                for sl in range(s0, s1):
+                    flow[sl] *= p
         for y in range(nY):
             entry[y] = 0.0
         for e in range(nE):
@@ -264,6 +294,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 if A.y_origin_exp[y] == e:
                     w += queue[y] / ts
             a = _fifo(w, room[A.e_first[e]])
+            ent_fac[e] = a
             for y in range(nY):
                 if A.y_origin_exp[y] == e:
                     entry[y] = queue[y] / ts * a
@@ -274,7 +305,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
         for o in range(nOn):
             Fo[o] = 0.0
         for lg in range(nLeg):
-            Mleg[lg] = n[lg] * v[A.leg_region[lg]] / A.leg_atl[lg]
+            Mleg[lg] = n[lg] * v[A.leg_region[lg]] * A.leg_inv_atl[lg]
             if A.leg_end[lg] == 1:
                 Db[A.leg_end_ref[lg]] += Mleg[lg]
             elif A.leg_end[lg] == 2:
@@ -348,7 +379,9 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             lg = A.y_first_leg[y]
             if lg >= 0:
                 dn[lg] += admit[y]
-            queue[y] -= ts * admit[y]
+                queue[y] *= 1.0 - alpha[A.leg_region[lg]]  # exactly empty when all is admitted
+            elif A.y_origin_exp[y] >= 0:
+                queue[y] *= 1.0 - ent_fac[A.y_origin_exp[y]]
         for f in range(nOff):
             lr = A.e_lr[A.f_exp[f]]
             for j in range(A.f_ncls[f]):
@@ -362,63 +395,63 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             for j in range(A.o_ncls[o]):
                 fl = on_out[o, j]
                 Kon[o, j] -= fl * ts / A.e_lr[e]  # (6) metered outflow
-                K[g, A.o_cls_main[o, j]] += fl * ts / A.e_ls[e]  # (10) merge inflow
+                Ks[A.o_cls_slot[o, j]] += fl * ts / A.e_ls[e]  # (10) merge inflow
             if record:
                 rk[roff[8] + o] = Q_on[o]
         exited = done
         for e in range(nE):
             gl = A.e_last[e]
             s = 0.0
-            for c in range(Cm):
-                s += flow[gl, c]
+            for sl in range(A.g_s0[gl], A.g_s1[gl]):
+                s += flow[sl]
             exited += s
             if record:
                 rk[roff[6] + e] = s
-        for g in range(nC - 1, -1, -1):
+        for g in range(nC):
             e = A.g_exp[g]
             fac = ts / A.e_ls[e]
             f = A.g_off[g]
-            for c in range(A.e_ncls[e]):
-                fl = flow[g, c]
-                K[g, c] -= fl * fac
-                if A.g_exits[g, c] == 1:
-                    Koff[f, A.c_off_local[e, c]] += fl * ts / A.e_lr[e]  # (7) inflow
-                elif g != A.e_last[e]:
-                    K[g + 1, c] += fl * fac  # (10)
+            for sl in range(A.g_s0[g], A.g_s1[g]):
+                fl = flow[sl]
+                Ks[sl] -= fl * fac
+                j = A.s_off_cls[sl]
+                if j >= 0:
+                    Koff[f, j] += fl * ts / A.e_lr[e]  # (7) inflow
+                elif A.s_next[sl] >= 0:
+                    Ks[A.s_next[sl]] += fl * fac  # (10)
         for y in range(nY):
             e = A.y_origin_exp[y]
             if e >= 0:
-                K[A.e_first[e], A.y_first_cls[y]] += entry[y] * ts / A.e_ls[e]  # (9), (10)
+                Ks[A.y_first_slot[y]] += entry[y] * ts / A.e_ls[e]  # (9), (10)
         cum[0] += gen
         cum[1] += ts * exited
-        # conservation check after the update
-        inside = 0.0
-        for lg in range(nLeg):
-            inside += n[lg]
-        for g in range(nC):
-            ls = A.e_ls[A.g_exp[g]]
-            for c in range(Cm):
-                inside += K[g, c] * ls
-        for o in range(nOn):
-            lr = A.e_lr[A.o_exp[o]]
-            for j in range(Con):
-                inside += Kon[o, j] * lr
-        for f in range(nOff):
-            lr = A.e_lr[A.f_exp[f]]
-            for j in range(Coff):
-                inside += Koff[f, j] * lr
-        queued = 0.0
-        for y in range(nY):
-            queued += queue[y]
-        err = cum[0] - cum[1] - inside - queued
-        if abs(err) > maxerr:
-            maxerr = abs(err)
-        if record:
+        if record:  # conservation check after the update (recorded runs)
+            inside = 0.0
+            for lg in range(nLeg):
+                inside += n[lg]
+            for sl in range(nS):
+                inside += Ks[sl] * A.e_ls[A.g_exp[A.s_cell[sl]]]
+            for o in range(nOn):
+                lr = A.e_lr[A.o_exp[o]]
+                for j in range(Con):
+                    inside += Kon[o, j] * lr
+            for f in range(nOff):
+                lr = A.e_lr[A.f_exp[f]]
+                for j in range(Coff):
+                    inside += Koff[f, j] * lr
+            queued = 0.0
+            for y in range(nY):
+                queued += queue[y]
+            err = cum[0] - cum[1] - inside - queued
+            if abs(err) > maxerr:
+                maxerr = abs(err)
             rk[roff[13]] = err
+    for sl in range(nS):  # scatter the slots back into the dense state
+        K[A.s_cell[sl], A.s_cls[sl]] = Ks[sl]
     return tts, maxerr
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rollout_serial(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
     """Advance every particle (row) in turn. State arrays are updated in place."""
     for p in range(n.shape[0]):
@@ -426,7 +459,7 @@ def rollout_serial(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, reco
                               record, rec[p], roff)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def rollout_parallel(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
     """As :func:`rollout_serial`, the particles spread over threads."""
     for p in prange(n.shape[0]):

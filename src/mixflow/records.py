@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .spec import NetworkSpec
@@ -9,6 +11,7 @@ from .spec import NetworkSpec
 __all__ = ["record_layout"]
 
 
+@lru_cache(maxsize=64)
 def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.ndarray]:
     """Return ``(groups, columns, offsets)``.
 
@@ -24,8 +27,8 @@ def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.nd
         ("region_acc", [f"acc_{r}" for r in R]),
         ("exp_acc", [f"acc_{e}" for e in E]),
         ("ramp_acc", [f"acc_ramps_{e}" for e in E]),
-        ("region_M", [f"completion_{r}" for r in R]),
-        ("region_F", [f"to_onramps_{r}" for r in R]),
+        ("region_M", [f"M_{r}" for r in R]),  # trips ended + boundary transfers, eqs. (14)-(15)
+        ("region_F", [f"F_{r}" for r in R]),  # transfers to on-ramps, eqs. (16)-(17)
         ("region_done", [f"arrived_{r}" for r in R]),
         ("exp_out", [f"outflow_{e}" for e in E]),
         ("boundary_flow", [f"boundary_{b}" for b in spec.boundary_labels]),

@@ -112,7 +112,7 @@ def route_demand(spec: NetworkSpec, T, ctrl, dem_k, mu, eps):
             theta = eq.logit_shares(T[:, r], mu)  # (32)
             goff = g0 + A.d_goff[d]
             theta_hat = eq.stick_breaking(ctrl[:, goff : goff + len(r) - 1])
-            shares[:, r] = eq.compliance(theta, theta_hat, eps)  # (33)
+            shares[:, r] = eq.compliance(theta, theta_hat, eps[d])  # (33)
         q[:, r] = shares[:, r] * dem_k[d]  # (34)
     return q, shares
 
@@ -178,12 +178,15 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     # upstream entry (9), fed by the expressway-origin queues
     ny = queue.shape[1]
     entry = np.zeros((P, ny))
+    keep = np.ones((P, ny))  # share of each origin queue left waiting
     for ei in range(len(A.e_first)):
         ys = np.flatnonzero(A.y_origin_exp == ei)
         if len(ys) == 0:
             continue
         want = queue[:, ys] / ts
-        entry[:, ys] = want * eq.fifo_factor(want.sum(1), room[:, A.e_first[ei]])[:, None]
+        fac = eq.fifo_factor(want.sum(1), room[:, A.e_first[ei]])[:, None]
+        entry[:, ys] = want * fac
+        keep[:, ys] = 1.0 - fac
 
     # ---- 5. region flows
     Mleg = eq.leg_outflow_demand(st.n, v[:, A.leg_region], A.leg_atl)  # (14)-(17)
@@ -207,7 +210,7 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     want = np.where(reg_orig, queue / ts, 0.0)
     alpha = eq.fifo_factor(want @ I["first_leg_region"], space)
     admit = want * (alpha @ I["first_leg_region"].T)
-    admit_all = admit + entry
+    keep = np.where(reg_orig, 1.0 - alpha @ I["first_leg_region"].T, keep)
 
     # ---- 6. updates
     dn = -(done + bleg + onleg)
@@ -251,7 +254,7 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     K_new = st.K + dK * (ts / ls)[None, :, None]  # (10)
     Kon_new = st.Kon + (into_on - on_out) * (ts / A.e_lr[eo])[None, :, None]  # (6)
     Koff_new = st.Koff + (to_off - off_out) * (ts / A.e_lr[ef])[None, :, None]  # (7)
-    queue_new = queue - ts * admit_all
+    queue_new = queue * keep
     exp_out = flow[:, A.e_last, :].sum(2)  # [P, nE] leaving the downstream ends
     exited = done.sum(1) + exp_out.sum(1)
     cum_new = st.cum + np.stack([q.sum(1), exited], axis=1) * ts
@@ -272,7 +275,7 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     rec[:, groups["exp_acc"]] = exp_acc
     rec[:, groups["ramp_acc"]] = ramp_acc
     rec[:, groups["region_done"]] = done @ I["leg_region"]
-    rec[:, groups["region_M"]] = done @ I["leg_region"] + b_flow @ I["b_from"]
+    rec[:, groups["region_M"]] = done @ I["leg_region"] + b_flow @ I["b_from"]  # M: (14)-(15)
     rec[:, groups["region_F"]] = onleg @ I["leg_region"]
     rec[:, groups["exp_out"]] = exp_out
     rec[:, groups["boundary_flow"]] = b_flow

@@ -67,7 +67,8 @@ def simulate(
     ``controls`` is ``[P, n_control_steps, n_controls]`` (or 2-D / 1-D, broadcast over
     the batch), piecewise constant over T_c; past its end the last row holds.
     ``demand`` defaults to the scenario's, from ``start_step``. ``mu_per_s`` and
-    ``compliance`` default to the scenario's behaviour. The input state is not modified.
+    ``compliance`` (a scalar, or one value per OD pair: 0 leaves an OD to the logit
+    alone) default to the scenario's behaviour. The input state is not modified.
     """
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
@@ -80,7 +81,9 @@ def simulate(
     spc = spec.steps_per_control
     ctrl = _as_controls(spec, controls, P, n_steps, spc)
     mu = spec.mu_per_s if mu_per_s is None else float(mu_per_s)
-    eps = spec.compliance if compliance is None else float(compliance)
+    eps = np.ascontiguousarray(
+        np.broadcast_to(spec.compliance if compliance is None else np.asarray(compliance, float), (len(spec.od_pairs),))
+    )
     if engine == "numpy":
         from . import reference
 

@@ -47,7 +47,7 @@ _FIELDS = (
     # regions
     "r_vf", "r_ncr", "r_xi", "r_gamma", "r_nmax", "r_cmax",
     # region legs
-    "leg_region", "leg_route", "leg_atl", "leg_end", "leg_end_ref", "leg_next", "leg_start",
+    "leg_region", "leg_route", "leg_atl", "leg_inv_atl", "leg_end", "leg_end_ref", "leg_next", "leg_start",
     # boundary directions
     "b_from", "b_to",
     # expressway directions
@@ -55,6 +55,8 @@ _FIELDS = (
     "e_vf2", "e_c2", "e_kj2", "e_w2", "e_lr", "e_bn", "e_cb", "e_kcb", "e_lam", "e_ncls",
     # mainline cells
     "g_exp", "g_on", "g_off", "g_exits",
+    # sparse slots: one per (cell, class) a route can occupy, sorted by cell
+    "s_cell", "s_cls", "s_next", "s_off_cls", "g_s0", "g_s1", "y_first_slot", "o_cls_slot",
     # mainline classes [e, c]
     "c_route", "c_off_local",
     # on-ramps and their classes [o, j]
@@ -339,6 +341,32 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
             if f >= 0:
                 g_exits[f_cell[f], c] = 1
 
+    # ---- sparse slots (the kernel's layout of the mainline densities) ----
+    s_cell, s_cls, g_s0, g_s1 = [], [], [], []
+    slot_of = {}
+    for g in range(n_cells):
+        ei = g_exp[g]
+        g_s0.append(len(s_cell))
+        for c, y in enumerate(main_cls[ei]):
+            if y_exp_a[y] <= g <= y_exp_b[y]:
+                slot_of[(g, c)] = len(s_cell)
+                s_cell.append(g)
+                s_cls.append(c)
+        g_s1.append(len(s_cell))
+    s_next, s_off_cls = [], []
+    for s_, (g, c) in enumerate(zip(s_cell, s_cls, strict=True)):
+        ei = g_exp[g]
+        if g_exits[g, c]:
+            s_next.append(-1)
+            s_off_cls.append(off_local[ei][c])
+        else:
+            s_next.append(slot_of.get((g + 1, c), -1) if g != e_last[ei] else -1)
+            s_off_cls.append(-1)
+    y_first_slot = [slot_of[(e_first[y_origin_exp[y]], y_first_cls[y])] if y_origin_exp[y] >= 0 else -1
+                    for y in range(len(routes))]
+    o_cls_slot = _pad([[slot_of[(o_cell[o], c)] for c in on_cls[o]] for o in range(len(o_exp))],
+                      max([len(c) for c in on_cls] + [1]), -1, np.int64)
+
     # ---- OD pairs and control layout ----
     d_nroutes = [len(r) for r in od_route_index]
     d_goff, guidance_labels, ng = [], [], 0
@@ -371,6 +399,7 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         leg_region=_ro(leg_region, np.int64),
         leg_route=_ro(leg_route, np.int64),
         leg_atl=_ro(leg_atl, np.float64),
+        leg_inv_atl=_ro(1.0 / np.asarray(leg_atl, float), np.float64),
         leg_end=_ro(leg_end, np.int64),
         leg_end_ref=_ro(leg_end_ref, np.int64),
         leg_next=_ro(leg_next, np.int64),
@@ -400,6 +429,14 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         g_on=_ro(g_on, np.int64),
         g_off=_ro(g_off, np.int64),
         g_exits=_ro(g_exits, np.int64),
+        s_cell=_ro(s_cell, np.int64),
+        s_cls=_ro(s_cls, np.int64),
+        s_next=_ro(s_next, np.int64),
+        s_off_cls=_ro(s_off_cls, np.int64),
+        g_s0=_ro(g_s0, np.int64),
+        g_s1=_ro(g_s1, np.int64),
+        y_first_slot=_ro(y_first_slot, np.int64),
+        o_cls_slot=_ro(o_cls_slot, np.int64),
         c_route=_ro(_pad(main_cls, cmax, -1, np.int64), np.int64),
         c_off_local=_ro(c_off_local, np.int64),
         o_exp=_ro(o_exp, np.int64),

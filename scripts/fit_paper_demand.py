@@ -1,0 +1,106 @@
+"""Fit the demand of scenarios/paper.toml to the NGNC rows of Tables II and III.
+
+Fig. 9 gives the demand as a trapezoid without numbers. This script searches the
+plateau rates of the OD types (the two sides kept symmetric) and the off-peak level of
+the trapezoid so that the NGNC run's averages land near the paper's, and prints the
+TOML lines to paste. It is how the values in scenarios/paper.toml were chosen.
+
+    python scripts/fit_paper_demand.py [--iters 400]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+
+from mixflow import compile_spec, initial_state, load_scenario
+from mixflow.policies import run_policy
+from mixflow.scenario import parse_scenario, scenario_to_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLE3 = {"SR1": 5354, "SR2": 4688, "E12": 560, "E21": 548}  # veh
+TABLE2 = {"SR1": 3.676, "SR2": 3.656, "E12": 1.213, "E21": 1.216}  # veh/s
+KINDS = ("ii", "ij", "iEij", "iEji", "EE", "Ei", "Ej")
+
+
+def od_kind(o: str, d: str) -> str:
+    ri, ei = o.startswith("SR"), d.startswith("SR")
+    if ri and ei:
+        return "ii" if o == d else "ij"
+    if ri:  # region -> expressway end
+        return "iEij" if d[1] == o[2] else "iEji"
+    if ei:
+        return "Ei" if d[2] == o[1] else "Ej"
+    return "EE"
+
+
+def scenario_with(base: dict, rates: dict, low: float, times=None) -> dict:
+    data = {**base}
+    prof = dict(data["profiles"]["trapezoid"])
+    prof["values"] = [low, low, 1.0, 1.0, low, low]
+    if times is not None:
+        prof["times_s"] = [float(t) for t in times]
+    data["profiles"] = {"trapezoid": prof}
+    data["demand"] = [{**d, "rate_veh_s": float(rates[od_kind(d["origin"], d["destination"])])} for d in base["demand"]]
+    return data
+
+
+def _times(x):
+    # rise start, rise length, plateau length, fall length (s); horizon 10800 s
+    a, b, c, d = 300 + 3000 / (1 + np.exp(-x[0])), 600 + 2400 / (1 + np.exp(-x[1])), \
+        600 + 3600 / (1 + np.exp(-x[2])), 600 + 2400 / (1 + np.exp(-x[3]))
+    t = np.round(np.cumsum([0, a, b, c, d]) / 10) * 10
+    return list(t) + [10800.0] if t[-1] < 10800 else None
+
+
+def evaluate(base: dict, x: np.ndarray):
+    rates = dict(zip(KINDS, np.exp(x[:7]), strict=True))
+    low = float(1 / (1 + np.exp(-x[7])))
+    times = _times(x[8:12])
+    if times is None:
+        return None, rates, low, times
+    sc = parse_scenario(scenario_with(base, rates, low, times))
+    spec = compile_spec(sc)
+    res = run_policy(spec, "ngnc", state=initial_state(spec), progress=False)
+    s = res.summary()
+    return s, rates, low, times
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
+    ap.add_argument("--iters", type=int, default=400)
+    args = ap.parse_args()
+    base = scenario_to_dict(load_scenario(args.scenario))
+    rate0 = {od_kind(d["origin"], d["destination"]): d["rate_veh_s"] for d in base["demand"]}
+    low0 = base["profiles"]["trapezoid"]["values"][0]
+    x0 = np.array([np.log(rate0[k]) for k in KINDS] + [np.log(low0 / (1 - low0)), 0.0, 0.0, 0.0, 0.0])
+
+    def loss(x):
+        s, _, _, _ = evaluate(base, x)
+        if s is None:
+            return 10.0
+        acc, flw = s["avg_accumulation"], s["avg_completion_flow"]
+        e3 = sum(((acc[k] - v) / v) ** 2 for k, v in TABLE3.items())
+        e2 = sum(((flw[k] - v) / v) ** 2 for k, v in TABLE2.items())
+        # prefer a network that has recovered by the end (the peak of Fig. 9 dissolves)
+        final = s["final_accumulation"]
+        rec = sum(max(final[k] / TABLE3[k] - 1.0, 0.0) ** 2 for k in TABLE3)
+        return e3 + 0.5 * e2 + 0.2 * rec
+
+    best = minimize(loss, x0, method="Nelder-Mead", options={"maxfev": args.iters, "xatol": 1e-3, "fatol": 1e-6})
+    s, rates, low, times = evaluate(base, best.x)
+    print(f"loss {best.fun:.5f} after {best.nfev} runs; off-peak level {low:.4f}; times {times}")
+    for k in KINDS:
+        print(f"  {k:5s} {rates[k]:.4f} veh/s")
+    for key, table in (("avg_accumulation", TABLE3), ("avg_completion_flow", TABLE2)):
+        for k, v in table.items():
+            ours = s[key][k]
+            print(f"  {key} {k}: ours {ours:.4g}, paper {v:.4g} ({(ours - v) / v:+.1%})")
+
+
+if __name__ == "__main__":
+    main()
