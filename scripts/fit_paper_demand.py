@@ -1,11 +1,14 @@
 """Fit the demand of scenarios/paper.toml to the NGNC rows of Tables II and III.
 
 Fig. 9 gives the demand as a trapezoid without numbers. This script searches the
-plateau rates of the OD types (the two sides kept symmetric) and the off-peak level of
-the trapezoid so that the NGNC run's averages land near the paper's, and prints the
-TOML lines to paste. It is how the values in scenarios/paper.toml were chosen.
+plateau rates of the OD types, the off-peak level of the trapezoid, a factor on the
+demand leaving SR2 (the paper makes the regions identical, not their demand) and,
+with --fit-times, the corners of the trapezoid, so that the NGNC run's averages land
+near the paper's; it starts from the scenario's values and prints the values to paste.
+It is how the demand in scenarios/paper.toml was chosen (first a run with
+--fit-times and a symmetric demand, then a run from that result).
 
-    python scripts/fit_paper_demand.py [--iters 400]
+    python scripts/fit_paper_demand.py [--iters 400] [--fit-times]
 """
 
 from __future__ import annotations
@@ -37,14 +40,18 @@ def od_kind(o: str, d: str) -> str:
     return "EE"
 
 
-def scenario_with(base: dict, rates: dict, low: float, times=None) -> dict:
+def scenario_with(base: dict, rates: dict, low: float, times=None, side2: float = 1.0) -> dict:
     data = {**base}
     prof = dict(data["profiles"]["trapezoid"])
     prof["values"] = [low, low, 1.0, 1.0, low, low]
     if times is not None:
         prof["times_s"] = [float(t) for t in times]
     data["profiles"] = {"trapezoid": prof}
-    data["demand"] = [{**d, "rate_veh_s": float(rates[od_kind(d["origin"], d["destination"])])} for d in base["demand"]]
+    data["demand"] = [
+        {**d, "rate_veh_s": round(float(rates[od_kind(d["origin"], d["destination"])]
+                                       * (side2 if d["origin"] == "SR2" else 1.0)), 4)}
+        for d in base["demand"]
+    ]
     return data
 
 
@@ -56,31 +63,36 @@ def _times(x):
     return list(t) + [10800.0] if t[-1] < 10800 else None
 
 
-def evaluate(base: dict, x: np.ndarray):
+def evaluate(base: dict, x: np.ndarray, fit_times: bool):
     rates = dict(zip(KINDS, np.exp(x[:7]), strict=True))
     low = float(1 / (1 + np.exp(-x[7])))
-    times = _times(x[8:12])
+    side2 = float(np.exp(x[8]))
+    times = _times(x[9:13]) if fit_times else base["profiles"]["trapezoid"]["times_s"]
     if times is None:
-        return None, rates, low, times
-    sc = parse_scenario(scenario_with(base, rates, low, times))
+        return None, (rates, low, side2), times
+    sc = parse_scenario(scenario_with(base, rates, low, times, side2))
     spec = compile_spec(sc)
     res = run_policy(spec, "ngnc", state=initial_state(spec), progress=False)
     s = res.summary()
-    return s, rates, low, times
+    return s, (rates, low, side2), times
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
     ap.add_argument("--iters", type=int, default=400)
+    ap.add_argument("--fit-times", action="store_true", help="also move the corners of the trapezoid")
     args = ap.parse_args()
     base = scenario_to_dict(load_scenario(args.scenario))
-    rate0 = {od_kind(d["origin"], d["destination"]): d["rate_veh_s"] for d in base["demand"]}
+    rate0 = {od_kind(d["origin"], d["destination"]): d["rate_veh_s"] for d in base["demand"] if d["origin"] != "SR2"}
+    r2 = {od_kind(d["origin"], d["destination"]): d["rate_veh_s"] for d in base["demand"] if d["origin"] == "SR2"}
+    side0 = r2["ii"] / rate0["ii"]
     low0 = base["profiles"]["trapezoid"]["values"][0]
-    x0 = np.array([np.log(rate0[k]) for k in KINDS] + [np.log(low0 / (1 - low0)), 0.0, 0.0, 0.0, 0.0])
+    x0 = [np.log(rate0[k]) for k in KINDS] + [np.log(low0 / (1 - low0)), np.log(side0)]
+    x0 = np.array(x0 + ([0.0] * 4 if args.fit_times else []))
 
     def loss(x):
-        s, _, _, _ = evaluate(base, x)
+        s, _, _ = evaluate(base, x, args.fit_times)
         if s is None:
             return 10.0
         acc, flw = s["avg_accumulation"], s["avg_completion_flow"]
@@ -92,8 +104,9 @@ def main() -> None:
         return e3 + 0.5 * e2 + 0.2 * rec
 
     best = minimize(loss, x0, method="Nelder-Mead", options={"maxfev": args.iters, "xatol": 1e-3, "fatol": 1e-6})
-    s, rates, low, times = evaluate(base, best.x)
-    print(f"loss {best.fun:.5f} after {best.nfev} runs; off-peak level {low:.4f}; times {times}")
+    s, (rates, low, side2), times = evaluate(base, best.x, args.fit_times)
+    print(f"loss {best.fun:.5f} after {best.nfev} runs; off-peak level {low:.4f}; SR2 factor {side2:.4f}; "
+          f"times {[float(t) for t in times]}")
     for k in KINDS:
         print(f"  {k:5s} {rates[k]:.4f} veh/s")
     for key, table in (("avg_accumulation", TABLE3), ("avg_completion_flow", TABLE2)):

@@ -47,7 +47,7 @@ def _fifo(demand, supply):
     return supply / demand if demand > supply else 1.0
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, error_model="numpy")
 def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff):  # noqa: C901
     """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
     ts = A.ts

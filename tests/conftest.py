@@ -1,0 +1,122 @@
+"""Shared fixtures: small hand-made scenarios as dicts (edited per test, then validated)."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mixflow import compile_spec, initial_state, load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper.toml"
+CORRIDOR = ROOT / "scenarios" / "corridor3.toml"
+
+
+def fd(vf_kmh=72.0, cap_veh_h=3600.0, kj_veh_km=200.0):
+    return {"free_flow_speed_kmh": vf_kmh, "capacity_veh_h": cap_veh_h, "jam_density_veh_km": kj_veh_km}
+
+
+def region(name, n0=0.0, **tl):
+    lengths = {"interior_interior": 1000.0}
+    lengths.update(tl)
+    return {
+        "name": name,
+        "free_flow_speed_m_s": 10.0,
+        "critical_accumulation_veh": 1000.0,
+        "xi": 1.0,
+        "gamma": 1.0,
+        "max_accumulation_veh": 3000.0,
+        "receiving_capacity_veh_s": 2.0,
+        "initial_accumulation_veh": n0,
+        "trip_lengths_m": lengths,
+    }
+
+
+def expressway(name="E", cells=10, on=(), off=(), bottleneck=None, k0=0.0, ramp_len=200.0):
+    e = {
+        "name": name,
+        "cells": cells,
+        "cell_length_m": 200.0,
+        "initial_density_veh_km": k0,
+        "mainline": fd(),
+        "ramps": {**fd(36.0, 1800.0, 150.0), "length_m": ramp_len},
+        "on_ramps": [{"region": r, "cell": c} for r, c in on],
+        "off_ramps": [{"region": r, "cell": c} for r, c in off],
+    }
+    if bottleneck is not None:
+        e["merge_bottleneck"] = bottleneck
+    return e
+
+
+def base(horizon=600.0, ts=10.0):
+    return {
+        "meta": {"name": "tiny"},
+        "simulation": {"time_step_s": ts, "control_step_s": 60.0, "horizon_s": horizon},
+        "behaviour": {"logit_mu_per_min": 0.5, "compliance": 0.5},
+    }
+
+
+def const(o, d, rate):
+    return {"origin": o, "destination": d, "times_s": [0.0, 1e7], "rates_veh_s": [rate, rate]}
+
+
+def corridor_one_region(horizon=1200.0, through=0.3, bottleneck=None, cells=10):
+    """One region R beside one expressway E (off-ramp at 3, on-ramp at 6)."""
+    d = base(horizon)
+    d["regions"] = [region("R", 0.0, interior_onramp=800.0, offramp_interior=800.0)]
+    d["expressways"] = [expressway("E", cells=cells, on=[("R", 6)], off=[("R", 3)], bottleneck=bottleneck)]
+    d["demand"] = [const("E", "E", through), const("R", "R", 0.0), const("R", "E", 0.0), const("E", "R", 0.0)]
+    return d
+
+
+def two_regions(horizon=1200.0):
+    """The paper's topology at a small scale: A, B and a bidirectional expressway."""
+    d = base(horizon)
+    tl = dict(interior_boundary=1200.0, interior_onramp=800.0, boundary_interior=1200.0, boundary_onramp=900.0,
+              offramp_interior=800.0, offramp_boundary=900.0)
+    d["regions"] = [region("A", 800.0, **tl), region("B", 400.0, **tl)]
+    d["boundaries"] = [{"regions": ["A", "B"]}]
+    d["expressways"] = [
+        expressway("EAB", cells=12, on=[("A", 5), ("B", 11)], off=[("A", 2), ("B", 8)], k0=10.0,
+                   bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3}),
+        expressway("EBA", cells=12, on=[("B", 5), ("A", 11)], off=[("B", 2), ("A", 8)], k0=10.0,
+                   bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3}),
+    ]
+    d["demand"] = [
+        const("A", "A", 0.6), const("A", "B", 0.4), const("A", "EAB", 0.15), const("A", "EBA", 0.05),
+        const("B", "B", 0.6), const("B", "A", 0.4), const("B", "EBA", 0.15), const("B", "EAB", 0.05),
+        const("EAB", "EAB", 0.3), const("EAB", "A", 0.1), const("EAB", "B", 0.1),
+        const("EBA", "EBA", 0.3), const("EBA", "B", 0.1), const("EBA", "A", 0.1),
+    ]
+    return d
+
+
+def build(data):
+    spec = compile_spec(parse_scenario(copy.deepcopy(data)))
+    return spec
+
+
+@pytest.fixture(scope="session")
+def paper_spec():
+    return compile_spec(load_scenario(PAPER))
+
+
+@pytest.fixture(scope="session")
+def corridor_spec():
+    return compile_spec(load_scenario(CORRIDOR))
+
+
+@pytest.fixture(scope="session")
+def small_spec():
+    return build(two_regions())
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+__all__ = ["build", "base", "region", "expressway", "const", "corridor_one_region", "two_regions", "initial_state"]
