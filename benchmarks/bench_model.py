@@ -41,20 +41,26 @@ def main() -> None:
     args = ap.parse_args()
     spec = compile_spec(load_scenario(args.scenario))
     rng = np.random.default_rng(0)
-    print(f"scenario {args.scenario}: {len(spec.routes)} routes, {spec.n_controls} controls, "
-          f"{args.steps} steps per rollout, median of {args.repeats}")
-    print(f"{'P':>6} {'numba 1 thread':>15} {'numba threads':>14} {'numpy':>10} {'numpy/numba1':>13} {'numpy/threads':>14}")
+    print(
+        f"scenario {args.scenario}: {len(spec.routes)} routes, {spec.n_controls} controls, "
+        f"{args.steps} steps per rollout, median of {args.repeats}"
+    )
+    print(
+        f"{'P':>6} {'numba 1 thread':>15} {'numba threads':>14} {'numpy':>10} {'numpy/numba1':>13} "
+        f"{'numpy/threads':>14}"
+    )
     for P in (int(s) for s in args.sizes.split(",")):
         st = initial_state(spec, P)
         ctrl = rng.uniform(0, 1, (P, -(-args.steps // spec.steps_per_control), spec.n_controls))
         ps = P * args.steps
-        t1 = bench(lambda: simulate(spec, st, controls=ctrl, n_steps=args.steps, record=False, parallel=False),
-                   args.repeats) / ps * 1e6
-        tp = bench(lambda: simulate(spec, st, controls=ctrl, n_steps=args.steps, record=False, parallel=True),
-                   args.repeats) / ps * 1e6
+
+        def run(st=st, ctrl=ctrl, **kw):
+            return simulate(spec, st, controls=ctrl, n_steps=args.steps, record=False, **kw)
+
+        t1 = bench(lambda: run(parallel=False), args.repeats) / ps * 1e6
+        tp = bench(lambda: run(parallel=True), args.repeats) / ps * 1e6
         reps = max(2, min(args.repeats, 3)) if P >= 1000 else args.repeats
-        tn = bench(lambda: simulate(spec, st, controls=ctrl, n_steps=args.steps, record=False, engine="numpy"),
-                   reps) / ps * 1e6
+        tn = bench(lambda: run(engine="numpy"), reps) / ps * 1e6
         print(f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us {tn:>7.2f} us {tn / t1:>12.1f}x {tn / tp:>13.1f}x")
 
 

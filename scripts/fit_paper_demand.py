@@ -48,8 +48,12 @@ def scenario_with(base: dict, rates: dict, low: float, times=None, side2: float 
         prof["times_s"] = [float(t) for t in times]
     data["profiles"] = {"trapezoid": prof}
     data["demand"] = [
-        {**d, "rate_veh_s": round(float(rates[od_kind(d["origin"], d["destination"])]
-                                       * (side2 if d["origin"] == "SR2" else 1.0)), 4)}
+        {
+            **d,
+            "rate_veh_s": round(
+                float(rates[od_kind(d["origin"], d["destination"])] * (side2 if d["origin"] == "SR2" else 1.0)), 4
+            ),
+        }
         for d in base["demand"]
     ]
     return data
@@ -57,8 +61,12 @@ def scenario_with(base: dict, rates: dict, low: float, times=None, side2: float 
 
 def _times(x):
     # rise start, rise length, plateau length, fall length (s); horizon 10800 s
-    a, b, c, d = 300 + 3000 / (1 + np.exp(-x[0])), 600 + 2400 / (1 + np.exp(-x[1])), \
-        600 + 3600 / (1 + np.exp(-x[2])), 600 + 2400 / (1 + np.exp(-x[3]))
+    a, b, c, d = (
+        300 + 3000 / (1 + np.exp(-x[0])),
+        600 + 2400 / (1 + np.exp(-x[1])),
+        600 + 3600 / (1 + np.exp(-x[2])),
+        600 + 2400 / (1 + np.exp(-x[3])),
+    )
     t = np.round(np.cumsum([0, a, b, c, d]) / 10) * 10
     return list(t) + [10800.0] if t[-1] < 10800 else None
 
@@ -105,8 +113,10 @@ def main() -> None:
 
     best = minimize(loss, x0, method="Nelder-Mead", options={"maxfev": args.iters, "xatol": 1e-3, "fatol": 1e-6})
     s, (rates, low, side2), times = evaluate(base, best.x, args.fit_times)
-    print(f"loss {best.fun:.5f} after {best.nfev} runs; off-peak level {low:.4f}; SR2 factor {side2:.4f}; "
-          f"times {[float(t) for t in times]}")
+    print(
+        f"loss {best.fun:.5f} after {best.nfev} runs; off-peak level {low:.4f}; SR2 factor {side2:.4f}; "
+        f"times {[float(t) for t in times]}"
+    )
     for k in KINDS:
         print(f"  {k:5s} {rates[k]:.4f} veh/s")
     for key, table in (("avg_accumulation", TABLE3), ("avg_completion_flow", TABLE2)):

@@ -75,21 +75,49 @@ def corridor_one_region(horizon=1200.0, through=0.3, bottleneck=None, cells=10):
 def two_regions(horizon=1200.0):
     """The paper's topology at a small scale: A, B and a bidirectional expressway."""
     d = base(horizon)
-    tl = dict(interior_boundary=1200.0, interior_onramp=800.0, boundary_interior=1200.0, boundary_onramp=900.0,
-              offramp_interior=800.0, offramp_boundary=900.0)
+    tl = dict(
+        interior_boundary=1200.0,
+        interior_onramp=800.0,
+        boundary_interior=1200.0,
+        boundary_onramp=900.0,
+        offramp_interior=800.0,
+        offramp_boundary=900.0,
+    )
     d["regions"] = [region("A", 800.0, **tl), region("B", 400.0, **tl)]
     d["boundaries"] = [{"regions": ["A", "B"]}]
     d["expressways"] = [
-        expressway("EAB", cells=12, on=[("A", 5), ("B", 11)], off=[("A", 2), ("B", 8)], k0=10.0,
-                   bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3}),
-        expressway("EBA", cells=12, on=[("B", 5), ("A", 11)], off=[("B", 2), ("A", 8)], k0=10.0,
-                   bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3}),
+        expressway(
+            "EAB",
+            cells=12,
+            on=[("A", 5), ("B", 11)],
+            off=[("A", 2), ("B", 8)],
+            k0=10.0,
+            bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3},
+        ),
+        expressway(
+            "EBA",
+            cells=12,
+            on=[("B", 5), ("A", 11)],
+            off=[("B", 2), ("A", 8)],
+            k0=10.0,
+            bottleneck={"capacity_veh_h": 3000.0, "critical_density_veh_km": 45.0, "drop": 0.3},
+        ),
     ]
     d["demand"] = [
-        const("A", "A", 0.6), const("A", "B", 0.4), const("A", "EAB", 0.15), const("A", "EBA", 0.05),
-        const("B", "B", 0.6), const("B", "A", 0.4), const("B", "EBA", 0.15), const("B", "EAB", 0.05),
-        const("EAB", "EAB", 0.3), const("EAB", "A", 0.1), const("EAB", "B", 0.1),
-        const("EBA", "EBA", 0.3), const("EBA", "B", 0.1), const("EBA", "A", 0.1),
+        const("A", "A", 0.6),
+        const("A", "B", 0.4),
+        const("A", "EAB", 0.15),
+        const("A", "EBA", 0.05),
+        const("B", "B", 0.6),
+        const("B", "A", 0.4),
+        const("B", "EBA", 0.15),
+        const("B", "EAB", 0.05),
+        const("EAB", "EAB", 0.3),
+        const("EAB", "A", 0.1),
+        const("EAB", "B", 0.1),
+        const("EBA", "EBA", 0.3),
+        const("EBA", "B", 0.1),
+        const("EBA", "A", 0.1),
     ]
     return d
 

@@ -55,31 +55,56 @@ def test_good_input_runs(capsys, tmp_path):
         (lambda d: d.update(extra_table={}), "extra_table", ["unknown key"]),
         (lambda d: d["regions"][0].update(xi="big"), "regions[0].xi", ["number"]),
         (lambda d: d["regions"][0].update(xi=math.nan), "regions[0].xi", ["finite"]),
-        (lambda d: d["expressways"][0]["mainline"].update(capacity_veh_h=-5.0),
-         "expressways[0].mainline.capacity_veh_h", ["greater than 0"]),
-        (lambda d: d["demand"][0].update(rates_veh_s=[-0.1, 0.2]), "demand[0].rates_veh_s[0]",
-         ["greater than or equal to 0"]),
-        (lambda d: d["expressways"][0]["on_ramps"][0].update(cell=11), "expressways[0].on_ramps[0].cell",
-         ["outside 1..10"]),
-        (lambda d: d["expressways"][0]["on_ramps"][0].update(cell=0), "expressways[0].on_ramps[0].cell",
-         ["outside"]),
-        (lambda d: d["expressways"][0]["off_ramps"][0].update(cell=8), "expressways[0].off_ramps[0].cell",
-         ["upstream"]),
-        (lambda d: d["simulation"].update(time_step_s=15.0), "expressways[0].mainline.free_flow_speed_kmh",
-         ["CFL"]),
-        (lambda d: d["expressways"][0]["on_ramps"][0].update(region="Nowhere"),
-         "expressways[0].on_ramps[0].region", ["unknown region"]),
+        (
+            lambda d: d["expressways"][0]["mainline"].update(capacity_veh_h=-5.0),
+            "expressways[0].mainline.capacity_veh_h",
+            ["greater than 0"],
+        ),
+        (
+            lambda d: d["demand"][0].update(rates_veh_s=[-0.1, 0.2]),
+            "demand[0].rates_veh_s[0]",
+            ["greater than or equal to 0"],
+        ),
+        (
+            lambda d: d["expressways"][0]["on_ramps"][0].update(cell=11),
+            "expressways[0].on_ramps[0].cell",
+            ["outside 1..10"],
+        ),
+        (lambda d: d["expressways"][0]["on_ramps"][0].update(cell=0), "expressways[0].on_ramps[0].cell", ["outside"]),
+        (
+            lambda d: d["expressways"][0]["off_ramps"][0].update(cell=8),
+            "expressways[0].off_ramps[0].cell",
+            ["upstream"],
+        ),
+        (lambda d: d["simulation"].update(time_step_s=15.0), "expressways[0].mainline.free_flow_speed_kmh", ["CFL"]),
+        (
+            lambda d: d["expressways"][0]["on_ramps"][0].update(region="Nowhere"),
+            "expressways[0].on_ramps[0].region",
+            ["unknown region"],
+        ),
         (lambda d: d["demand"][0].update(origin="Nowhere"), "demand[0].origin", ["unknown"]),
         (lambda d: d["demand"][0].update(times_s=[0.0, 0.0]), "demand[0].times_s", ["increase"]),
         (lambda d: d["demand"][0].update(times_s=[0.0, 100.0]), "demand[0].times_s", ["before horizon"]),
-        (lambda d: d["regions"][0].update(initial_accumulation_veh=1e6), "regions[0].initial_accumulation_veh",
-         ["max_accumulation"]),
-        (lambda d: d["expressways"][0]["ramps"].update(jam_density_veh_km=10.0),
-         "expressways[0].ramps", ["critical density"]),
-        (lambda d: d["regions"][0]["trip_lengths_m"].pop("interior_onramp"),
-         "regions[0].trip_lengths_m.interior_onramp", ["missing", "R->E"]),
-        (lambda d: d["regions"][0]["trip_lengths_m"].update(boundary_boundary=900.0),
-         "regions[0].trip_lengths_m.boundary_boundary", ["no route"]),
+        (
+            lambda d: d["regions"][0].update(initial_accumulation_veh=1e6),
+            "regions[0].initial_accumulation_veh",
+            ["max_accumulation"],
+        ),
+        (
+            lambda d: d["expressways"][0]["ramps"].update(jam_density_veh_km=10.0),
+            "expressways[0].ramps",
+            ["critical density"],
+        ),
+        (
+            lambda d: d["regions"][0]["trip_lengths_m"].pop("interior_onramp"),
+            "regions[0].trip_lengths_m.interior_onramp",
+            ["missing", "R->E"],
+        ),
+        (
+            lambda d: d["regions"][0]["trip_lengths_m"].update(boundary_boundary=900.0),
+            "regions[0].trip_lengths_m.boundary_boundary",
+            ["no route"],
+        ),
         (lambda d: d["simulation"].update(control_step_s=65.0), "simulation", ["multiple"]),
         (lambda d: d["behaviour"].update(compliance=1.5), "behaviour.compliance", ["less than or equal to 1"]),
         (lambda d: d["demand"].append(copy.deepcopy(d["demand"][0])), "demand[4]", ["twice"]),
@@ -134,8 +159,20 @@ def test_bad_fixed_controls(capsys, tmp_path):
 
 
 def test_guidance_shares_must_sum_to_one(capsys, tmp_path):
-    rc = main(["run", str(PAPER), "--policy", "fixed", "--set", "guidance.SR1:SR2=0.7,0.7", "--out",
-               str(tmp_path / "o"), "--no-plots", "--no-progress"])
+    rc = main(
+        [
+            "run",
+            str(PAPER),
+            "--policy",
+            "fixed",
+            "--set",
+            "guidance.SR1:SR2=0.7,0.7",
+            "--out",
+            str(tmp_path / "o"),
+            "--no-plots",
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "sum to 1.4" in err
 

@@ -12,7 +12,7 @@ from mixflow.policies import run_policy
 from mixflow.records import record_layout
 from mixflow.state import empty_state
 
-from .conftest import base, build, const, corridor_one_region, expressway, region, two_regions
+from .conftest import base, build, const, corridor_one_region, expressway, region
 
 
 def _col(spec, rec, name):
@@ -35,8 +35,12 @@ def test_free_flow_travel_time_is_length_over_speed():
     """Mean delay of a pulse through an empty expressway = L * L_s / V_f (CTM, free flow)."""
     d = corridor_one_region(horizon=1200.0)
     d["expressways"][0]["cell_length_m"] = 250.0  # V_f T_s / L_s = 0.8: the CTM diffuses the pulse
-    d["demand"][0] = {"origin": "E", "destination": "E", "times_s": [0.0, 10.0, 10.000001, 1e7],
-                      "rates_veh_s": [0.5, 0.5, 0.0, 0.0]}
+    d["demand"][0] = {
+        "origin": "E",
+        "destination": "E",
+        "times_s": [0.0, 10.0, 10.000001, 1e7],
+        "rates_veh_s": [0.5, 0.5, 0.0, 0.0],
+    }
     spec = build(d)
     ro = simulate(spec, empty_state(spec, 1))
     out = _col(spec, ro.records[0], "outflow_E")
@@ -136,8 +140,12 @@ def test_capacity_drop_costs_time():
     for lam in (0.0, 0.3):
         bn = {"capacity_veh_h": 2880.0, "critical_density_veh_km": 40.0, "drop": lam}
         d = corridor_one_region(horizon=3600.0, bottleneck=bn, cells=12)
-        d["demand"][0] = {"origin": "E", "destination": "E", "times_s": [0, 600, 1500, 2400, 1e7],
-                          "rates_veh_s": [0.3, 0.96, 0.96, 0.0, 0.0]}
+        d["demand"][0] = {
+            "origin": "E",
+            "destination": "E",
+            "times_s": [0, 600, 1500, 2400, 1e7],
+            "rates_veh_s": [0.3, 0.96, 0.96, 0.0, 0.0],
+        }
         d["expressways"][0]["on_ramps"][0]["cell"] = 10
         spec = build(d)
         ro = simulate(spec, empty_state(spec, 1))
@@ -201,8 +209,7 @@ def test_one_step_merge_and_diverge_by_hand():
 def test_ngnc_is_unguided(paper_spec):
     """NGNC ignores the guidance variables: shares are the logit's whatever g is."""
     r1 = run_policy(paper_spec, "ngnc", progress=False)
-    ro = simulate(paper_spec, initial_state(paper_spec), controls=np.ones(paper_spec.n_controls),
-                  compliance=0.0)
+    ro = simulate(paper_spec, initial_state(paper_spec), controls=np.ones(paper_spec.n_controls), compliance=0.0)
     np.testing.assert_allclose(r1.records, ro.records[0], rtol=1e-12, atol=1e-9)
 
 

@@ -41,8 +41,13 @@ def random_state(spec, rng, P, load):
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), load=st.floats(0.0, 0.95), dscale=st.floats(0.0, 4.0),
-       mu=st.floats(0.0, 3.0), eps=st.floats(0.0, 1.0))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    load=st.floats(0.0, 0.95),
+    dscale=st.floats(0.0, 4.0),
+    mu=st.floats(0.0, 3.0),
+    eps=st.floats(0.0, 1.0),
+)
 def test_conservation_bounds_and_shares(small_spec, seed, load, dscale, mu, eps):
     spec = small_spec
     A = spec.arrays

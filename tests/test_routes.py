@@ -37,8 +37,14 @@ def test_paper_routes_are_table_one():
 
 def test_alternatives_paper(paper_spec):
     alts = {od: len(r) for od, r in zip(paper_spec.od_pairs, paper_spec.od_route_index, strict=True) if len(r) > 1}
-    assert alts == {("SR1", "SR2"): 2, ("SR1", "E12"): 2, ("SR2", "SR1"): 2, ("SR2", "E21"): 2,
-                    ("E12", "SR2"): 2, ("E21", "SR1"): 2}
+    assert alts == {
+        ("SR1", "SR2"): 2,
+        ("SR1", "E12"): 2,
+        ("SR2", "SR1"): 2,
+        ("SR2", "E21"): 2,
+        ("E12", "SR2"): 2,
+        ("E21", "SR1"): 2,
+    }
     # the first route of each OD is the shorter one (the paper's theta-hat is on it)
     for routes in paper_spec.od_route_index:
         lens = [len(paper_spec.routes[y].nodes) for y in routes]

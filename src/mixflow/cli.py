@@ -53,9 +53,9 @@ def _load(path: str, *, mu=None, compliance=None, fixed=None):
 
 
 def _resolved_toml(spec, policy, fixed_ov) -> str:
-    from .scenario import scenario_to_dict
-
     import tomli_w
+
+    from .scenario import scenario_to_dict
 
     data = scenario_to_dict(spec.scenario)
     if getattr(policy, "name", "") == "fixed":
@@ -65,9 +65,7 @@ def _resolved_toml(spec, policy, fixed_ov) -> str:
             for label, v in fixed_ov.get(kind, {}).items():
                 vals[label] = [float(x) for x in v] if kind == "guidance" else float(v)
             fc[kind] = vals
-    header = (
-        f"# {spec.scenario.meta.name}: the scenario as run (command-line values applied), policy {policy.name}\n"
-    )
+    header = f"# {spec.scenario.meta.name}: the scenario as run (command-line values applied), policy {policy.name}\n"
     return header + tomli_w.dumps(data)
 
 
@@ -110,12 +108,16 @@ def _print_summary(s: dict, out: Path) -> None:
     print(f"{'':{w}}{'avg accumulation (veh)':>24}{'avg completion flow (veh/s)':>30}")
     for n in names:
         print(f"{n:{w}}{acc[n]:>24.1f}{flw[n]:>30.3f}")
-    print(f"TTS {s['tts_veh_h']:.1f} veh h   max origin queue {s['max_origin_queue_veh']:.1f} veh   "
-          f"conservation error {s['conservation_error_veh']:.2e} veh   wall {s['wall_s']:.2f} s")
+    print(
+        f"TTS {s['tts_veh_h']:.1f} veh h   max origin queue {s['max_origin_queue_veh']:.1f} veh   "
+        f"conservation error {s['conservation_error_veh']:.2e} veh   wall {s['wall_s']:.2f} s"
+    )
     if "mpc" in s:
         m = s["mpc"]
-        print(f"MPC: {m['decisions']} decisions, mean {m['mean_solve_s']:.3f} s, max {m['max_solve_s']:.3f} s, "
-              f"{m['model_evaluations']} particle rollouts")
+        print(
+            f"MPC: {m['decisions']} decisions, mean {m['mean_solve_s']:.3f} s, max {m['max_solve_s']:.3f} s, "
+            f"{m['model_evaluations']} particle rollouts"
+        )
     print(f"wrote {out}/timeseries.csv, summary.json, scenario.resolved.toml")
 
 
@@ -138,9 +140,11 @@ def cmd_routes(args) -> int:
 
 def cmd_check(args) -> int:
     _, spec = _load(args.scenario)
-    print(f"{args.scenario}: ok ({len(spec.region_names)} regions, {len(spec.expressway_names)} expressway "
-          f"directions, {len(spec.routes)} routes with demand, {spec.n_controls} control variables, "
-          f"{spec.n_steps} steps)")
+    print(
+        f"{args.scenario}: ok ({len(spec.region_names)} regions, {len(spec.expressway_names)} expressway "
+        f"directions, {len(spec.routes)} routes with demand, {spec.n_controls} control variables, "
+        f"{spec.n_steps} steps)"
+    )
     return 0
 
 
@@ -148,23 +152,34 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="mixflow", description="Mixed expressway/arterial network model and cooperative control.")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    r = sub.add_parser("run", help="simulate a scenario under a policy",
-                       description="Simulate SCENARIO under a policy and write timeseries.csv, summary.json, "
-                                   "scenario.resolved.toml and figures to --out.")
+    r = sub.add_parser(
+        "run",
+        help="simulate a scenario under a policy",
+        description="Simulate SCENARIO under a policy and write timeseries.csv, summary.json, "
+        "scenario.resolved.toml and figures to --out.",
+    )
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--policy", default="ngnc", choices=_policies(), help="control policy (default: ngnc)")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--set", action="append", default=[], metavar="KIND.LABEL=VALUE",
-                   help="a constant control for --policy fixed: perimeter.SR1:SR2=0.5, metering.SR1:E12=0.8, "
-                        "guidance.SR1:SR2=0.7,0.3 (route shares in the order of `mixflow routes`); repeatable")
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KIND.LABEL=VALUE",
+        help="a constant control for --policy fixed: perimeter.SR1:SR2=0.5, metering.SR1:E12=0.8, "
+        "guidance.SR1:SR2=0.7,0.3 (route shares in the order of `mixflow routes`); repeatable",
+    )
     r.add_argument("--mu", type=float, default=None, help="override the logit mu (per minute)")
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
-    q = sub.add_parser("routes", help="list the routes the topology allows",
-                       description="List the routes enumerated from SCENARIO's topology.")
+    q = sub.add_parser(
+        "routes",
+        help="list the routes the topology allows",
+        description="List the routes enumerated from SCENARIO's topology.",
+    )
     q.add_argument("scenario")
     q.add_argument("--json", action="store_true", help="print a JSON list of node-name lists")
     q.set_defaults(func=cmd_routes)

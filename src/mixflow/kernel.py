@@ -29,7 +29,6 @@ def _ctt(length, K, vf, w, kj):
     return length * max(1.0 / vf, K / max(w * (kj - K), 1e-300))
 
 
-
 @njit(inline="always")
 def _v(n, vf, ncr, xi, gamma):
     """Eq. (13) on scalars (as equations.mfd_speed), skipping the power when gamma = 1."""
@@ -60,7 +59,6 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
     nOff = A.f_exp.shape[0]
     nY = A.y_first_leg.shape[0]
     nD = A.d_nroutes.shape[0]
-    Cm = K.shape[1]
     Con = Kon.shape[1]
     Coff = Koff.shape[1]
     nsteps = dem.shape[0]
@@ -455,13 +453,15 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
 def rollout_serial(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
     """Advance every particle (row) in turn. State arrays are updated in place."""
     for p in range(n.shape[0]):
-        tts[p], err[p] = _one(A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps,
-                              record, rec[p], roff)
+        tts[p], err[p] = _one(
+            A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p], roff
+        )
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def rollout_parallel(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
     """As :func:`rollout_serial`, the particles spread over threads."""
     for p in prange(n.shape[0]):
-        tts[p], err[p] = _one(A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps,
-                              record, rec[p], roff)
+        tts[p], err[p] = _one(
+            A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p], roff
+        )

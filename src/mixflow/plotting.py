@@ -43,9 +43,15 @@ def plot_density(res, axes=None):
         ax = axes[ei]
         sl = slice(A.e_first[ei], A.e_last[ei] + 1)
         L = A.e_last[ei] - A.e_first[ei] + 1
-        im = ax.imshow(dens[:, sl].T, aspect="auto", origin="lower", cmap="turbo",
-                       extent=[t[0], t[-1] + (t[1] - t[0] if len(t) > 1 else 0), 0.5, L + 0.5],
-                       vmin=0, vmax=A.e_kj1[ei] * 1000)
+        im = ax.imshow(
+            dens[:, sl].T,
+            aspect="auto",
+            origin="lower",
+            cmap="turbo",
+            extent=[t[0], t[-1] + (t[1] - t[0] if len(t) > 1 else 0), 0.5, L + 0.5],
+            vmin=0,
+            vmax=A.e_kj1[ei] * 1000,
+        )
         ax.set_title(f"{name}: density (veh/km)")
         ax.set_xlabel("time (h)")
         ax.set_ylabel("cell")
@@ -63,8 +69,7 @@ def plot_run(res, kind: str = "overview", ax=None):
         fig, ax = plt.subplots(figsize=(5, 4)) if ax is None else (ax.figure, ax)
         for i, r in enumerate(spec.region_names):
             ax.plot(res.group("region_acc")[:, i], res.group("region_M")[:, i], label=f"{r} M")
-            ax.plot(res.group("region_acc")[:, i], res.completion_flow()[:, i],
-                    ls="--", label=f"{r} G = M + F")
+            ax.plot(res.group("region_acc")[:, i], res.completion_flow()[:, i], ls="--", label=f"{r} G = M + F")
         ax.set_xlabel("accumulation (veh)")
         ax.set_ylabel("outflow (veh/s)")
         ax.set_title(f"{res.policy}: outflow against accumulation")

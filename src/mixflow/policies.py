@@ -24,8 +24,15 @@ from .simulate import simulate
 from .spec import NetworkSpec
 from .state import State, initial_state
 
-__all__ = ["Policy", "NoControl", "FixedControlPolicy", "run_policy", "make_policy", "parse_assignments",
-           "shares_to_guidance"]
+__all__ = [
+    "Policy",
+    "NoControl",
+    "FixedControlPolicy",
+    "run_policy",
+    "make_policy",
+    "parse_assignments",
+    "shares_to_guidance",
+]
 
 
 class Policy(Protocol):
@@ -74,18 +81,24 @@ class FixedControlPolicy:
         guided = np.zeros(len(spec.od_pairs), bool)
         for label, val in (perimeter or {}).items():
             if label not in spec.boundary_labels:
-                raise ScenarioError(source, f"perimeter.{label}",
-                                    f"unknown boundary direction (known: {', '.join(spec.boundary_labels)})")
+                raise ScenarioError(
+                    source,
+                    f"perimeter.{label}",
+                    f"unknown boundary direction (known: {', '.join(spec.boundary_labels)})",
+                )
             ctrl[sl["perimeter"].start + spec.boundary_labels.index(label)] = _unit(val, source, f"perimeter.{label}")
         for label, val in (metering or {}).items():
             if label not in spec.onramp_labels:
-                raise ScenarioError(source, f"metering.{label}",
-                                    f"unknown on-ramp (known: {', '.join(spec.onramp_labels)})")
+                raise ScenarioError(
+                    source, f"metering.{label}", f"unknown on-ramp (known: {', '.join(spec.onramp_labels)})"
+                )
             ctrl[sl["metering"].start + spec.onramp_labels.index(label)] = _unit(val, source, f"metering.{label}")
         od_labels = [f"{o}:{d}" for o, d in spec.od_pairs]
         for label, shares in (guidance or {}).items():
             if label not in od_labels:
-                raise ScenarioError(source, f"guidance.{label}", "unknown OD pair (give ORIGIN:DESTINATION with demand)")
+                raise ScenarioError(
+                    source, f"guidance.{label}", "unknown OD pair (give ORIGIN:DESTINATION with demand)"
+                )
             d = od_labels.index(label)
             m = len(spec.od_route_index[d])
             if m < 2:
@@ -191,8 +204,17 @@ def run_policy(
             c = np.asarray(policy.decide(spec, st, kc), float)
             k0 = kc * spc
             n = min(spc, spec.n_steps - k0)
-            ro = simulate(spec, st, controls=c[None, None], start_step=k0, n_steps=n, mu_per_s=mu,
-                          compliance=eps_od, record=True, parallel=False)
+            ro = simulate(
+                spec,
+                st,
+                controls=c[None, None],
+                start_step=k0,
+                n_steps=n,
+                mu_per_s=mu,
+                compliance=eps_od,
+                record=True,
+                parallel=False,
+            )
             st = ro.state
             chunks.append(ro.records[0])
             applied.append(np.repeat(c[None], n, axis=0))

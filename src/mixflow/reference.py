@@ -42,7 +42,7 @@ def _onehot(idx, n):
 @lru_cache(maxsize=32)
 def _incidence(spec: NetworkSpec):
     A = spec.arrays
-    nR, nB, nOn, nOff = len(A.r_vf), len(A.b_from), len(A.o_exp), len(A.f_exp)
+    nR, nB, nOn = len(A.r_vf), len(A.b_from), len(A.o_exp)
     leg_end = A.leg_end
     return {
         "leg_region": _onehot(A.leg_region, nR),  # [nLeg, nR]
@@ -289,8 +289,16 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     return new, rec
 
 
-def rollout(spec: NetworkSpec, st: State, controls: np.ndarray, demand: np.ndarray, mu: float, eps: float,
-            *, steps_per_control: int | None = None):
+def rollout(
+    spec: NetworkSpec,
+    st: State,
+    controls: np.ndarray,
+    demand: np.ndarray,
+    mu: float,
+    eps: float,
+    *,
+    steps_per_control: int | None = None,
+):
     """Run ``len(demand)`` steps; ``controls`` is [P, n_control_steps, n_ctrl].
 
     Returns ``(final_state, records [P, n_steps, n_cols])``.

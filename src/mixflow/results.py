@@ -78,10 +78,14 @@ class RunResult:
         t = self.time_s
         sel = np.ones(len(t), bool) if window_s is None else (t >= window_s[0]) & (t < window_s[1])
         R, E = self.spec.region_names, self.spec.expressway_names
-        acc = {**dict(zip(R, self.group("region_acc")[sel].mean(0), strict=True)),
-               **dict(zip(E, self.group("exp_acc")[sel].mean(0), strict=True))}
-        flw = {**dict(zip(R, self.completion_flow()[sel].mean(0), strict=True)),
-               **dict(zip(E, self.group("exp_out")[sel].mean(0), strict=True))}
+        acc = {
+            **dict(zip(R, self.group("region_acc")[sel].mean(0), strict=True)),
+            **dict(zip(E, self.group("exp_acc")[sel].mean(0), strict=True)),
+        }
+        flw = {
+            **dict(zip(R, self.completion_flow()[sel].mean(0), strict=True)),
+            **dict(zip(E, self.group("exp_out")[sel].mean(0), strict=True)),
+        }
         acc = {k: float(v) for k, v in acc.items()}
         flw = {k: float(v) for k, v in flw.items()}
         acc["total"] = float(sum(acc.values()))
@@ -96,15 +100,9 @@ class RunResult:
             "avg_accumulation": acc,
             "avg_completion_flow": flw,
             "avg_arterial_flow_M": {k: float(v) for k, v in zip(R, self.group("region_M")[sel].mean(0), strict=True)},
-            "avg_flow_to_onramps_F": {
-                k: float(v) for k, v in zip(R, self.group("region_F")[sel].mean(0), strict=True)
-            },
-            "avg_ramp_accumulation": {
-                k: float(v) for k, v in zip(E, self.group("ramp_acc")[sel].mean(0), strict=True)
-            },
-            "avg_origin_queue": {
-                k: float(v) for k, v in zip(self.spec.origin_nodes, queue.mean(0), strict=True)
-            },
+            "avg_flow_to_onramps_F": {k: float(v) for k, v in zip(R, self.group("region_F")[sel].mean(0), strict=True)},
+            "avg_ramp_accumulation": {k: float(v) for k, v in zip(E, self.group("ramp_acc")[sel].mean(0), strict=True)},
+            "avg_origin_queue": {k: float(v) for k, v in zip(self.spec.origin_nodes, queue.mean(0), strict=True)},
             "max_origin_queue_veh": float(queue.sum(1).max()) if len(queue) else 0.0,
             "final_accumulation": {
                 **{k: float(v) for k, v in zip(R, self.group("region_acc")[-1], strict=True)},

@@ -103,6 +103,23 @@ def simulate(
     if parallel is None:
         parallel = P >= 8 and (os.cpu_count() or 1) > 1
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
-    fn(spec.arrays, st.n, st.K, st.Kon, st.Koff, st.queue, st.cum, ctrl, spc, demand, mu, eps,
-       bool(record), rec, roff, tts, err)
+    fn(
+        spec.arrays,
+        st.n,
+        st.K,
+        st.Kon,
+        st.Koff,
+        st.queue,
+        st.cum,
+        ctrl,
+        spc,
+        demand,
+        mu,
+        eps,
+        bool(record),
+        rec,
+        roff,
+        tts,
+        err,
+    )
     return Rollout(st, tts, err, rec if record else None)

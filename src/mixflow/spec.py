@@ -45,31 +45,92 @@ _FIELDS = (
     # scalars
     "ts",
     # regions
-    "r_vf", "r_ncr", "r_xi", "r_gamma", "r_nmax", "r_cmax",
+    "r_vf",
+    "r_ncr",
+    "r_xi",
+    "r_gamma",
+    "r_nmax",
+    "r_cmax",
     # region legs
-    "leg_region", "leg_route", "leg_atl", "leg_inv_atl", "leg_end", "leg_end_ref", "leg_next", "leg_start",
+    "leg_region",
+    "leg_route",
+    "leg_atl",
+    "leg_inv_atl",
+    "leg_end",
+    "leg_end_ref",
+    "leg_next",
+    "leg_start",
     # boundary directions
-    "b_from", "b_to",
+    "b_from",
+    "b_to",
     # expressway directions
-    "e_first", "e_last", "e_ls", "e_vf1", "e_c1", "e_kj1", "e_w1",
-    "e_vf2", "e_c2", "e_kj2", "e_w2", "e_lr", "e_bn", "e_cb", "e_kcb", "e_lam", "e_ncls",
+    "e_first",
+    "e_last",
+    "e_ls",
+    "e_vf1",
+    "e_c1",
+    "e_kj1",
+    "e_w1",
+    "e_vf2",
+    "e_c2",
+    "e_kj2",
+    "e_w2",
+    "e_lr",
+    "e_bn",
+    "e_cb",
+    "e_kcb",
+    "e_lam",
+    "e_ncls",
     # mainline cells
-    "g_exp", "g_on", "g_off", "g_exits",
+    "g_exp",
+    "g_on",
+    "g_off",
+    "g_exits",
     # sparse slots: one per (cell, class) a route can occupy, sorted by cell
-    "s_cell", "s_cls", "s_next", "s_off_cls", "g_s0", "g_s1", "y_first_slot", "o_cls_slot",
+    "s_cell",
+    "s_cls",
+    "s_next",
+    "s_off_cls",
+    "g_s0",
+    "g_s1",
+    "y_first_slot",
+    "o_cls_slot",
     # mainline classes [e, c]
-    "c_route", "c_off_local",
+    "c_route",
+    "c_off_local",
     # on-ramps and their classes [o, j]
-    "o_exp", "o_cell", "o_region", "o_ncls", "o_cls_main",
+    "o_exp",
+    "o_cell",
+    "o_region",
+    "o_ncls",
+    "o_cls_main",
     # off-ramps and their classes [f, j]
-    "f_exp", "f_cell", "f_region", "f_ncls", "f_cls_leg",
+    "f_exp",
+    "f_cell",
+    "f_region",
+    "f_ncls",
+    "f_cls_leg",
     # routes
-    "y_first_leg", "y_origin_exp", "y_first_cls", "y_origin_node",
-    "y_nlegs", "y_legs", "y_exp", "y_exp_a", "y_exp_b", "y_on", "y_off",
+    "y_first_leg",
+    "y_origin_exp",
+    "y_first_cls",
+    "y_origin_node",
+    "y_nlegs",
+    "y_legs",
+    "y_exp",
+    "y_exp_a",
+    "y_exp_b",
+    "y_on",
+    "y_off",
     # OD pairs
-    "d_nroutes", "d_routes", "d_goff",
+    "d_nroutes",
+    "d_routes",
+    "d_goff",
     # control layout
-    "n_ctrl", "u_off", "eta_off", "g_off_",
+    "n_ctrl",
+    "u_off",
+    "eta_off",
+    "g_off_",
 )
 SpecArrays = namedtuple("SpecArrays", _FIELDS)
 
@@ -181,7 +242,9 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
                 source, f"demand[{i}]", f"no route from {d.origin} to {d.destination} under the routing rules"
             )
     node_order = {n: i for i, n in enumerate(regions + exps)}
-    od_pairs = sorted({(d.origin, d.destination) for d in sc.demand}, key=lambda od: (node_order[od[0]], node_order[od[1]]))
+    od_pairs = sorted(
+        {(d.origin, d.destination) for d in sc.demand}, key=lambda od: (node_order[od[0]], node_order[od[1]])
+    )
     routes: list[Route] = [rt for od in od_pairs for rt in by_od[od]]
     yidx = {rt.nodes: i for i, rt in enumerate(routes)}
     od_route_index = tuple(tuple(yidx[rt.nodes] for rt in by_od[od]) for od in od_pairs)
@@ -259,8 +322,11 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
                 leg_region.append(ridx[leg.region])
                 leg_route.append(y)
                 leg_atl.append(atl)
-                leg_start.append({"interior": LEG_START_ORIGIN, "boundary": LEG_START_BOUNDARY,
-                                  "offramp": LEG_START_OFFRAMP}[leg.start])
+                leg_start.append(
+                    {"interior": LEG_START_ORIGIN, "boundary": LEG_START_BOUNDARY, "offramp": LEG_START_OFFRAMP}[
+                        leg.start
+                    ]
+                )
                 if leg.end == "interior":
                     leg_end.append(LEG_END_COMPLETE)
                     leg_end_ref.append(-1)
@@ -354,7 +420,7 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
                 s_cls.append(c)
         g_s1.append(len(s_cell))
     s_next, s_off_cls = [], []
-    for s_, (g, c) in enumerate(zip(s_cell, s_cls, strict=True)):
+    for g, c in zip(s_cell, s_cls, strict=True):
         ei = g_exp[g]
         if g_exits[g, c]:
             s_next.append(-1)
@@ -362,10 +428,15 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         else:
             s_next.append(slot_of.get((g + 1, c), -1) if g != e_last[ei] else -1)
             s_off_cls.append(-1)
-    y_first_slot = [slot_of[(e_first[y_origin_exp[y]], y_first_cls[y])] if y_origin_exp[y] >= 0 else -1
-                    for y in range(len(routes))]
-    o_cls_slot = _pad([[slot_of[(o_cell[o], c)] for c in on_cls[o]] for o in range(len(o_exp))],
-                      max([len(c) for c in on_cls] + [1]), -1, np.int64)
+    y_first_slot = [
+        slot_of[(e_first[y_origin_exp[y]], y_first_cls[y])] if y_origin_exp[y] >= 0 else -1 for y in range(len(routes))
+    ]
+    o_cls_slot = _pad(
+        [[slot_of[(o_cell[o], c)] for c in on_cls[o]] for o in range(len(o_exp))],
+        max([len(c) for c in on_cls] + [1]),
+        -1,
+        np.int64,
+    )
 
     # ---- OD pairs and control layout ----
     d_nroutes = [len(r) for r in od_route_index]
@@ -421,7 +492,8 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         e_bn=_ro([e.merge_bottleneck is not None for e in E], np.int64),
         e_cb=_ro([(e.merge_bottleneck.capacity_veh_h * VEH_H if e.merge_bottleneck else 0.0) for e in E], np.float64),
         e_kcb=_ro(
-            [(e.merge_bottleneck.critical_density_veh_km * VEH_KM if e.merge_bottleneck else 0.0) for e in E], np.float64
+            [(e.merge_bottleneck.critical_density_veh_km * VEH_KM if e.merge_bottleneck else 0.0) for e in E],
+            np.float64,
         ),
         e_lam=_ro([(e.merge_bottleneck.drop if e.merge_bottleneck else 0.0) for e in E], np.float64),
         e_ncls=_ro(ncls, np.int64),
