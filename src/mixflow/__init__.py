@@ -6,6 +6,8 @@ model of every expressway direction coupled with a route-specific MFD model of e
 arterial region, logit route choice and partial compliance with guidance.
 """
 
+from .policies import make_policy, run_policy
+from .results import RunResult
 from .scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 from .simulate import Rollout, simulate
 from .spec import NetworkSpec, compile_spec
@@ -27,4 +29,7 @@ __all__ = [
     "enumerate_routes",
     "Rollout",
     "simulate",
+    "RunResult",
+    "run_policy",
+    "make_policy",
 ]

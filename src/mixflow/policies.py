@@ -177,8 +177,12 @@ def run_policy(
     compliance: float | None = None,
     progress: bool = True,
     label: str | None = None,
+    on_step=None,
 ) -> RunResult:
-    """Run ``policy`` on the plant (the model itself) over the scenario's horizon."""
+    """Run ``policy`` on the plant (the model itself) over the scenario's horizon.
+
+    ``on_step(k, n)`` is called after each of the n control steps of a closed-loop policy.
+    """
     if isinstance(policy, str):
         policy = make_policy(spec, policy)
     t0 = time.perf_counter()
@@ -221,6 +225,8 @@ def run_policy(
             err = max(err, float(ro.max_error[0]))
             if bar is not None:
                 bar.update(1)
+            if on_step is not None:
+                on_step(kc + 1, nck)
         if bar is not None:
             bar.close()
         recs = np.concatenate(chunks)

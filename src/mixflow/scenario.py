@@ -177,6 +177,61 @@ class FixedControl(_Model):
     guidance: dict[str, list[Unit]] = {}
 
 
+class Forecast(_Model):
+    """The demand the MPC's prediction model sees (Section V-B: a perfect forecast by default)."""
+
+    kind: Annotated[str, Field(pattern=r"^(perfect|noisy)$")] = "perfect"
+    bias: Annotated[float, Field(gt=-1.0)] = 0.0  # relative: 0.1 = predicts 10% more demand
+    noise_cv: NonNeg = 0.0  # coefficient of variation of a multiplicative noise, per OD and step
+
+
+class MPCConfig(_Model):
+    """Model predictive control solved by particle swarm optimisation (Section V-B)."""
+
+    prediction_steps: Annotated[int, Field(ge=1)] = 10  # N_p, in control steps T_c
+    control_steps: Annotated[int, Field(ge=1)] = 2  # N_c, in control steps; the last move holds
+    particles: Annotated[int, Field(ge=2)] = 40
+    iterations: Annotated[int, Field(ge=1)] = 60
+    patience: Annotated[int, Field(ge=1)] = 15  # stop after this many iterations without gain
+    tolerance: NonNeg = 1e-6  # relative gain that counts as improvement
+    inertia_start: Annotated[float, Field(ge=0, le=1.5)] = 0.9
+    inertia_end: Annotated[float, Field(ge=0, le=1.5)] = 0.4
+    cognitive: NonNeg = 1.5
+    social: NonNeg = 1.5
+    seed: Annotated[int, Field(ge=0)] = 2024
+    search: Annotated[str, Field(pattern=r"^(joint|blocks)$")] = "blocks"  # CGC: see control/mpc.py
+    terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
+    forecast: Forecast = Forecast()
+
+    @model_validator(mode="after")
+    def _horizons(self) -> MPCConfig:
+        if self.control_steps > self.prediction_steps:
+            raise ValueError("control_steps (N_c) must not exceed prediction_steps (N_p)")
+        return self
+
+
+class AlineaConfig(_Model):
+    """ALINEA ramp metering (Papageorgiou et al. 1991), in density terms."""
+
+    gain_m_s: Pos = 5.0  # K_R: veh/s of metered flow per veh/m of density error
+    target_density_veh_km: Pos | None = None  # default: the merge bottleneck's K_cb (or the critical density)
+
+
+class PerimeterConfig(_Model):
+    """PI perimeter control of each boundary direction on the receiving region's accumulation."""
+
+    setpoint: Annotated[str, Field(pattern=r"^(critical|production_peak)$")] = "production_peak"
+    gain_p_per_veh: NonNeg = 4e-4  # K_P
+    gain_i_per_veh: NonNeg = 4e-5  # K_I
+    u_min: Unit = 0.1
+
+
+class ControlConfig(_Model):
+    mpc: MPCConfig = MPCConfig()
+    alinea: AlineaConfig = AlineaConfig()
+    perimeter: PerimeterConfig = PerimeterConfig()
+
+
 class Scenario(_Model):
     meta: Meta
     simulation: Simulation
@@ -187,6 +242,7 @@ class Scenario(_Model):
     profiles: dict[str, Profile] = {}
     demand: Annotated[list[Demand], Field(min_length=1)]
     fixed_control: FixedControl = FixedControl()
+    control: ControlConfig = ControlConfig()
 
 
 # --------------------------------------------------------------------------- loading

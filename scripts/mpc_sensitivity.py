@@ -1,0 +1,63 @@
+"""Sensitivity of the CGC policy to the MPC settings (N_p, N_c, swarm size) on the paper's case.
+
+Runs CGC for each combination (in parallel, one thread each) and prints the mean total
+accumulation, the TTS and the seconds per decision; it is how the settings written in
+scenarios/paper.toml were chosen.
+
+    python scripts/mpc_sensitivity.py [--np 5,10,20] [--nc 1,2] [--particles 20,40] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def one(args):
+    np_, nc, particles, scenario, policy = args
+    from mixflow import compile_spec, load_scenario, parse_scenario
+    from mixflow.policies import make_policy, run_policy
+    from mixflow.scenario import scenario_to_dict
+
+    data = scenario_to_dict(load_scenario(scenario))
+    data["control"]["mpc"].update(prediction_steps=np_, control_steps=min(nc, np_), particles=particles)
+    spec = compile_spec(parse_scenario(data))
+    pol = make_policy(spec, policy)
+    pol.parallel = False
+    s = run_policy(spec, pol, progress=False).summary()
+    return np_, nc, particles, s["avg_accumulation"]["total"], s["tts_veh_h"], s["mpc"]["mean_solve_s"], s["wall_s"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
+    ap.add_argument("--policy", default="cgc")
+    ap.add_argument("--np", default="5,10,20")
+    ap.add_argument("--nc", default="1,2")
+    ap.add_argument("--particles", default="20,40")
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args()
+    grid = [
+        (p, c, n, a.scenario, a.policy)
+        for p, c, n in itertools.product(
+            [int(x) for x in a.np.split(",")],
+            [int(x) for x in a.nc.split(",")],
+            [int(x) for x in a.particles.split(",")],
+        )
+    ]
+    print(f"{a.policy}: N_p N_c particles | mean total accumulation (veh) | TTS (veh h) | s per decision | wall s")
+    with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
+        for r in pool.map(one, grid):
+            print(
+                f"{r[0]:>4} {r[1]:>3} {r[2]:>9} | {r[3]:>10.0f} | {r[4]:>9.0f} | {r[5]:>6.3f} | {r[6]:>6.1f}",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,330 @@
+"""The paper's case study (Section VI) with one command: ``mixflow reproduce``.
+
+Runs NGNC, NCGC and CGC at mu = 0.5, epsilon = 0.5; the NGNC mu sweep 0.05 / 0.5 / 2
+(Fig. 11); the CGC epsilon sweep 0 / 0.25 / 0.5 / 0.75 / 1 (Fig. 16); then writes
+Tables II and III beside the paper's values (markdown and CSV) and PNG figures in the
+manner of Figs. 10-16.
+
+Independent runs go to a process pool (``--jobs``, both cores by default), each
+single-threaded. Each run's result is written atomically under ``OUT/runs/NAME/``
+with a fingerprint of its inputs; rerunning with the same ``--out`` skips finished runs.
+``--quick`` uses a small swarm and short horizons (what the tests run).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RUNS", "reproduce", "add_reproduce_parser", "PAPER_TABLE2", "PAPER_TABLE3"]
+
+PAPER_TABLE2 = {  # average trip completion flows (veh/s)
+    "ngnc": {"SR1": 3.676, "SR2": 3.656, "E12": 1.213, "E21": 1.216, "total": 9.761},
+    "ncgc": {"SR1": 3.958, "SR2": 3.978, "E12": 1.220, "E21": 1.215, "total": 10.371},
+    "cgc": {"SR1": 4.073, "SR2": 3.990, "E12": 1.307, "E21": 1.311, "total": 10.681},
+}
+PAPER_TABLE3 = {  # average accumulations (veh)
+    "ngnc": {"SR1": 5354, "SR2": 4688, "E12": 560, "E21": 548, "total": 11150},
+    "ncgc": {"SR1": 4924, "SR2": 4132, "E12": 475, "E21": 480, "total": 10011},
+    "cgc": {"SR1": 3930, "SR2": 3351, "E12": 494, "E21": 484, "total": 8259},
+}
+PAPER_MU_TOTALS = {0.05: 11319, 0.5: 11150, 2.0: 10901}  # Section VI-B, Fig. 11
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    name: str
+    policy: str
+    mu: float
+    eps: float
+
+
+RUNS = (
+    RunSpec("ngnc", "ngnc", 0.5, 0.5),
+    RunSpec("ncgc", "ncgc", 0.5, 0.5),
+    RunSpec("cgc", "cgc", 0.5, 0.5),
+    RunSpec("ngnc_mu0.05", "ngnc", 0.05, 0.5),
+    RunSpec("ngnc_mu2", "ngnc", 2.0, 0.5),
+    RunSpec("cgc_eps0", "cgc", 0.5, 0.0),
+    RunSpec("cgc_eps0.25", "cgc", 0.5, 0.25),
+    RunSpec("cgc_eps0.75", "cgc", 0.5, 0.75),
+    RunSpec("cgc_eps1", "cgc", 0.5, 1.0),
+)
+
+QUICK_MPC = {"particles": 12, "iterations": 12, "patience": 5, "prediction_steps": 5, "control_steps": 1}
+
+
+def _scenario_data(path: str, quick: bool) -> dict:
+    from .scenario import load_scenario, scenario_to_dict
+
+    data = scenario_to_dict(load_scenario(path))
+    if quick:
+        data["control"]["mpc"].update(QUICK_MPC)
+    return data
+
+
+def _fingerprint(data: dict, run: RunSpec) -> str:
+    from . import __version__
+
+    blob = json.dumps({"scenario": data, "run": run.__dict__, "version": __version__}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, progress=None) -> dict:
+    """Worker: simulate one run, write its files atomically, return its summary."""
+    from .io import atomic_path, write_json
+    from .policies import make_policy, run_policy
+    from .scenario import parse_scenario
+    from .spec import compile_spec
+
+    d = json.loads(json.dumps(data))
+    d["behaviour"]["logit_mu_per_min"] = run.mu
+    d["behaviour"]["compliance"] = run.eps
+    spec = compile_spec(parse_scenario(d, source=f"{run.name} scenario"))
+    policy = make_policy(spec, run.policy)
+    if hasattr(policy, "parallel"):
+        policy.parallel = False  # one thread per worker: runs in parallel use the cores
+
+    def on_step(k, n):
+        if progress is not None:
+            progress[run.name] = (k, n)
+
+    res = run_policy(spec, policy, progress=False, on_step=on_step)
+    summary = res.summary()
+    summary["run"] = run.name
+    summary["fingerprint"] = fingerprint
+    rdir = Path(out) / "runs" / run.name
+    with atomic_path(rdir / "records.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, records=res.records, controls=res.controls)
+    write_json(rdir / "summary.json", summary)  # written last: its presence marks the run finished
+    return summary
+
+
+def _load_result(spec, rdir: Path, summary: dict):
+    from .results import RunResult
+
+    z = np.load(rdir / "records.npz")
+    return RunResult(
+        spec=spec,
+        policy=summary["policy"],
+        records=z["records"],
+        controls=z["controls"],
+        conservation_error_veh=summary["conservation_error_veh"],
+        wall_s=summary["wall_s"],
+        mu_per_min=summary["mu_per_min"],
+        compliance=summary["compliance"],
+    )
+
+
+def reproduce(
+    scenario: str,
+    out: str,
+    *,
+    quick: bool = False,
+    jobs: int | None = None,
+    progress: bool = True,
+    runs: tuple[RunSpec, ...] = RUNS,
+) -> dict:
+    """Run (or resume) the case study and write its tables and figures; return the summaries."""
+    import multiprocessing as mp
+
+    out_p = Path(out)
+    data = _scenario_data(scenario, quick)
+    todo, summaries = [], {}
+    for run in runs:
+        fp = _fingerprint(data, run)
+        sfile = out_p / "runs" / run.name / "summary.json"
+        if sfile.exists():
+            try:
+                s = json.loads(sfile.read_text())
+            except (OSError, ValueError):
+                s = {}
+            if s.get("fingerprint") == fp and (sfile.parent / "records.npz").exists():
+                summaries[run.name] = s
+                continue
+        todo.append((run, fp))
+    if progress and summaries:
+        print(f"reproduce: {len(summaries)} run(s) already finished in {out_p / 'runs'}, skipped", flush=True)
+    jobs = jobs or min(2, os.cpu_count() or 1)
+    t0 = time.perf_counter()
+    if todo:
+        ctx = mp.get_context("spawn")
+        with ctx.Manager() as manager:
+            prog = manager.dict()
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+                futs = {pool.submit(_run_one, data, run, str(out_p), fp, prog): run for run, fp in todo}
+                pending = set(futs)
+                while pending:
+                    done = {f for f in pending if f.done()}
+                    for f in done:
+                        run = futs[f]
+                        summaries[run.name] = f.result()
+                        if progress:
+                            s = summaries[run.name]
+                            _line(
+                                f"{run.name}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
+                                f"conservation error {s['conservation_error_veh']:.1e} veh",
+                                end="\n",
+                            )
+                    pending -= done
+                    if progress and pending:
+                        parts = [
+                            f"{futs[f].name} {prog.get(futs[f].name, (0, 0))[0]}/{prog.get(futs[f].name, (0, 0))[1]}"
+                            for f in pending
+                            if futs[f].name in prog
+                        ]
+                        _line(
+                            f"[{len(summaries)}/{len(runs)} done, {time.perf_counter() - t0:.0f} s] "
+                            + " | ".join(parts)
+                        )
+                    if pending:
+                        time.sleep(0.5)
+    write_outputs(scenario, data, out_p, summaries, runs)
+    return summaries
+
+
+def _line(text: str, end: str = "") -> None:
+    if sys.stdout.isatty():
+        print("\r\033[K" + text, end=end or "", flush=True)
+    elif end:
+        print(text, flush=True)
+
+
+# ------------------------------------------------------------------------------ outputs
+
+
+def _tables(summaries: dict) -> tuple[str, str, str]:
+    cols = ["SR1", "SR2", "E12", "E21", "total"]
+    md, csv = [], ["table,policy,column,ours,paper,difference_pct"]
+    for title, key, paper, fmt in (
+        ("Table II: average trip completion flows (veh/s)", "avg_completion_flow", PAPER_TABLE2, "{:.3f}"),
+        ("Table III: average accumulations (veh)", "avg_accumulation", PAPER_TABLE3, "{:.0f}"),
+    ):
+        md.append(f"### {title}\n")
+        md.append("| policy | " + " | ".join(f"{c} ours | {c} paper" for c in cols) + " |")
+        md.append("|---|" + "---|---|" * len(cols))
+        for pol in ("ngnc", "ncgc", "cgc"):
+            if pol not in summaries:
+                continue
+            ours = summaries[pol][key]
+            cells = []
+            for c in cols:
+                o, p = ours.get(c, float("nan")), paper[pol][c]
+                cells.append(f"{fmt.format(o)} | {fmt.format(p)}")
+                csv.append(f"{'II' if 'flow' in key else 'III'},{pol},{c},{o:.6g},{p},{100 * (o - p) / p:.2f}")
+            md.append(f"| {pol.upper()} | " + " | ".join(cells) + " |")
+        md.append("")
+    rel = []
+    if all(p in summaries for p in ("ngnc", "ncgc", "cgc")):
+        a = {p: summaries[p]["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc")}
+        t = {p: summaries[p]["tts_veh_h"] for p in ("ngnc", "ncgc", "cgc")}
+        rel.append("### Policies compared (total accumulation, TTS)\n")
+        rel.append("| comparison | ours: accumulation | paper: accumulation | ours: TTS |")
+        rel.append("|---|---|---|---|")
+        for x, y in (("cgc", "ngnc"), ("cgc", "ncgc"), ("ncgc", "ngnc")):
+            pa = 100 * (PAPER_TABLE3[x]["total"] / PAPER_TABLE3[y]["total"] - 1)
+            rel.append(
+                f"| {x.upper()} vs {y.upper()} | {100 * (a[x] / a[y] - 1):+.1f}% | {pa:+.1f}% | "
+                f"{100 * (t[x] / t[y] - 1):+.1f}% |"
+            )
+        rel.append("")
+    return "\n".join(md), "\n".join(csv) + "\n", "\n".join(rel)
+
+
+def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -> None:
+    from .io import write_json, write_text
+    from .plotting import save_figure
+    from .scenario import parse_scenario
+    from .spec import compile_spec
+
+    md, csv, rel = _tables(summaries)
+    sweep = [
+        "### NGNC: mean total accumulation against mu (Fig. 11)\n",
+        "| mu (1/min) | ours (veh) | paper (veh) |",
+        "|---|---|---|",
+    ]
+    for mu, name in ((0.05, "ngnc_mu0.05"), (0.5, "ngnc"), (2.0, "ngnc_mu2")):
+        if name in summaries:
+            sweep.append(f"| {mu:g} | {summaries[name]['avg_accumulation']['total']:.0f} | {PAPER_MU_TOTALS[mu]} |")
+    eps_rows = [
+        "\n### CGC against compliance epsilon (Fig. 16)\n",
+        "| epsilon | total accumulation (veh) | TTS (veh h) |",
+        "|---|---|---|",
+    ]
+    for eps, name in ((0.0, "cgc_eps0"), (0.25, "cgc_eps0.25"), (0.5, "cgc"), (0.75, "cgc_eps0.75"), (1.0, "cgc_eps1")):
+        if name in summaries:
+            s = summaries[name]
+            eps_rows.append(f"| {eps:g} | {s['avg_accumulation']['total']:.0f} | {s['tts_veh_h']:.0f} |")
+    mpc_rows = [
+        "\n### MPC cost per decision\n",
+        "| run | decisions | mean s | max s | wall s |",
+        "|---|---|---|---|---|",
+    ]
+    for name, s in summaries.items():
+        if "mpc" in s:
+            m = s["mpc"]
+            mpc_rows.append(
+                f"| {name} | {m['decisions']} | {m['mean_solve_s']:.3f} | {m['max_solve_s']:.3f} | {s['wall_s']:.1f} |"
+            )
+    cons = max(abs(s["conservation_error_veh"]) for s in summaries.values())
+    text = (
+        f"# Case study: {data['meta']['name']} ({scenario})\n\n{md}\n{rel}\n"
+        + "\n".join(sweep)
+        + "\n"
+        + "\n".join(eps_rows)
+        + "\n"
+        + "\n".join(mpc_rows)
+        + f"\n\nLargest conservation error over all runs: {cons:.2e} veh.\n"
+    )
+    write_text(out / "tables.md", text)
+    write_text(out / "tables.csv", csv)
+    write_json(out / "summaries.json", summaries)
+
+    spec = compile_spec(parse_scenario(data))
+    res = {name: _load_result(spec, out / "runs" / name, s) for name, s in summaries.items()}
+    from . import casestudy_plots as cp
+
+    for fname, fig in cp.all_figures(res):
+        save_figure(fig, out / fname)
+
+
+def add_reproduce_parser(sub) -> None:
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's case study (Section VI): tables and figures",
+        description=__doc__.split("\n\n")[1],
+    )
+    default = str(Path(__file__).resolve().parents[2] / "scenarios" / "paper.toml")
+    p.add_argument("--scenario", default=default, help="scenario (default: scenarios/paper.toml)")
+    p.add_argument("--out", default="out/reproduce", help="output directory (default: out/reproduce)")
+    p.add_argument("--quick", action="store_true", help="small swarm and short horizons (for tests)")
+    p.add_argument("--jobs", type=int, default=None, help="parallel runs (default: 2, or 1 on one core)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd)
+
+
+def _cmd(args) -> int:
+    from .cli import UsageError, _ensure_dir
+
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    _ensure_dir(Path(args.out))
+    t0 = time.perf_counter()
+    s = reproduce(args.scenario, args.out, quick=args.quick, jobs=args.jobs, progress=not args.no_progress)
+    md, _, rel = _tables(s)
+    print(md)
+    print(rel)
+    print(
+        f"reproduce: {len(s)} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/tables.md, "
+        f"tables.csv, summaries.json and figures"
+    )
+    return 0

@@ -1,0 +1,92 @@
+"""Classic feedback baselines: ALINEA ramp metering and PI perimeter control.
+
+They show what the MPC buys. Both act every control step T_c on measurements of the
+current state, and can run alone or together (``alinea+perimeter``).
+
+* **ALINEA** (Papageorgiou, Hadj-Salem & Blosseville 1991), in density terms: each
+  on-ramp keeps a metered flow r(k) = r(k-1) + K_R (K* - K_merge(k)), clipped to
+  [0, C_2], and applies eta = r / (the flow the ramp would send unmetered), clipped to
+  [0, 1]. K* is the merge bottleneck's K_cb, or the mainline critical density.
+* **Perimeter PI** (as Keyvan-Ekbatani et al. 2012): every boundary direction i -> j
+  protects the receiving region: u(k) = u(k-1) - K_P (n_j(k) - n_j(k-1)) - K_I (n_j(k) - n*_j),
+  clipped to [u_min, 1]; n* is n_cr or the production peak n_cr (xi gamma)^(-1/gamma).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import equations as eq
+from ..spec import NetworkSpec
+from ..state import State
+
+__all__ = ["FeedbackPolicy"]
+
+
+class FeedbackPolicy:
+    open_loop = False
+
+    def __init__(self, spec: NetworkSpec, *, alinea: bool, perimeter: bool):
+        if not (alinea or perimeter):
+            raise ValueError("choose ALINEA, perimeter control or both")
+        self.use_alinea = alinea
+        self.use_perimeter = perimeter
+        self.name = "+".join(n for n, on in (("alinea", alinea), ("perimeter", perimeter)) if on)
+        cfg = spec.scenario.control
+        self.acfg, self.pcfg = cfg.alinea, cfg.perimeter
+        self.reset(spec, mu_per_s=spec.mu_per_s, compliance=spec.compliance)
+
+    def reset(self, spec, *, mu_per_s, compliance):
+        A = spec.arrays
+        self.r = A.e_c2[A.o_exp].copy()  # start unmetered
+        self.u = np.ones(len(A.b_from))
+        self.n_prev = None
+
+    def guided(self, spec):
+        return np.zeros(len(spec.od_pairs), bool)
+
+    def targets(self, spec: NetworkSpec) -> tuple[np.ndarray, np.ndarray]:
+        A = spec.arrays
+        e = A.o_exp
+        if self.acfg.target_density_veh_km is not None:
+            kstar = np.full(len(e), self.acfg.target_density_veh_km / 1000.0)
+        else:
+            kstar = np.where(A.e_bn[e] == 1, A.e_kcb[e], A.e_c1[e] / A.e_vf1[e])
+        if self.pcfg.setpoint == "critical":
+            nstar = A.r_ncr.copy()
+        else:
+            nstar = A.r_ncr * (A.r_xi * A.r_gamma) ** (-1.0 / A.r_gamma)
+        return kstar, nstar
+
+    def decide(self, spec: NetworkSpec, state: State, k_ctrl: int) -> np.ndarray:
+        A = spec.arrays
+        ctrl = np.ones(spec.n_controls)
+        sl = spec.control_slices()
+        kstar, nstar = self.targets(spec)
+        st = state.row(0)
+        if self.use_alinea and len(A.o_exp):
+            Ktot = st.K[0].sum(1)
+            kmerge = Ktot[A.o_cell]
+            self.r = np.clip(self.r + self.acfg.gain_m_s * (kstar - kmerge), 0.0, A.e_c2[A.o_exp])
+            kon = st.Kon[0].sum(1)
+            e = A.o_exp
+            send = np.minimum(
+                eq.ctm_sending(kon, A.e_vf2[e], A.e_c2[e]), eq.ctm_receiving(kmerge, A.e_w1[e], A.e_kj1[e], A.e_c1[e])
+            )
+            eta = np.where(send > 1e-9, self.r / np.maximum(send, 1e-9), 1.0)
+            ctrl[sl["metering"]] = np.clip(eta, 0.0, 1.0)
+        if self.use_perimeter and len(A.b_from):
+            nr = np.bincount(A.leg_region, weights=st.n[0], minlength=len(A.r_vf))
+            if self.n_prev is None:
+                self.n_prev = nr.copy()
+            j = A.b_to
+            self.u = np.clip(
+                self.u
+                - self.pcfg.gain_p_per_veh * (nr[j] - self.n_prev[j])
+                - self.pcfg.gain_i_per_veh * (nr[j] - nstar[j]),
+                self.pcfg.u_min,
+                1.0,
+            )
+            self.n_prev = nr
+            ctrl[sl["perimeter"]] = self.u
+        return ctrl

@@ -1,0 +1,155 @@
+"""The MPC policies: bounds, reproducibility, the hierarchy of NCGC, the ordering of policies."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from mixflow import compile_spec, initial_state, load_scenario, parse_scenario, simulate
+from mixflow.casestudy import QUICK_MPC
+from mixflow.control import MPCPolicy
+from mixflow.policies import run_policy
+from mixflow.scenario import scenario_to_dict
+
+from .conftest import PAPER, build, two_regions
+
+FAST = {"particles": 8, "iterations": 6, "patience": 3, "prediction_steps": 3, "control_steps": 2}
+
+
+def small(horizon=1800.0, **mpc):
+    d = two_regions(horizon=horizon)
+    d["control"] = {"mpc": {**FAST, **mpc}}
+    return build(d)
+
+
+def test_mpc_respects_every_bound_and_n_max():
+    spec = small()
+    for name in ("cgc", "ncgc"):
+        res = run_policy(spec, name, progress=False)
+        assert np.all(res.controls >= 0.0) and np.all(res.controls <= 1.0)
+        acc = res.group("region_acc")
+        assert np.all(acc <= spec.arrays.r_nmax + 1e-9)
+        assert res.conservation_error_veh < 1e-8
+        m = res.summary()["mpc"]
+        assert m["decisions"] == spec.n_control_steps
+        assert m["model_evaluations"] > 0 and m["max_solve_s"] >= m["mean_solve_s"] > 0
+
+
+def test_same_seed_same_summary():
+    spec = small()
+    a = run_policy(spec, "cgc", progress=False)
+    b = run_policy(spec, "cgc", progress=False)
+    np.testing.assert_array_equal(a.records, b.records)
+    np.testing.assert_array_equal(a.controls, b.controls)
+    sa, sb = a.summary(), b.summary()
+    for s in (sa, sb):
+        s.pop("wall_s")
+        for k in ("mean_solve_s", "max_solve_s"):
+            s["mpc"].pop(k)
+    assert sa == sb
+    d = two_regions(horizon=1800.0)
+    d["control"] = {"mpc": {**FAST, "seed": 7}}
+    c = run_policy(build(d), "cgc", progress=False)
+    assert not np.array_equal(a.controls, c.controls)  # the seed matters
+
+
+def test_ncgc_is_hierarchical():
+    """NCGC's guidance is the guidance-only optimum with u = eta = 1 (40); its flow control is the
+    optimum under the logit-only assignment (41); neither sees the other's decision."""
+    spec = small()
+    st = simulate(spec, initial_state(spec), n_steps=60, compliance=0.0).state
+    pol = MPCPolicy(spec, "ncgc")
+    ctrl = pol.decide(spec, st, 10)
+
+    ref = MPCPolicy(spec, "ncgc")
+    dem = ref._forecast(spec, 10)
+    n_od = len(spec.od_pairs)
+    ones = np.ones(spec.n_controls)
+    xg = ref._solve(
+        "guidance", spec, st, dem, ref.idx_guidance, ones, np.full(n_od, spec.compliance), ref.rng_guidance, 10
+    )
+    xc = ref._solve("control", spec, st, dem, ref.idx_control, ones, np.zeros(n_od), ref.rng_control, 10)
+    np.testing.assert_array_equal(ctrl[ref.idx_guidance], xg)
+    np.testing.assert_array_equal(ctrl[ref.idx_control], xc)
+
+    # the control layer's objective does not depend on the guidance at all (logit-only, (41)) ...
+    obj_ctrl = []
+    for gval in (0.0, 1.0):
+        base = ones.copy()
+        base[ref.idx_guidance] = gval
+        c = np.broadcast_to(base, (1, 2, spec.n_controls)).copy()
+        c[:, :, ref.idx_control] = 0.5
+        obj_ctrl.append(
+            simulate(spec, st, controls=c, demand=dem, compliance=np.zeros(n_od), record=False).tts_veh_s[0]
+        )
+    assert obj_ctrl[0] == obj_ctrl[1]
+    # ... while with the compliance known (CGC's prediction) the guidance changes the outcome
+    c0 = np.broadcast_to(ones, (1, 2, spec.n_controls)).copy()
+    c1 = c0.copy()
+    c1[:, :, ref.idx_guidance] = 0.0
+    t0 = simulate(spec, st, controls=c0, demand=dem, compliance=spec.compliance, record=False).tts_veh_s[0]
+    t1 = simulate(spec, st, controls=c1, demand=dem, compliance=spec.compliance, record=False).tts_veh_s[0]
+    assert t0 != t1
+
+
+def test_noisy_forecast_is_seeded_and_changes_decisions():
+    d = two_regions(horizon=1200.0)
+    d["control"] = {"mpc": {**FAST, "forecast": {"kind": "noisy", "noise_cv": 0.3, "bias": 0.1}}}
+    spec = build(d)
+    a = run_policy(spec, "cgc", progress=False)
+    b = run_policy(spec, "cgc", progress=False)
+    np.testing.assert_array_equal(a.controls, b.controls)
+    perfect = run_policy(small(horizon=1200.0), "cgc", progress=False)
+    assert not np.array_equal(a.controls, perfect.controls)
+
+
+def test_feedback_baselines_stay_in_bounds(paper_spec):
+    for name in ("alinea", "perimeter", "alinea+perimeter"):
+        res = run_policy(paper_spec, name, progress=False)
+        assert np.all((res.controls >= 0) & (res.controls <= 1))
+        assert res.conservation_error_veh < 1e-6
+        sl = paper_spec.control_slices()
+        if "alinea" in name:
+            assert res.controls[:, sl["metering"]].min() < 1.0  # ALINEA did meter
+        if "perimeter" in name:
+            assert res.controls[:, sl["perimeter"]].min() < 1.0
+
+
+@pytest.fixture(scope="module")
+def shortened_paper():
+    """The paper's case study shortened to its first two hours, with the quick MPC settings."""
+    data = scenario_to_dict(load_scenario(PAPER))
+    data["simulation"]["horizon_s"] = 7200.0
+    data["control"]["mpc"].update(QUICK_MPC)
+    return compile_spec(parse_scenario(copy.deepcopy(data)))
+
+
+def test_policy_ordering_on_shortened_paper(shortened_paper):
+    spec = shortened_paper
+    acc = {
+        p: run_policy(spec, p, progress=False).summary()["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc")
+    }
+    assert acc["cgc"] < acc["ncgc"] < acc["ngnc"]
+
+
+def test_cost_to_go_by_hand():
+    """One vehicle in a region leg: ATL / v(n); vehicles on an empty expressway: cells x L_s / V_f."""
+    from mixflow.control.mpc import cost_to_go
+    from mixflow.state import empty_state
+
+    from .conftest import corridor_one_region
+
+    spec = build(corridor_one_region())
+    A = spec.arrays
+    st = empty_state(spec, 1)
+    lg = 0
+    st.n[0, lg] = 1.0
+    v = 10.0 * np.exp(-1.0 * 1.0 / 1000.0)
+    assert cost_to_go(spec, st)[0] == pytest.approx(A.leg_atl[lg] / v)
+    st = empty_state(spec, 1)
+    y = [r.label for r in spec.routes].index("E")
+    c = int(np.flatnonzero(A.c_route[0] == y)[0])
+    st.K[0, 0, c] = 1e-6  # 2e-4 veh in cell 1 of 10 (200 m, 20 m/s): 10 cells x 10 s to go
+    assert cost_to_go(spec, st)[0] == pytest.approx(1e-6 * 200.0 * 100.0, rel=1e-9)
