@@ -5,6 +5,7 @@ accumulation, the TTS and the seconds per decision; it is how the settings writt
 scenarios/paper.toml were chosen.
 
     python scripts/mpc_sensitivity.py [--np 5,10,20] [--nc 1,2] [--particles 20,40] [--jobs 2]
+    python scripts/mpc_sensitivity.py --np 20 --nc 1 --particles 20 --policy cgc,ncgc --seeds 2024,1,2
 """
 
 from __future__ import annotations
@@ -19,18 +20,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(args):
-    np_, nc, particles, scenario, policy = args
+    np_, nc, particles, scenario, policy, seed = args
     from mixflow import compile_spec, load_scenario, parse_scenario
     from mixflow.policies import make_policy, run_policy
     from mixflow.scenario import scenario_to_dict
 
     data = scenario_to_dict(load_scenario(scenario))
     data["control"]["mpc"].update(prediction_steps=np_, control_steps=min(nc, np_), particles=particles)
+    if seed is not None:
+        data["control"]["mpc"]["seed"] = seed
     spec = compile_spec(parse_scenario(data))
     pol = make_policy(spec, policy)
     pol.parallel = False
     s = run_policy(spec, pol, progress=False).summary()
-    return np_, nc, particles, s["avg_accumulation"]["total"], s["tts_veh_h"], s["mpc"]["mean_solve_s"], s["wall_s"]
+    return (policy, seed if seed is not None else s["mpc"]["seed"], np_, nc, particles, s["avg_accumulation"]["total"],
+            s["tts_veh_h"], s["mpc"]["mean_solve_s"], s["wall_s"])
 
 
 def main() -> None:

@@ -127,11 +127,18 @@ def shortened_paper():
 
 
 def test_policy_ordering_on_shortened_paper(shortened_paper):
+    """Both MPC policies beat no control by a wide margin, and guidance is what buys it: CGC with
+    full compliance beats CGC with none (flow control alone). CGC against NCGC is a near tie in
+    this model (README, "CGC against NCGC") and is not asserted."""
     spec = shortened_paper
-    acc = {
-        p: run_policy(spec, p, progress=False).summary()["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc")
-    }
-    assert acc["cgc"] < acc["ncgc"] < acc["ngnc"]
+    acc = {}
+    for name, eps in (("ngnc", 0.5), ("ncgc", 0.5), ("cgc", 0.5), ("cgc_eps0", 0.0), ("cgc_eps1", 1.0)):
+        res = run_policy(spec, name.split("_")[0], compliance=eps, progress=False)
+        acc[name] = res.summary()["avg_accumulation"]["total"]
+    assert acc["ncgc"] < 0.9 * acc["ngnc"]
+    assert acc["cgc"] < 0.9 * acc["ngnc"]
+    assert acc["cgc_eps1"] < acc["cgc"] < acc["cgc_eps0"]
+    assert acc["cgc_eps0"] <= acc["ngnc"] * 1.001  # the MPC never does worse than doing nothing here
 
 
 def test_cost_to_go_by_hand():

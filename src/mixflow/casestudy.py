@@ -18,7 +18,7 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,7 +59,7 @@ RUNS = (
     RunSpec("cgc_eps1", "cgc", 0.5, 1.0),
 )
 
-QUICK_MPC = {"particles": 12, "iterations": 12, "patience": 5, "prediction_steps": 5, "control_steps": 1}
+QUICK_MPC = {"particles": 8, "iterations": 8, "patience": 4, "prediction_steps": 20, "control_steps": 1}
 
 
 def _scenario_data(path: str, quick: bool) -> dict:

@@ -36,18 +36,20 @@ def _policies() -> tuple[str, ...]:
     return POLICIES_BASE + tuple(CONTROLLERS)
 
 
-def _load(path: str, *, mu=None, compliance=None, fixed=None):
+def _load(path: str, *, mu=None, compliance=None, seed=None):
     """Load, apply command-line overrides, validate again; return (scenario, spec)."""
     from .scenario import load_scenario, parse_scenario, scenario_to_dict
     from .spec import compile_spec
 
     sc = load_scenario(path)
-    if mu is not None or compliance is not None or fixed:
+    if mu is not None or compliance is not None or seed is not None:
         data = scenario_to_dict(sc)
         if mu is not None:
             data["behaviour"]["logit_mu_per_min"] = mu
         if compliance is not None:
             data["behaviour"]["compliance"] = compliance
+        if seed is not None:
+            data["control"]["mpc"]["seed"] = seed
         sc = parse_scenario(data, source=f"{path} (with command-line values)")
     return sc, compile_spec(sc, source=path)
 
@@ -74,7 +76,7 @@ def cmd_run(args) -> int:
     from .plotting import save_figure
     from .policies import make_policy, parse_assignments, run_policy
 
-    sc, spec = _load(args.scenario, mu=args.mu, compliance=args.compliance)
+    sc, spec = _load(args.scenario, mu=args.mu, compliance=args.compliance, seed=args.seed)
     fixed_ov = parse_assignments(args.set) if args.set else {}
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario)
     out = Path(args.out)
@@ -171,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--mu", type=float, default=None, help="override the logit mu (per minute)")
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
+    r.add_argument("--seed", type=int, default=None, help="override the MPC's random seed (control.mpc.seed)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

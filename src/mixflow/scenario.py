@@ -188,18 +188,18 @@ class Forecast(_Model):
 class MPCConfig(_Model):
     """Model predictive control solved by particle swarm optimisation (Section V-B)."""
 
-    prediction_steps: Annotated[int, Field(ge=1)] = 10  # N_p, in control steps T_c
-    control_steps: Annotated[int, Field(ge=1)] = 2  # N_c, in control steps; the last move holds
-    particles: Annotated[int, Field(ge=2)] = 40
-    iterations: Annotated[int, Field(ge=1)] = 60
-    patience: Annotated[int, Field(ge=1)] = 15  # stop after this many iterations without gain
+    prediction_steps: Annotated[int, Field(ge=1)] = 20  # N_p, in control steps T_c
+    control_steps: Annotated[int, Field(ge=1)] = 1  # N_c, in control steps; the last move holds
+    particles: Annotated[int, Field(ge=2)] = 20
+    iterations: Annotated[int, Field(ge=1)] = 40
+    patience: Annotated[int, Field(ge=1)] = 10  # stop after this many iterations without gain
     tolerance: NonNeg = 1e-6  # relative gain that counts as improvement
     inertia_start: Annotated[float, Field(ge=0, le=1.5)] = 0.9
     inertia_end: Annotated[float, Field(ge=0, le=1.5)] = 0.4
     cognitive: NonNeg = 1.5
     social: NonNeg = 1.5
     seed: Annotated[int, Field(ge=0)] = 2024
-    search: Annotated[str, Field(pattern=r"^(joint|blocks)$")] = "blocks"  # CGC: see control/mpc.py
+    search: Annotated[str, Field(pattern=r"^(joint|blocks|alternate)$")] = "blocks"  # CGC: see control/mpc.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
     forecast: Forecast = Forecast()
 

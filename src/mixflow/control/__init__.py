@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .feedback import FeedbackPolicy
 from .mpc import MPCPolicy
-from .pso import PSO, OptimResult, Optimiser, PSOOptions, minimise
+from .pso import PSO, Optimiser, OptimResult, PSOOptions, minimise
 
 __all__ = [
     "CONTROLLERS",

@@ -20,12 +20,12 @@ import time
 
 import numpy as np
 
+from .. import equations as eq
 from ..reference import route_travel_times
 from ..scenario import MPCConfig
 from ..simulate import simulate
 from ..spec import NetworkSpec
 from ..state import State
-from .. import equations as eq
 from .pso import PSO, PSOOptions
 
 __all__ = ["MPCPolicy", "cost_to_go"]
@@ -158,7 +158,7 @@ class MPCPolicy:
             eps_od = np.full(n_od, self.eps)
             idx = np.r_[self.idx_control, self.idx_guidance] if self.eps > 0 else self.idx_control
             extra = []
-            if self.config.search == "blocks" and self.eps > 0 and len(self.idx_guidance):
+            if self.config.search in ("blocks", "alternate") and self.eps > 0 and len(self.idx_guidance):
                 # cooperative block search: guidance knowing the current flow control, then flow
                 # control knowing that guidance; the joint search starts from their result
                 prev = self.prev.get("joint")
@@ -178,18 +178,14 @@ class MPCPolicy:
                 both[:, [pos[v] for v in self.idx_control]] = xc
                 both[:, [pos[v] for v in self.idx_guidance]] = np.broadcast_to(xg[:1], (len(xc), len(xg[0])))
                 extra.append(both.ravel())
-            x = self._solve(
-                "joint",
-                spec,
-                state,
-                dem,
-                idx,
-                np.ones(spec.n_controls),
-                eps_od,
-                self.rng_guidance,
-                k_ctrl,
-                extra_seeds=extra,
-            )
+            if self.config.search == "alternate" and extra:
+                self.prev["joint"] = both
+                x = both[0]
+            else:
+                x = self._solve(
+                    "joint", spec, state, dem, idx, np.ones(spec.n_controls), eps_od, self.rng_guidance, k_ctrl,
+                    extra_seeds=extra,
+                )
             ctrl[idx] = x
         else:
             # (40): guidance with u = eta = 1, the compliance known

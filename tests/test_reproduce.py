@@ -1,0 +1,54 @@
+"""`mixflow reproduce` end to end: quick in the default suite, full under -m slow."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from mixflow.casestudy import RUNS
+from mixflow.cli import main
+
+from .conftest import PAPER
+
+FIGURES = ("fig10_ngnc.png", "fig11_mu_sweep.png", "fig12_ncgc.png", "fig13_cgc.png", "fig14_mfd_trajectories.png",
+           "fig15_totals.png", "fig16_eps_sweep.png")
+
+
+def _check_outputs(out):
+    for f in ("tables.md", "tables.csv", "summaries.json", *FIGURES):
+        assert (out / f).stat().st_size > 0, f
+    s = json.loads((out / "summaries.json").read_text())
+    assert set(s) == {r.name for r in RUNS}
+    assert max(abs(v["conservation_error_veh"]) for v in s.values()) < 1e-6
+    md = (out / "tables.md").read_text()
+    assert "Table II" in md and "Table III" in md and "| NGNC |" in md and "5354" in md
+    csv = (out / "tables.csv").read_text().splitlines()
+    assert csv[0] == "table,policy,column,ours,paper,difference_pct" and len(csv) == 1 + 2 * 3 * 5
+    return s
+
+
+def test_reproduce_quick_and_resume(tmp_path, capsys):
+    out = tmp_path / "rq"
+    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--scenario", str(PAPER)]) == 0
+    s = _check_outputs(out)
+    assert s["cgc"]["mpc"]["decisions"] == 180
+    assert s["cgc"]["avg_accumulation"]["total"] < s["ngnc"]["avg_accumulation"]["total"]
+    capsys.readouterr()
+    t0 = time.perf_counter()
+    assert main(["reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)]) == 0
+    assert "9 run(s) already finished" in capsys.readouterr().out
+    assert time.perf_counter() - t0 < 60  # only the figures are redrawn
+    # a run whose inputs changed is not reused: its fingerprint differs
+    meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())
+    assert len(meta["fingerprint"]) == 16
+
+
+@pytest.mark.slow
+def test_reproduce_full(tmp_path):
+    out = tmp_path / "full"
+    assert main(["reproduce", "--out", str(out), "--no-progress", "--scenario", str(PAPER)]) == 0
+    s = _check_outputs(out)
+    acc = {p: s[p]["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc")}
+    assert acc["cgc"] < 0.8 * acc["ngnc"] and acc["ncgc"] < acc["ngnc"]
