@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(args):
-    np_, nc, particles, scenario, policy, seed = args
+    np_, nc, particles, scenario, policy, seed, search = args
     from mixflow import compile_spec, load_scenario, parse_scenario
     from mixflow.policies import make_policy, run_policy
     from mixflow.scenario import scenario_to_dict
@@ -29,36 +29,49 @@ def one(args):
     data["control"]["mpc"].update(prediction_steps=np_, control_steps=min(nc, np_), particles=particles)
     if seed is not None:
         data["control"]["mpc"]["seed"] = seed
+    if search is not None:
+        data["control"]["mpc"]["search"] = search
     spec = compile_spec(parse_scenario(data))
     pol = make_policy(spec, policy)
     pol.parallel = False
     s = run_policy(spec, pol, progress=False).summary()
-    return (policy, seed if seed is not None else s["mpc"]["seed"], np_, nc, particles, s["avg_accumulation"]["total"],
+    return (f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy,
+            seed if seed is not None else s["mpc"]["seed"], np_, nc, particles, s["avg_accumulation"]["total"],
             s["tts_veh_h"], s["mpc"]["mean_solve_s"], s["wall_s"])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
-    ap.add_argument("--policy", default="cgc")
+    ap.add_argument("--policy", default="cgc", help="comma-separated: cgc,ncgc")
     ap.add_argument("--np", default="5,10,20")
     ap.add_argument("--nc", default="1,2")
     ap.add_argument("--particles", default="20,40")
+    ap.add_argument("--seeds", default=None, help="comma-separated MPC seeds (default: the scenario's)")
+    ap.add_argument("--search", default=None, help="comma-separated CGC searches: joint,blocks,alternate")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
+    seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [None]
+    searches = a.search.split(",") if a.search else [None]
     grid = [
-        (p, c, n, a.scenario, a.policy)
-        for p, c, n in itertools.product(
+        (p, c, n, a.scenario, pol, sd, se)
+        for pol, p, c, n, sd, se in itertools.product(
+            a.policy.split(","),
             [int(x) for x in a.np.split(",")],
             [int(x) for x in a.nc.split(",")],
             [int(x) for x in a.particles.split(",")],
+            seeds,
+            searches,
         )
+        if pol == "cgc" or se == searches[0]
     ]
-    print(f"{a.policy}: N_p N_c particles | mean total accumulation (veh) | TTS (veh h) | s per decision | wall s")
+    print("policy[/search] seed N_p N_c particles | mean total accumulation (veh) | TTS (veh h) | s per decision"
+          " | wall s")
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
         for r in pool.map(one, grid):
             print(
-                f"{r[0]:>4} {r[1]:>3} {r[2]:>9} | {r[3]:>10.0f} | {r[4]:>9.0f} | {r[5]:>6.3f} | {r[6]:>6.1f}",
+                f"{r[0]:>14} {r[1]:>5} {r[2]:>3} {r[3]:>3} {r[4]:>9} | {r[5]:>10.0f} | {r[6]:>9.0f} | {r[7]:>6.3f} | "
+                f"{r[8]:>6.1f}",
                 flush=True,
             )
 
