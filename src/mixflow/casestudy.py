@@ -59,7 +59,7 @@ RUNS = (
     RunSpec("cgc_eps1", "cgc", 0.5, 1.0),
 )
 
-QUICK_MPC = {"particles": 8, "iterations": 8, "patience": 4, "prediction_steps": 20, "control_steps": 1}
+QUICK_MPC = {"particles": 6, "iterations": 6, "patience": 3, "prediction_steps": 10, "control_steps": 1}
 
 
 def _scenario_data(path: str, quick: bool) -> dict:
