@@ -3,11 +3,12 @@
 
     python3 tasks.py case-study [ARGS...]   # the paper's case study (mixflow reproduce)
     python3 tasks.py test [PYTEST ARGS...]  # the test suite
+    python3 tasks.py calibrate [ARGS...]    # the SUMO calibration (mixflow calibrate)
     python3 tasks.py bench                  # the model benchmark
     python3 tasks.py venv                   # only create / update .venv
 
 Each creates ./.venv on first use (and again when pyproject.toml changes) and installs
-mixflow into it with its test tools.
+mixflow into it with its test tools and Eclipse SUMO (the optional extra ``sumo``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ PY = BIN / ("python.exe" if os.name == "nt" else "python")
 STAMP = VENV / ".mixflow-installed"
 
 
-def ensure_venv(extras: str = "dev") -> None:
+def ensure_venv(extras: str = "dev,sumo") -> None:
     if sys.version_info < (3, 11):  # noqa: UP036 - tasks.py runs on whatever python3 is there
         sys.exit(f"tasks.py: Python 3.11 or newer is needed (this is {sys.version.split()[0]})")
     key = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + extras.encode()).hexdigest()
@@ -59,10 +60,13 @@ def main(argv: list[str]) -> int:
     if job == "case-study":
         ensure_venv()
         return run([str(BIN / "mixflow"), "reproduce", *rest])
+    if job == "calibrate":
+        ensure_venv()
+        return run([str(BIN / "mixflow"), "calibrate", *rest])
     if job == "bench":
         ensure_venv()
         return run([str(PY), "benchmarks/bench_model.py", *rest])
-    print(f"tasks.py: unknown job {job!r} (case-study, test, bench, venv)", file=sys.stderr)
+    print(f"tasks.py: unknown job {job!r} (case-study, test, calibrate, bench, venv)", file=sys.stderr)
     return 2
 
 

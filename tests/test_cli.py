@@ -114,3 +114,13 @@ def test_help(cmd):
 def test_check(capsys):
     assert main(["check", str(PAPER)]) == 0
     assert "20 routes" in capsys.readouterr().out
+
+
+def test_results_are_ordinary_files(paper_run):
+    import os
+    import stat
+
+    umask = os.umask(0)
+    os.umask(umask)
+    mode = stat.S_IMODE((paper_run / "summary.json").stat().st_mode)
+    assert mode == 0o666 & ~umask

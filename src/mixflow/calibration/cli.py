@@ -1,0 +1,277 @@
+"""``mixflow calibrate``: calibrate trip lengths and the MFD of eq. (13) in SUMO (Section III-C).
+
+Importing this module needs no SUMO: the check for it runs when the command does, so that without
+SUMO ``mixflow calibrate`` exits 2 with one line saying how to install it.
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+import sys
+from pathlib import Path
+
+from . import sumo as _sumo
+
+__all__ = ["add_calibrate_parser", "cmd_calibrate", "write_calibrated_scenario"]
+
+DESCRIPTION = (
+    "Build the calibration network of Section III-C in SUMO (a 5x5 signalised arterial grid and two closed, "
+    "grade-separated expressways joined to it by ramps), run three loading scenarios (peaks that form and "
+    "dissolve) at several shares s of expressway-bound demand, and derive the average trip lengths of ATVs "
+    "(interior_interior) and ETVs (interior_onramp) and the parameters of eq. (13) "
+    "v(n) = v_f exp(-xi (n/n_cr)^gamma). Writes DIR/calibration.json, fig6_flows.png, fig7_trip_lengths.png, "
+    "mfd_fit.png and one folder per run under DIR/runs; rerunning with the same --out skips finished runs. "
+    "Needs SUMO: pip install -e '.[sumo]'."
+)
+
+
+def add_calibrate_parser(sub) -> None:
+    """Add the ``calibrate`` subcommand to the ``mixflow`` subparsers ``sub``."""
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate trip lengths and the MFD in SUMO (Section III-C)",
+        description=DESCRIPTION,
+    )
+    p.add_argument("--out", default="out/calibrate", help="output directory (default: out/calibrate)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="SUMO mesoscopic, demand x0.95 over half the time, first 1500 trips per run (about half a minute; "
+        "for tests)",
+    )
+    p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
+    p.add_argument(
+        "--shares",
+        default=None,
+        metavar="S,S,...",
+        help="ETV shares s to run (default: 0,0.125,0.25,0.375,0.5)",
+    )
+    p.add_argument("--scenarios", default=None, metavar="L1,L2,L3", help="loading scenarios to run (default: all)")
+    p.add_argument(
+        "--first-trips",
+        type=int,
+        default=None,
+        metavar="N",
+        help="completed trips per run that enter the trip-length averages (default: 6000, quick: 1500)",
+    )
+    p.add_argument(
+        "--n-cr",
+        type=float,
+        default=None,
+        metavar="VEH",
+        help="fix the critical accumulation n_cr of eq. (13) and fit v_f, xi, gamma (default: fit n_cr too, "
+        "as the accumulation of peak production)",
+    )
+    p.add_argument("--meso", action="store_true", help="full calibration in SUMO's mesoscopic mode (default: micro)")
+    p.add_argument("--seed", type=int, default=42, help="SUMO --seed and trip-generation seed (default: 42)")
+    p.add_argument(
+        "--run-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wall-clock limit per SUMO run in seconds (default: 1800, quick: 180)",
+    )
+    p.add_argument(
+        "--max-teleport-share",
+        type=float,
+        default=0.005,
+        metavar="X",
+        help="flag a run (leave it out of the averages) whose teleports exceed this share of its vehicles "
+        "(default: 0.005)",
+    )
+    p.add_argument("--keep-xml", action="store_true", help="keep SUMO's raw XML output of every run")
+    p.add_argument(
+        "--write-scenario",
+        default=None,
+        metavar="IN.toml",
+        help="also write a copy of this scenario with the calibrated trip lengths and MFD parameters (needs --as)",
+    )
+    p.add_argument("--as", dest="write_as", default=None, metavar="OUT.toml", help="where --write-scenario writes")
+    p.set_defaults(func=cmd_calibrate)
+
+
+def _floats(text: str, option: str) -> tuple[float, ...]:
+    from ..cli import UsageError
+
+    vals = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            x = float(part)
+        except ValueError:
+            raise UsageError(f"{option}: {part!r} is not a number") from None
+        if not (math.isfinite(x) and 0.0 <= x <= 1.0):
+            raise UsageError(f"{option}: {part} is outside 0..1")
+        if x not in vals:
+            vals.append(x)
+    return tuple(vals)
+
+
+def _options(args):
+    from ..cli import UsageError
+    from .demand import LOADING_SCENARIOS
+    from .pipeline import DEFAULT_SHARES, Options
+    from .stats import FlagLimits
+
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    if args.first_trips is not None and args.first_trips < 1:
+        raise UsageError(f"--first-trips: must be at least 1 (got {args.first_trips})")
+    if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
+        raise UsageError(f"--n-cr: must be a positive number of vehicles (got {args.n_cr:g})")
+    if args.run_timeout is not None and not (math.isfinite(args.run_timeout) and args.run_timeout > 0):
+        raise UsageError(f"--run-timeout: must be positive (got {args.run_timeout:g})")
+    if not (math.isfinite(args.max_teleport_share) and 0 <= args.max_teleport_share <= 1):
+        raise UsageError(f"--max-teleport-share: must lie in 0..1 (got {args.max_teleport_share:g})")
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be non-negative (got {args.seed})")
+    shares = _floats(args.shares, "--shares") if args.shares is not None else DEFAULT_SHARES
+    names = [s.name for s in LOADING_SCENARIOS]
+    if args.scenarios is not None:
+        scen = tuple(dict.fromkeys(x.strip() for x in args.scenarios.split(",")))
+        bad = [x for x in scen if x not in names]
+        if bad or not scen:
+            raise UsageError(
+                f"--scenarios: unknown loading scenario {bad[0] if bad else ''!r} (have {', '.join(names)})"
+            )
+    else:
+        scen = tuple(names)
+    if (args.write_scenario is None) != (args.write_as is None):
+        raise UsageError("--write-scenario and --as go together")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: --out: not a directory")
+    return Options(
+        out=out,
+        quick=args.quick,
+        jobs=args.jobs,
+        shares=shares,
+        scenarios=scen,
+        first_trips=args.first_trips,
+        n_cr=args.n_cr,
+        mode="meso" if args.meso else None,
+        seed=args.seed,
+        run_timeout_s=args.run_timeout,
+        keep_xml=args.keep_xml,
+        limits=FlagLimits(max_teleport_share=args.max_teleport_share),
+        command="mixflow " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["calibrate"] else "",
+    )
+
+
+def write_calibrated_scenario(in_path: str | Path, out_path: str | Path, calibration: dict) -> list[str]:
+    """Write a copy of scenario ``in_path`` with the calibrated values to ``out_path`` (validated first).
+
+    Returns the list of changes.  Raises ``ScenarioError`` for an unreadable input or a result that
+    does not validate (e.g. a calibrated n_cr above the region's max_accumulation_veh).
+    """
+    import tomli_w
+
+    from ..io import write_text
+    from ..scenario import load_scenario, parse_scenario, scenario_to_dict
+    from .stats import calibrated_scenario
+
+    sc = load_scenario(in_path)
+    data, changes = calibrated_scenario(scenario_to_dict(sc), calibration)
+    desc = data["meta"].get("description", "")
+    data["meta"]["description"] = (desc + " -- " if desc else "") + "trip lengths and MFD from mixflow calibrate"
+    checked = parse_scenario(data, source=f"{out_path} (calibrated copy of {in_path})")
+    mfd = calibration["mfd"]
+    tl = calibration["trip_lengths_m"]
+    header = [
+        f"# {in_path} with the trip lengths and MFD parameters calibrated in SUMO by mixflow calibrate",
+        f"# ({calibration.get('mode', '?')}{', quick' if calibration.get('quick') else ''}; "
+        f"{calibration.get('runs_used', '?')} runs; command: {calibration.get('command') or 'mixflow calibrate'}).",
+        f"# interior_interior {tl['interior_interior']:.0f} m, interior_onramp {tl['interior_onramp']:.0f} m; "
+        f"v_f {mfd['free_flow_speed_m_s']:.3f} m/s, xi {mfd['xi']:.4f}, gamma {mfd['gamma']:.4f}, "
+        f"n_cr {mfd['critical_accumulation_veh']:.0f} veh.",
+        "# Trip-length keys without a calibrated value keep the values of the input: "
+        + (", ".join(sorted({c.split(".")[-1] for c in changes.kept})) or "none"),
+        "",
+    ]
+    write_text(out_path, "\n".join(header) + tomli_w.dumps(scenario_to_dict(checked)))
+    return changes.changed
+
+
+def _table(cal: dict) -> str:
+    rows = [
+        f"{'run':<8}{'s':>7}{'veh':>8}{'trips':>7}{'ATV m':>8}{'ETV m':>8}{'max n':>7}{'peak G':>8}{'telep.':>7}"
+        f"{'backlog':>9}  flag"
+    ]
+    for r in cal["runs"]:
+        if r.get("status") != "ok":
+            rows.append(f"{r['scenario']:<8}{r['share_etv']:>7.3f}  FAILED: {r.get('error')}")
+            continue
+        atv = f"{r['atv_mean_m']:.0f}" if r["atv_mean_m"] is not None else "-"
+        etv = f"{r['etv_mean_m']:.0f}" if r["etv_mean_m"] is not None else "-"
+        rows.append(
+            f"{r['scenario']:<8}{r['share_etv']:>7.3f}{r['vehicles']:>8}{r['first_trips_used']:>7}{atv:>8}{etv:>8}"
+            f"{r['max_accumulation_veh']:>7.0f}{r['peak_G_veh_s']:>8.2f}{r['teleports']['total']:>7}"
+            f"{r['max_insertion_backlog_veh']:>9}  {'FLAGGED' if r['flagged'] else 'ok'}"
+        )
+    return "\n".join(rows)
+
+
+def cmd_calibrate(args) -> int:
+    """Run ``mixflow calibrate`` (see :data:`DESCRIPTION`); 0 done, 1 incomplete, 2 bad input / no SUMO."""
+    from ..cli import UsageError
+
+    try:
+        tools = _sumo.find_sumo()
+    except _sumo.SumoMissing as exc:
+        raise UsageError(str(exc)) from None
+    opts = _options(args)
+    if args.write_scenario is not None:
+        from ..scenario import load_scenario
+
+        load_scenario(args.write_scenario)  # a bad input file fails now, not after the runs
+        if Path(args.write_as).is_dir():
+            raise UsageError(f"{args.write_as}: --as: is a directory, not a file name")
+        if Path(args.write_as).resolve() == Path(args.write_scenario).resolve():
+            raise UsageError(f"{args.write_as}: --as: is the input scenario itself; write the copy elsewhere")
+    try:
+        opts.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{opts.out}: --out: cannot create directory ({exc.strerror})") from None
+    from .pipeline import calibrate
+
+    cal, _results, _used = calibrate(opts, tools, log=lambda s: print(s, flush=True))
+    print(_table(cal))
+    paper = cal["paper"]
+    if cal.get("trip_lengths_m"):
+        tl, ptl = cal["trip_lengths_m"], paper["trip_lengths_m"]
+        print(
+            f"trip lengths (first {cal['first_trips_per_run']} trips per run, {cal['runs_used']} runs): "
+            f"ATV interior_interior {tl['interior_interior']:.0f} m (paper {ptl['interior_interior']:.0f}), "
+            f"ETV interior_onramp {tl['interior_onramp']:.0f} m (paper {ptl['interior_onramp']:.0f})"
+        )
+    if cal.get("mfd"):
+        m = cal["mfd"]
+        pm = paper["mfd"]
+        print(
+            f"eq. (13): v_f {m['free_flow_speed_m_s']:.2f} m/s, xi {m['xi']:.3f}, gamma {m['gamma']:.3f}, "
+            f"n_cr {m['critical_accumulation_veh']:.0f} veh{' (fitted)' if m['critical_accumulation_fitted'] else ''}"
+            f"; production peak at {m['production_peak_accumulation_veh']:.0f} veh; rmse {m['rmse_m_s']:.2f} m/s "
+            f"(paper: {pm['free_flow_speed_m_s']:g}, {pm['xi']:g}, {pm['gamma']:g}, "
+            f"{pm['critical_accumulation_veh']:g})"
+        )
+        if m.get("note"):
+            print(f"note: {m['note']}")
+    for f in cal["flagged_runs"]:
+        print(f"flagged, left out: {f['run_id']}: {'; '.join(f['reasons'])}")
+    for f in cal["failed_runs"]:
+        print(f"failed: {f['run_id']}: {f['error']}; rerun with the same --out to retry it")
+    print(
+        f"calibrate: {cal['runtime_s']:.1f} s; wrote {opts.out}/calibration.json"
+        + (", " + ", ".join(cal.get("figures", [])) if cal.get("figures") else "")
+    )
+    if cal.get("error"):
+        print(f"calibrate: {cal['error']}", file=sys.stderr)
+    if not cal["complete"]:
+        if args.write_scenario is not None:
+            print(f"calibrate: calibration incomplete, {args.write_as} not written", file=sys.stderr)
+        return 1
+    if args.write_scenario is not None:
+        changes = write_calibrated_scenario(args.write_scenario, args.write_as, cal)
+        print(f"wrote {args.write_as} ({len(changes)} values changed from {args.write_scenario})")
+    return 0

@@ -1,0 +1,146 @@
+"""Figures of the calibration (Section III-C): Fig. 6 (G, F, M against accumulation for each share s),
+Fig. 7 (distributions of the arterial trip lengths of ATVs and ETVs) and the fit of eq. (13).
+
+Plotting only reads run dicts; written headless (Agg) and atomically with ``mixflow.plotting.save_figure``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..plotting import save_figure
+from .stats import mfd_points, mfd_speed, run_first_trips
+
+__all__ = ["fig6", "fig7", "fig_mfd", "write_figures"]
+
+
+def _plt():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() != "agg":
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _by_share(runs: list[dict]) -> dict[float, list[dict]]:
+    out: dict[float, list[dict]] = {}
+    for r in runs:
+        out.setdefault(float(r["share_etv"]), []).append(r)
+    return dict(sorted(out.items()))
+
+
+def _binned(x: np.ndarray, y: np.ndarray, edges: np.ndarray, min_count: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    k = np.digitize(x, edges) - 1
+    xs, ys = [], []
+    for b in range(len(edges) - 1):
+        sel = k == b
+        if sel.sum() >= min_count:
+            xs.append(x[sel].mean())
+            ys.append(y[sel].mean())
+    return np.asarray(xs), np.asarray(ys)
+
+
+def fig6(runs: list[dict], title_note: str = ""):
+    """Fig. 6: (a) G, (b) F and (c) M (veh/s) against the arterial accumulation n, one colour per share s.
+
+    Points are the aggregation intervals of every run; lines are their means in accumulation bins.
+    """
+    plt = _plt()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), sharex=True)
+    groups = _by_share(runs)
+    cmap = plt.get_cmap("viridis")
+    n_all = np.concatenate([np.asarray(r["timeseries"]["accumulation_veh"], float) for r in runs]) if runs else [1]
+    edges = np.linspace(0, max(float(np.max(n_all)), 1.0) * 1.0001, 26)
+    keys = (
+        ("total_flow_G_veh_s", "(a) G = M + F"),
+        ("onramp_flow_F_veh_s", "(b) F"),
+        ("completion_flow_M_veh_s", "(c) M"),
+    )
+    for j, (share, rs) in enumerate(groups.items()):
+        col = cmap(j / max(len(groups) - 1, 1))
+        n = np.concatenate([np.asarray(r["timeseries"]["accumulation_veh"], float) for r in rs])
+        for ax, (key, _t) in zip(axes, keys, strict=True):
+            y = np.concatenate([np.asarray(r["timeseries"][key], float) for r in rs])
+            ax.scatter(n, y, s=3, alpha=0.25, color=col)
+            bx, by = _binned(n, y, edges)
+            ax.plot(bx, by, color=col, lw=1.8, label=f"s = {share:g}")
+    for ax, (_k, t) in zip(axes, keys, strict=True):
+        ax.set_title(t)
+        ax.set_xlabel("arterial accumulation n (veh)")
+        ax.set_ylabel("flow (veh/s)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Fig. 6: trip completion flows against accumulation" + (f" ({title_note})" if title_note else ""))
+    fig.tight_layout()
+    return fig
+
+
+def fig7(runs: list[dict], n_first: int, means: dict[str, float] | None = None):
+    """Fig. 7: distribution of the trip lengths inside the arterial network (ETVs: origin to on-ramp)."""
+    plt = _plt()
+    atv, etv = [], []
+    for r in runs:
+        f = run_first_trips(r, n_first)
+        atv.append(f["atv"])
+        etv.append(f["etv"])
+    atv = np.concatenate(atv) if atv else np.zeros(0)
+    etv = np.concatenate(etv) if etv else np.zeros(0)
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    top = max(float(np.percentile(np.concatenate([atv, etv]), 99.5)) if atv.size + etv.size else 1.0, 1000.0)
+    bins = np.arange(0, top + 100, 100)
+    for x, lab, col in ((atv, "ATV", "tab:blue"), (etv, "ETV (to on-ramp)", "tab:red")):
+        if x.size:
+            ax.hist(
+                x, bins=bins, alpha=0.55, color=col, density=True, label=f"{lab}: mean {x.mean():.0f} m, n = {x.size}"
+            )
+            ax.axvline(x.mean(), color=col, lw=1.5, ls="--")
+    ax.set_xlabel("trip length inside the arterial network (m)")
+    ax.set_ylabel("density (1/m)")
+    ax.set_title(f"Fig. 7: trip lengths of the first {n_first} completed trips per run ({len(runs)} runs)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def fig_mfd(runs: list[dict], fit: dict | None):
+    """The (accumulation, space-mean speed) data and the fit of eq. (13); production P = n v beside it."""
+    plt = _plt()
+    n, v = mfd_points(runs)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    axes[0].scatter(n, v, s=3, alpha=0.3, color="0.4", label="60-s intervals" if n.size else None)
+    axes[1].scatter(n, n * v, s=3, alpha=0.3, color="0.4")
+    if fit is not None and n.size:
+        x = np.linspace(0, max(float(n.max()), fit["critical_accumulation_veh"]) * 1.1, 200)
+        y = mfd_speed(x, fit["free_flow_speed_m_s"], fit["xi"], fit["gamma"], fit["critical_accumulation_veh"])
+        lab = (
+            f"eq. (13): v_f = {fit['free_flow_speed_m_s']:.2f} m/s, xi = {fit['xi']:.3f}, "
+            f"gamma = {fit['gamma']:.3f}, n_cr = {fit['critical_accumulation_veh']:.0f}"
+        )
+        axes[0].plot(x, y, color="tab:red", lw=2, label=lab)
+        axes[1].plot(x, x * y, color="tab:red", lw=2)
+        axes[1].axvline(fit["production_peak_accumulation_veh"], color="tab:red", ls=":", lw=1)
+    axes[0].set_ylabel("space-mean speed v (m/s)")
+    axes[1].set_ylabel("production P = n v (veh m/s)")
+    for ax in axes:
+        ax.set_xlabel("arterial accumulation n (veh)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Arterial MFD of the calibration network and the fit of eq. (13)")
+    fig.tight_layout()
+    return fig
+
+
+def write_figures(out, runs: list[dict], n_first: int, fit: dict | None, note: str = "") -> list[str]:
+    """Write fig6_flows.png, fig7_trip_lengths.png and mfd_fit.png into ``out``; return their names."""
+    names = []
+    for name, fig in (
+        ("fig6_flows.png", fig6(runs, note)),
+        ("fig7_trip_lengths.png", fig7(runs, n_first)),
+        ("mfd_fit.png", fig_mfd(runs, fit)),
+    ):
+        save_figure(fig, out / name)
+        names.append(name)
+    return names

@@ -1,0 +1,118 @@
+"""Finding SUMO and running it as a child process with a time limit (the SUMO-specific edge).
+
+SUMO comes from the optional extra ``sumo`` (``pip install -e '.[sumo]'``: the ``eclipse-sumo``
+and ``sumolib`` wheels).  Nothing here is imported by the statistics, so the pure parts of the
+calibration work (and are tested) without SUMO.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "run_with_limit", "RunTimeout"]
+
+INSTALL_HINT = "SUMO is not installed: install the optional extra with pip install -e '.[sumo]' (eclipse-sumo, sumolib)"
+
+
+class SumoMissing(RuntimeError):
+    """SUMO (sumolib and the sumo/netconvert binaries) cannot be found."""
+
+
+class RunTimeout(RuntimeError):
+    """A child process ran past its time limit and was killed."""
+
+
+@dataclass(frozen=True)
+class SumoTools:
+    sumo: str
+    netconvert: str
+    home: str
+    version: str
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env["SUMO_HOME"] = self.home
+        return env
+
+
+def find_sumo() -> SumoTools:
+    """Locate sumolib and the binaries without running anything; raise :class:`SumoMissing`."""
+    if importlib.util.find_spec("sumolib") is None:
+        raise SumoMissing(INSTALL_HINT)
+    home = os.environ.get("SUMO_HOME")
+    if importlib.util.find_spec("sumo") is not None:
+        import sumo  # noqa: F401 - sets SUMO_HOME to the wheel's folder when unset
+
+        home = getattr(sumo, "SUMO_HOME", None) or os.environ.get("SUMO_HOME")
+    try:
+        import sumolib
+    except Exception as exc:  # a broken installation reads as a missing one  # noqa: BLE001
+        raise SumoMissing(f"{INSTALL_HINT} (import sumolib failed: {exc})") from None
+    found = {}
+    for name in ("sumo", "netconvert"):
+        try:
+            path = sumolib.checkBinary(name)
+        except Exception:  # noqa: BLE001 - sumolib raises different things in different versions
+            path = name
+        if not (os.path.isabs(path) and os.access(path, os.X_OK)):
+            raise SumoMissing(f"{INSTALL_HINT} (no {name} binary found)")
+        found[name] = path
+    if not home:
+        home = str(Path(found["sumo"]).resolve().parent.parent)
+    try:
+        from importlib.metadata import version
+
+        ver = version("eclipse-sumo")
+    except Exception:  # noqa: BLE001
+        ver = "unknown"
+    return SumoTools(found["sumo"], found["netconvert"], home, ver)
+
+
+def run_with_limit(cmd: list[str], cwd: Path, log_path: Path, limit_s: float, env: dict | None = None) -> float:
+    """Run ``cmd`` with stdout+stderr to ``log_path``; kill it (by its PID) after ``limit_s`` seconds.
+
+    The child runs in its own process group so that it can be ended without touching anything else;
+    on a timeout, an interrupt or any error it is killed before this returns.  Returns the wall time.
+    Raises :class:`RunTimeout` on the limit and ``RuntimeError`` on a non-zero exit status.
+    """
+    t0 = time.monotonic()
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            rc = proc.wait(timeout=limit_s)
+        except subprocess.TimeoutExpired:
+            _kill(proc)
+            raise RunTimeout(f"killed after the time limit of {limit_s:g} s (pid {proc.pid})") from None
+        except BaseException:
+            _kill(proc)
+            raise
+    if rc != 0:
+        raise RuntimeError(f"{Path(cmd[0]).name} exited with status {rc}")
+    return time.monotonic() - t0
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)  # the group we created for this child only
+    except (ProcessLookupError, PermissionError):
+        proc.kill()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+def log_tail(log_path: Path, n_chars: int = 1500) -> str:
+    try:
+        data = Path(log_path).read_bytes()[-n_chars:]
+    except OSError:
+        return "(no log)"
+    return data.decode("utf-8", "replace")
