@@ -35,9 +35,17 @@ def one(args):
     pol = make_policy(spec, policy)
     pol.parallel = False
     s = run_policy(spec, pol, progress=False).summary()
-    return (f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy,
-            seed if seed is not None else s["mpc"]["seed"], np_, nc, particles, s["avg_accumulation"]["total"],
-            s["tts_veh_h"], s["mpc"]["mean_solve_s"], s["wall_s"])
+    return (
+        f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy,
+        seed if seed is not None else s["mpc"]["seed"],
+        np_,
+        nc,
+        particles,
+        s["avg_accumulation"]["total"],
+        s["tts_veh_h"],
+        s["mpc"]["mean_solve_s"],
+        s["wall_s"],
+    )
 
 
 def main() -> None:
@@ -65,8 +73,9 @@ def main() -> None:
         )
         if pol == "cgc" or se == searches[0]
     ]
-    print("policy[/search] seed N_p N_c particles | mean total accumulation (veh) | TTS (veh h) | s per decision"
-          " | wall s")
+    print(
+        "policy[/search] seed N_p N_c particles | mean total accumulation (veh) | TTS (veh h) | s per decision | wall s"
+    )
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
         for r in pool.map(one, grid):
             print(

@@ -12,8 +12,15 @@ from mixflow.cli import main
 
 from .conftest import PAPER
 
-FIGURES = ("fig10_ngnc.png", "fig11_mu_sweep.png", "fig12_ncgc.png", "fig13_cgc.png", "fig14_mfd_trajectories.png",
-           "fig15_totals.png", "fig16_eps_sweep.png")
+FIGURES = (
+    "fig10_ngnc.png",
+    "fig11_mu_sweep.png",
+    "fig12_ncgc.png",
+    "fig13_cgc.png",
+    "fig14_mfd_trajectories.png",
+    "fig15_totals.png",
+    "fig16_eps_sweep.png",
+)
 
 
 def _check_outputs(out):

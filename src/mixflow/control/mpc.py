@@ -183,7 +183,15 @@ class MPCPolicy:
                 x = both[0]
             else:
                 x = self._solve(
-                    "joint", spec, state, dem, idx, np.ones(spec.n_controls), eps_od, self.rng_guidance, k_ctrl,
+                    "joint",
+                    spec,
+                    state,
+                    dem,
+                    idx,
+                    np.ones(spec.n_controls),
+                    eps_od,
+                    self.rng_guidance,
+                    k_ctrl,
                     extra_seeds=extra,
                 )
             ctrl[idx] = x
