@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .plotting import _plt
+from .plotting import _plt, plot_density
 
 __all__ = ["all_figures"]
 
@@ -11,28 +11,11 @@ def _policy_figure(res, title):
     """Figs. 10, 12, 13: expressway densities, region accumulations and completion flows."""
     plt = _plt()
     spec = res.spec
-    A = spec.arrays
     t = res.time_s / 3600.0
     nE, nR = len(spec.expressway_names), len(spec.region_names)
     rows = max(nE, nR)
     fig, axs = plt.subplots(rows, 3, figsize=(14, 3.3 * rows), squeeze=False)
-    dens = res.group("density")
-    for ei, name in enumerate(spec.expressway_names):
-        ax = axs[ei, 0]
-        sl = slice(A.e_first[ei], A.e_last[ei] + 1)
-        L = A.e_last[ei] - A.e_first[ei] + 1
-        im = ax.imshow(
-            dens[:, sl].T,
-            aspect="auto",
-            origin="lower",
-            cmap="turbo",
-            vmin=0,
-            vmax=A.e_kj1[ei] * 1000,
-            extent=[t[0], t[-1], 0.5, L + 0.5],
-        )
-        ax.set_title(f"{name} density (veh/km)")
-        ax.set_ylabel("cell")
-        fig.colorbar(im, ax=ax)
+    plot_density(res, axes=list(axs[:nE, 0]))
     G = res.completion_flow()
     for i, r in enumerate(spec.region_names):
         a = res.group("region_acc")[:, i]
