@@ -81,6 +81,24 @@ def _peak(v_f: float, xi: float, gamma: float, n_cr: float) -> tuple[float, floa
     return n_star, float(n_star * mfd_speed(n_star, v_f, xi, gamma, n_cr))
 
 
+def _best_fit(model, n, v, starts, bounds):
+    """Least squares of ``model`` from several starting points; the best (params, covariance)."""
+    from scipy.optimize import curve_fit
+
+    best = None
+    for p0 in starts:
+        try:
+            p, cov = curve_fit(model, n, v, p0=p0, bounds=bounds, maxfev=20000)
+        except (RuntimeError, ValueError):
+            continue
+        res = float(np.sum((model(n, *p) - v) ** 2))
+        if best is None or res < best[0]:
+            best = (res, p, cov)
+    if best is None:
+        raise ValueError("eq. (13) could not be fitted to the data")
+    return best[1], best[2]
+
+
 def fit_mfd(
     n: Sequence[float],
     v: Sequence[float],
@@ -96,8 +114,6 @@ def fit_mfd(
     accumulation at which the production P(n) = n v(n) peaks, i.e. xi = 1 / gamma.
     Points with ``n < min_accumulation`` (an almost empty network, speed undefined) are left out.
     """
-    from scipy.optimize import curve_fit
-
     n = np.asarray(n, dtype=float)
     v = np.asarray(v, dtype=float)
     keep = np.isfinite(n) & np.isfinite(v) & (n >= min_accumulation) & (v > 0)
@@ -116,20 +132,9 @@ def fit_mfd(
         def model(x, vf, xi, gamma):
             return vf * np.exp(-xi * (x / scale) ** gamma)
 
-        best = None
-        for g0 in (1.0, 0.7, 1.5):
-            try:
-                p, cov = curve_fit(
-                    model, n, v, p0=(v0, 1.0, g0), bounds=([0.01, 1e-6, 0.05], [100.0, 100.0, 10.0]), maxfev=20000
-                )
-            except (RuntimeError, ValueError):
-                continue
-            res = float(np.sum((model(n, *p) - v) ** 2))
-            if best is None or res < best[0]:
-                best = (res, p, cov)
-        if best is None:
-            raise ValueError("eq. (13) could not be fitted to the data")
-        _, p, cov = best
+        p, cov = _best_fit(
+            model, n, v, [(v0, 1.0, g0) for g0 in (1.0, 0.7, 1.5)], ([0.01, 1e-6, 0.05], [100.0, 100.0, 10.0])
+        )
         vf, xi, gamma = (float(x) for x in p)
         ncr, fitted = float(n_cr), False
         names = ("free_flow_speed_m_s", "xi", "gamma")
@@ -138,21 +143,8 @@ def fit_mfd(
         def model(x, vf, gamma, ncr):
             return vf * np.exp(-(1.0 / gamma) * (x / ncr) ** gamma)
 
-        best = None
-        for g0 in (1.0, 0.7, 1.5):
-            for c0 in (n_max, 2 * n_max, 0.5 * n_max):
-                try:
-                    p, cov = curve_fit(
-                        model, n, v, p0=(v0, g0, c0), bounds=([0.01, 0.05, 1.0], [100.0, 10.0, 1e7]), maxfev=20000
-                    )
-                except (RuntimeError, ValueError):
-                    continue
-                res = float(np.sum((model(n, *p) - v) ** 2))
-                if best is None or res < best[0]:
-                    best = (res, p, cov)
-        if best is None:
-            raise ValueError("eq. (13) could not be fitted to the data")
-        _, p, cov = best
+        starts = [(v0, g0, c0) for g0 in (1.0, 0.7, 1.5) for c0 in (n_max, 2 * n_max, 0.5 * n_max)]
+        p, cov = _best_fit(model, n, v, starts, ([0.01, 0.05, 1.0], [100.0, 10.0, 1e7]))
         vf, gamma, ncr = (float(x) for x in p)
         xi, fitted = 1.0 / gamma, True
         names = ("free_flow_speed_m_s", "gamma", "critical_accumulation_veh")
