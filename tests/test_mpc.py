@@ -65,6 +65,7 @@ def test_ncgc_is_hierarchical():
 
     ref = MPCPolicy(spec, "ncgc")
     dem = ref._forecast(spec, 10)
+    ref._prepare(spec, st)
     n_od = len(spec.od_pairs)
     ones = np.ones(spec.n_controls)
     xg = ref._solve(

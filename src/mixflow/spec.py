@@ -39,7 +39,6 @@ VEH_H = 1 / 3600.0
 VEH_KM = 1 / 1000.0
 
 LEG_END_COMPLETE, LEG_END_BOUNDARY, LEG_END_ONRAMP = 0, 1, 2
-LEG_START_ORIGIN, LEG_START_BOUNDARY, LEG_START_OFFRAMP = 0, 1, 2
 
 _FIELDS = (
     # scalars
@@ -59,7 +58,6 @@ _FIELDS = (
     "leg_end",
     "leg_end_ref",
     "leg_next",
-    "leg_start",
     # boundary directions
     "b_from",
     "b_to",
@@ -292,7 +290,7 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         n_cells += e.cells
 
     # ---- legs and classes ----
-    leg_region, leg_route, leg_atl, leg_end, leg_end_ref, leg_next, leg_start = [], [], [], [], [], [], []
+    leg_region, leg_route, leg_atl, leg_end, leg_end_ref, leg_next = [], [], [], [], [], []
     main_cls: list[list[int]] = [[] for _ in exps]  # route per class
     main_exit_off: list[list[int]] = [[] for _ in exps]
     on_cls: list[list[int]] = [[] for _ in o_exp]  # main class per on-ramp class
@@ -322,11 +320,6 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
                 leg_region.append(ridx[leg.region])
                 leg_route.append(y)
                 leg_atl.append(atl)
-                leg_start.append(
-                    {"interior": LEG_START_ORIGIN, "boundary": LEG_START_BOUNDARY, "offramp": LEG_START_OFFRAMP}[
-                        leg.start
-                    ]
-                )
                 if leg.end == "interior":
                     leg_end.append(LEG_END_COMPLETE)
                     leg_end_ref.append(-1)
@@ -474,7 +467,6 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         leg_end=_ro(leg_end, np.int64),
         leg_end_ref=_ro(leg_end_ref, np.int64),
         leg_next=_ro(leg_next, np.int64),
-        leg_start=_ro(leg_start, np.int64),
         b_from=_ro(b_from, np.int64),
         b_to=_ro(b_to, np.int64),
         e_first=_ro(e_first, np.int64),

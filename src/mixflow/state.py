@@ -48,6 +48,13 @@ class State:
     def copy(self) -> State:
         return State(*(a.copy() for a in self.arrays()))
 
+    def region_accumulation(self, spec: NetworkSpec) -> np.ndarray:
+        """[P, n_regions] n_i = sum over the region's legs of n_i^y (Section III-B)."""
+        A = spec.arrays
+        nr = np.zeros((self.batch, len(A.r_vf)))
+        np.add.at(nr.T, A.leg_region, self.n.T)
+        return nr
+
     def totals(self, spec: NetworkSpec) -> dict[str, np.ndarray]:
         A = spec.arrays
         ls = A.e_ls[A.g_exp]

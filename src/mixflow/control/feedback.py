@@ -76,7 +76,7 @@ class FeedbackPolicy:
             eta = np.where(send > 1e-9, self.r / np.maximum(send, 1e-9), 1.0)
             ctrl[sl["metering"]] = np.clip(eta, 0.0, 1.0)
         if self.use_perimeter and len(A.b_from):
-            nr = np.bincount(A.leg_region, weights=st.n[0], minlength=len(A.r_vf))
+            nr = st.region_accumulation(spec)[0]
             if self.n_prev is None:
                 self.n_prev = nr.copy()
             j = A.b_to

@@ -42,9 +42,7 @@ def cost_to_go(spec: NetworkSpec, st: State) -> np.ndarray:
     """
     A = spec.arrays
     P = st.n.shape[0]
-    nR = len(A.r_vf)
-    nr = np.zeros((P, nR))
-    np.add.at(nr.T, A.leg_region, st.n.T)
+    nr = st.region_accumulation(spec)
     v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)
     cost = (st.n * A.leg_atl / v[:, A.leg_region]).sum(1)
     Ktot = st.K.sum(2)
@@ -123,7 +121,6 @@ class MPCPolicy:
         self.solve_s: list[float] = []
         self.nfev = 0
         self.iterations: list[int] = []
-        self.predicted_tts: list[float] = []
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
         return np.ones(len(spec.od_pairs), bool)
@@ -154,6 +151,7 @@ class MPCPolicy:
         dem = self._forecast(spec, k_ctrl)
         n_od = len(spec.od_pairs)
         ctrl = np.ones(spec.n_controls)
+        self._prepare(spec, state)
         if self.mode == "cgc":
             eps_od = np.full(n_od, self.eps)
             idx = np.r_[self.idx_control, self.idx_guidance] if self.eps > 0 else self.idx_control
@@ -211,7 +209,7 @@ class MPCPolicy:
                 )
                 ctrl[self.idx_guidance] = xg
             else:
-                ctrl[self.idx_guidance] = self._no_guidance(spec, state)
+                ctrl[self.idx_guidance] = self._do_nothing[self.idx_guidance]
             # (41): flow control assuming the logit-only assignment (guidance unseen)
             xc = self._solve(
                 "control",
@@ -242,14 +240,18 @@ class MPCPolicy:
             dem = dem * np.maximum(1.0 + f.bias + noise, 0.0)
         return np.ascontiguousarray(dem)
 
+    def _prepare(self, spec: NetworkSpec, state: State) -> None:
+        """Once per decision: the "do nothing" seed (u = eta = 1, guidance = the current logit split)."""
+        self._do_nothing = np.ones(spec.n_controls)
+        if len(self.idx_guidance):
+            self._do_nothing[self.idx_guidance] = self._no_guidance(spec, state)
+
     def _no_guidance(self, spec: NetworkSpec, state: State) -> np.ndarray:
         """Guidance variables that reproduce the current logit split (guidance that changes nothing)."""
         from ..policies import shares_to_guidance
 
-        A = spec.arrays
         st = state.row(0)
-        nr = st.n @ np.eye(len(A.r_vf))[A.leg_region] if len(A.leg_region) else np.zeros((1, len(A.r_vf)))
-        T = route_travel_times(spec, nr, st.K.sum(2), st.Kon.sum(2), st.Koff.sum(2))[0]
+        T = route_travel_times(spec, st.region_accumulation(spec), st.K.sum(2), st.Kon.sum(2), st.Koff.sum(2))[0]
         g = []
         for routes in spec.od_route_index:
             if len(routes) > 1:
@@ -284,15 +286,11 @@ class MPCPolicy:
         if key in self.prev:  # warm start: the previous decision shifted by one step
             p = self.prev[key]
             seeds.append(np.concatenate([p[1:], p[-1:]]).ravel())
-        do_nothing = np.ones(spec.n_controls)
-        if len(self.idx_guidance):
-            do_nothing[self.idx_guidance] = self._no_guidance(spec, st1)
-        seeds.append(np.tile(do_nothing[idx], nc))
+        seeds.append(np.tile(self._do_nothing[idx], nc))
         seeds.extend(extra_seeds)
         res = self.optimiser.minimise(objective, np.zeros(nc * nv), np.ones(nc * nv), rng=rng, x0=seeds)
         self.nfev += res.nfev
         self.iterations.append(res.nit)
-        self.predicted_tts.append(res.fun)
         x = res.x.reshape(nc, nv)
         self.prev[key] = x
         return x if full else x[0]
