@@ -1,10 +1,32 @@
-"""Figures of runs (matplotlib, headless). Plotting reads results; it never changes them."""
+"""Figures of runs (matplotlib, headless). Plotting reads results; it never changes them.
+
+Conventions shared by every figure here and in ``casestudy_plots``: lines in one panel
+never share a colour and a line style (:func:`line_styles`), legends sit outside the
+data area (:func:`legend_outside`, :func:`legend_below`), panels without data are left
+out, and expressway densities are drawn as discrete space-time cells
+(:func:`plot_density`).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_run", "plot_density", "plot_compare", "save_figure"]
+__all__ = [
+    "plot_run",
+    "plot_density",
+    "plot_compare",
+    "save_figure",
+    "line_styles",
+    "legend_outside",
+    "legend_below",
+    "guided_ods",
+    "route_shares",
+    "cell_ticks",
+]
+
+LINESTYLES = ("-", "--", ":", "-.")
+ON_RAMP_COLOUR = "#1b7837"  # green: traffic enters the mainline
+OFF_RAMP_COLOUR = "#762a83"  # purple: traffic leaves it
 
 
 def _plt():
@@ -26,102 +48,361 @@ def save_figure(fig, path) -> None:
     _plt().close(fig)
 
 
+# ------------------------------------------------------------------------------ styling
+
+
+def line_styles(n: int) -> list[tuple[tuple, object]]:
+    """``n`` distinct (colour, line style) pairs: the ten qualitative tab10 colours with a
+    solid line, then again dashed, dotted, dash-dotted, then dash patterns of growing gaps."""
+    import matplotlib
+
+    cols = matplotlib.colormaps["tab10"].colors
+    out = []
+    for i in range(n):
+        k = i // len(cols)
+        style = LINESTYLES[k] if k < len(LINESTYLES) else (0, (6, 1 + k))
+        out.append((cols[i % len(cols)], style))
+    return out
+
+
+def legend_outside(ax, handles=None, labels=None, **kw):
+    """A legend to the right of ``ax``, off its data area (None when there is nothing to name)."""
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return None
+    opts = dict(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8, frameon=False)
+    opts.update(kw)
+    return ax.legend(handles, labels, **opts)
+
+
+def legend_below(ax, handles=None, labels=None, *, below_pt: float = 30.0, **kw):
+    """A legend centred under ``ax``, ``below_pt`` points under its bottom edge (clear of the
+    tick labels and the axis label)."""
+    import matplotlib.transforms as mtransforms
+
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return None
+    tr = mtransforms.offset_copy(ax.transAxes, fig=ax.figure, y=-below_pt, units="points")
+    opts = dict(
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        bbox_transform=tr,
+        borderaxespad=0.0,
+        fontsize=8,
+        frameon=False,
+        ncol=len(handles),
+    )
+    opts.update(kw)
+    return ax.legend(handles, labels, **opts)
+
+
+def _horizon_h(res) -> float:
+    """The end of the run (h): the last recorded step's end."""
+    return res.records.shape[0] * float(res.spec.arrays.ts) / 3600.0
+
+
+def _arrows(label: str) -> str:
+    return label.replace("->", " → ").replace(":", " → ")
+
+
+# ------------------------------------------------------------------------------ data
+
+
+def guided_ods(res) -> list[int]:
+    """The OD pairs (indices) that have alternatives and received guidance during the run.
+
+    ``res.guided`` says which were guided; when a result does not carry it, an OD counts
+    as guided if its guidance variables are not all 1 (the do-nothing value).
+    """
+    spec = res.spec
+    start = spec.control_slices()["guidance"].start
+    out = []
+    for d, routes in enumerate(spec.od_route_index):
+        m = len(routes)
+        if m < 2:
+            continue
+        if res.guided is not None:
+            if bool(res.guided[d]):
+                out.append(d)
+        else:
+            off = start + int(spec.arrays.d_goff[d])
+            if not np.all(res.controls[:, off : off + m - 1] == 1.0):
+                out.append(d)
+    return out
+
+
+def route_shares(res, d: int) -> np.ndarray:
+    """[n_steps, m] route shares theta-hat recommended to OD ``d`` (stick breaking of its g)."""
+    from .equations import stick_breaking
+
+    spec = res.spec
+    m = len(spec.od_route_index[d])
+    off = spec.control_slices()["guidance"].start + int(spec.arrays.d_goff[d])
+    return stick_breaking(res.controls[:, off : off + m - 1])
+
+
+def cell_ticks(L: int, max_ticks: int = 12) -> list[int]:
+    """Integer cell ticks within 1..L: every cell up to 20 cells, else a 1-2-5 step."""
+    L = int(L)
+    if L <= 20:
+        return list(range(1, L + 1))
+    step = next(s for k in range(12) for s in (m * 10**k for m in (1, 2, 5)) if L / s <= max_ticks)
+    if step == 2:
+        ticks = list(range(1, L + 1, 2))
+    else:
+        ticks = [1, *range(step, L + 1, step)]
+    if L - ticks[-1] >= step / 2:
+        ticks.append(L)
+    return ticks
+
+
+def _ramps(spec, ei: int) -> list[tuple[int, str, str]]:
+    """(cell 1..L, "on" | "off", region) for every ramp of expressway direction ``ei``."""
+    A = spec.arrays
+    first = int(A.e_first[ei])
+    out = [
+        (int(A.o_cell[o]) - first + 1, "on", spec.region_names[int(A.o_region[o])])
+        for o in range(len(spec.onramp_labels))
+        if int(A.o_exp[o]) == ei
+    ]
+    out += [
+        (int(A.f_cell[f]) - first + 1, "off", spec.region_names[int(A.f_region[f])])
+        for f in range(len(spec.offramp_labels))
+        if int(A.f_exp[f]) == ei
+    ]
+    return sorted(out)
+
+
+# ------------------------------------------------------------------------------ density
+
+
 def plot_density(res, axes=None):
-    """Space-time density of every expressway direction (as Figs. 10(a), (d))."""
+    """Space-time density of every expressway direction as discrete cells (as Figs. 10(a), (d)).
+
+    One quadrilateral per (time step, cell); cell 1 (the upstream end) at the bottom, so
+    traffic travels up the cell axis; the ramps are marked at the right edge; the colour
+    scale runs from 0 to the jam density (veh/km).
+    """
     plt = _plt()
     spec = res.spec
     A = spec.arrays
     E = spec.expressway_names
     if axes is None:
-        fig, axes = plt.subplots(1, len(E), figsize=(5.5 * len(E), 3.8), squeeze=False)
-        axes = axes[0]
-    else:
-        fig = axes[0].figure
+        fig, axs = plt.subplots(1, len(E), figsize=(6.4 * len(E), 4.2), squeeze=False, layout="constrained")
+        axes = list(axs[0])
+        fig.suptitle(f"{spec.scenario.meta.name}: {res.policy}, expressway mainline densities")
+    fig = axes[0].figure
     dens = res.group("density")
-    t = res.time_s / 3600.0
+    n = dens.shape[0]
+    t_edges = np.arange(n + 1) * float(A.ts) / 3600.0
     for ei, name in enumerate(E):
         ax = axes[ei]
-        sl = slice(A.e_first[ei], A.e_last[ei] + 1)
-        L = A.e_last[ei] - A.e_first[ei] + 1
-        im = ax.imshow(
-            dens[:, sl].T,
-            aspect="auto",
-            origin="lower",
+        first, last = int(A.e_first[ei]), int(A.e_last[ei])
+        L = last - first + 1
+        mesh = ax.pcolormesh(
+            t_edges,
+            np.arange(L + 1) + 0.5,
+            dens[:, first : last + 1].T,
+            shading="flat",
             cmap="turbo",
-            extent=[t[0], t[-1] + (t[1] - t[0] if len(t) > 1 else 0), 0.5, L + 0.5],
-            vmin=0,
-            vmax=A.e_kj1[ei] * 1000,
+            vmin=0.0,
+            vmax=float(A.e_kj1[ei]) * 1000.0,
+            rasterized=True,
         )
-        ax.set_title(f"{name}: density (veh/km)")
+        ax.set_gid(f"density:{name}")
+        ax.set_ylim(0.5, L + 0.5)
+        ax.set_yticks(cell_ticks(L))
+        ax.set_title(f"{name}: mainline density")
         ax.set_xlabel("time (h)")
-        ax.set_ylabel("cell")
-        fig.colorbar(im, ax=ax)
+        ax.set_ylabel("cell  (direction of travel →)")
+        _mark_ramps(ax, _ramps(spec, ei))
+        cb = fig.colorbar(mesh, ax=ax, pad=0.02)
+        cb.set_label("density (veh/km)")
+    return fig
+
+
+def _mark_ramps(ax, ramps) -> None:
+    """Ramps at the right edge of a density panel: a triangle pointing into the panel for an
+    on-ramp (traffic enters), out of it for an off-ramp, and labels "on R" / "off R"."""
+    if not ramps:
+        return
+    import matplotlib.transforms as mtransforms
+
+    edge = mtransforms.blended_transform_factory(ax.transAxes, ax.transData)
+    by_cell: dict[int, list[tuple[str, str]]] = {}
+    for cell, kind, region in ramps:
+        by_cell.setdefault(cell, []).append((kind, region))
+    for kind, marker, colour in (("on", "<", ON_RAMP_COLOUR), ("off", ">", OFF_RAMP_COLOUR)):
+        cells = [c for c, k, _ in ramps if k == kind]
+        if cells:
+            ax.plot(
+                np.ones(len(cells)),
+                cells,
+                transform=edge,
+                marker=marker,
+                ms=6,
+                ls="none",
+                color=colour,
+                mec="white",
+                mew=0.6,
+                clip_on=False,
+                zorder=5,
+                label=f"{kind}-ramp",
+                gid=f"{kind}-ramps",
+            )
+    sec = ax.secondary_yaxis("right")
+    cells = sorted(by_cell)
+    sec.set_yticks(cells, [" / ".join(f"{k} {r}" for k, r in by_cell[c]) for c in cells])
+    sec.tick_params(axis="y", length=0, pad=7, labelsize=8)
+    for c, lbl in zip(cells, sec.get_yticklabels(), strict=True):
+        kinds = {k for k, _ in by_cell[c]}
+        lbl.set_color("black" if len(kinds) > 1 else ON_RAMP_COLOUR if "on" in kinds else OFF_RAMP_COLOUR)
+
+
+# ------------------------------------------------------------------------------ overview
+
+
+def _overview_panels(res) -> list[dict]:
+    """The overview's panels that have something to show, in order."""
+    spec = res.spec
+    sl = spec.control_slices()
+    panels = [
+        dict(
+            key="accumulation",
+            title="Accumulation",
+            ylabel="accumulation (veh)",
+            series=[(r, res.group("region_acc")[:, i]) for i, r in enumerate(spec.region_names)]
+            + [(f"{e} mainline", res.group("exp_acc")[:, i]) for i, e in enumerate(spec.expressway_names)],
+        ),
+        dict(
+            key="flow",
+            title="Trip completion flow",
+            ylabel="flow (veh/s)",
+            series=[(f"{r}: M + F", res.completion_flow()[:, i]) for i, r in enumerate(spec.region_names)]
+            + [(f"{e}: last-cell outflow", res.group("exp_out")[:, i]) for i, e in enumerate(spec.expressway_names)],
+        ),
+    ]
+    q = res.group("queue")
+    queues = [(o, q[:, j]) for j, o in enumerate(spec.origin_nodes) if q[:, j].max() > 1e-6]
+    if queues:
+        panels.append(dict(key="queue", title="Origin queues", ylabel="queue (veh)", series=queues))
+    for kind, title, labels, sym in (
+        ("perimeter", "Perimeter control rates", spec.boundary_labels, "u"),
+        ("metering", "Ramp metering rates", spec.onramp_labels, "η"),
+    ):
+        cols = res.controls[:, sl[kind]]
+        active = [(_arrows(lab), cols[:, j]) for j, lab in enumerate(labels) if not np.all(cols[:, j] == 1.0)]
+        if active:
+            note = "" if len(active) == len(labels) else f" (the others open: {sym} = 1 throughout)"
+            panels.append(
+                dict(key=kind, title=f"{title} {sym}{note}", ylabel=f"{sym} (–)", series=active, control=True)
+            )
+    shares = []
+    for d in guided_ods(res):
+        th = route_shares(res, d)
+        shares += [(_arrows(spec.routes[y].label), th[:, j]) for j, y in enumerate(spec.od_route_index[d])]
+    if shares:
+        panels.append(
+            dict(
+                key="guidance",
+                title="Route shares recommended by the guidance θ̂",
+                ylabel="θ̂ (–)",
+                series=shares,
+                control=True,
+            )
+        )
+    return panels
+
+
+def _overview(res):
+    plt = _plt()
+    spec = res.spec
+    t = res.time_s / 3600.0
+    panels = _overview_panels(res)
+    fig, axs = plt.subplots(
+        len(panels), 1, figsize=(10, 0.9 + 2.2 * len(panels)), sharex=True, squeeze=False, layout="constrained"
+    )
+    for ax, p in zip(axs[:, 0], panels, strict=True):
+        ax.set_gid(f"overview:{p['key']}")
+        for (label, y), (c, ls) in zip(p["series"], line_styles(len(p["series"])), strict=True):
+            if p.get("control"):
+                ax.step(t, y, where="post", color=c, ls=ls, lw=1.4, label=label)
+            else:
+                ax.plot(t, y, color=c, ls=ls, lw=1.4, label=label)
+        if p.get("control"):
+            ax.set_ylim(-0.05, 1.05)
+        ax.set_title(p["title"], loc="left", fontsize=10)
+        ax.set_ylabel(p["ylabel"])
+        ax.grid(alpha=0.3)
+        legend_outside(ax)
+    axs[-1, 0].set_xlabel("time (h)")
+    axs[-1, 0].set_xlim(0.0, _horizon_h(res))
+    guided = f"guidance compliance ε = {res.compliance:g}" if guided_ods(res) else "no guidance"
+    fig.suptitle(
+        f"{spec.scenario.meta.name}: {res.policy} (TTS {res.tts_veh_h:,.0f} veh h; "
+        f"logit μ = {res.mu_per_min:g} /min; {guided})"
+    )
+    return fig
+
+
+def _mfd(res, ax=None):
+    plt = _plt()
+    spec = res.spec
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(7, 4.2), layout="constrained")
+    else:
+        fig = ax.figure
+    styles = line_styles(len(spec.region_names))
+    n = res.group("region_acc")
+    M, G = res.group("region_M"), res.completion_flow()
+    for i, r in enumerate(spec.region_names):
+        c = styles[i][0]
+        ax.plot(n[:, i], M[:, i], color=c, ls="-", label=f"{r}: M (trips ended + boundary)")
+        ax.plot(n[:, i], G[:, i], color=c, ls="--", label=f"{r}: G = M + F (all outflow)")
+    x0 = np.concatenate([n[0], n[0]]) if len(n) else []
+    y0 = np.concatenate([M[0], G[0]]) if len(n) else []
+    ax.plot(x0, y0, "ko", ms=4, ls="none", label="start of the run")
+    ax.set_xlabel("accumulation (veh)")
+    ax.set_ylabel("outflow (veh/s)")
+    ax.set_title(f"{res.policy}: region outflow against accumulation")
+    ax.grid(alpha=0.3)
+    legend_outside(ax)
     return fig
 
 
 def plot_run(res, kind: str = "overview", ax=None):
-    plt = _plt()
-    spec = res.spec
-    t = res.time_s / 3600.0
+    """Draw a run: ``overview`` (time series and controls), ``density`` or ``mfd``."""
     if kind == "density":
         return plot_density(res)
     if kind == "mfd":
-        fig, ax = plt.subplots(figsize=(5, 4)) if ax is None else (ax.figure, ax)
-        for i, r in enumerate(spec.region_names):
-            ax.plot(res.group("region_acc")[:, i], res.group("region_M")[:, i], label=f"{r} M")
-            ax.plot(res.group("region_acc")[:, i], res.completion_flow()[:, i], ls="--", label=f"{r} G = M + F")
-        ax.set_xlabel("accumulation (veh)")
-        ax.set_ylabel("outflow (veh/s)")
-        ax.set_title(f"{res.policy}: outflow against accumulation")
-        ax.legend(fontsize=8)
-        return fig
+        return _mfd(res, ax)
     if kind != "overview":
         raise ValueError(f"unknown plot kind {kind!r} (overview, density, mfd)")
-    fig, axs = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
-    for i, r in enumerate(spec.region_names):
-        axs[0, 0].plot(t, res.group("region_acc")[:, i], label=r)
-        axs[0, 1].plot(t, res.completion_flow()[:, i], label=f"{r} M + F")
-    for i, e in enumerate(spec.expressway_names):
-        axs[0, 0].plot(t, res.group("exp_acc")[:, i], ls="--", label=e)
-        axs[0, 1].plot(t, res.group("exp_out")[:, i], ls="--", label=f"{e} outflow")
-    axs[0, 0].set_ylabel("accumulation (veh)")
-    axs[0, 1].set_ylabel("completion flow (veh/s)")
-    q = res.group("queue")
-    for j, o in enumerate(spec.origin_nodes):
-        if q[:, j].max() > 1e-6:
-            axs[1, 0].plot(t, q[:, j], label=o)
-    axs[1, 0].set_ylabel("origin queue (veh)")
-    for j, lab in enumerate(spec.control_labels):
-        if np.ptp(res.controls[:, j]) > 0 or res.controls[0, j] != 1.0:
-            axs[1, 1].step(t, res.controls[:, j], where="post", label=lab, lw=1)
-    axs[1, 1].set_ylabel("control value")
-    axs[1, 1].set_ylim(-0.05, 1.05)
-    for a in axs.flat:
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7, ncol=2)
-        a.grid(alpha=0.3)
-    for a in axs[1]:
-        a.set_xlabel("time (h)")
-    fig.suptitle(f"{spec.scenario.meta.name}: {res.policy} (TTS {res.tts_veh_h:,.0f} veh h)")
-    fig.tight_layout()
-    return fig
+    return _overview(res)
 
 
 def plot_compare(results: dict, *, what: str = "total"):
     """Total completion flow and total accumulation of several runs (as Fig. 15)."""
     plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
-    for name, res in results.items():
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4), layout="constrained")
+    styles = line_styles(len(results))
+    for (name, res), (c, ls) in zip(results.items(), styles, strict=True):
         t = res.time_s / 3600.0
         flow = res.group("region_M").sum(1) + res.group("exp_out").sum(1)
         acc = res.group("region_acc").sum(1) + res.group("exp_acc").sum(1)
-        axs[0].plot(t, flow, label=name)
-        axs[1].plot(t, acc, label=name)
-    axs[0].set_ylabel("total trip completion flow (veh/s)")
-    axs[1].set_ylabel("total accumulation (veh)")
+        axs[0].plot(t, flow, color=c, ls=ls, label=name)
+        axs[1].plot(t, acc, color=c, ls=ls, label=name)
+    for a in axs:
+        a.set_xlim(0.0, max(_horizon_h(r) for r in results.values()))
+    axs[0].set_title("(a) total trip completion flow")
+    axs[0].set_ylabel("flow (veh/s)")
+    axs[1].set_title("(b) total accumulation")
+    axs[1].set_ylabel("accumulation (veh)")
     for a in axs:
         a.set_xlabel("time (h)")
-        a.legend()
         a.grid(alpha=0.3)
-    fig.tight_layout()
+    legend_outside(axs[1])
     return fig

@@ -242,6 +242,7 @@ def run_policy(
         mu_per_min=mu_min,
         compliance=eps,
         extra=extra,
+        guided=np.asarray(policy.guided(spec), bool),
     )
 
 

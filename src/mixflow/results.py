@@ -18,6 +18,7 @@ class RunResult:
 
     records   [n_steps, n_cols]  per-step record (``records.record_layout``)
     controls  [n_steps, n_ctrl]  the controls applied at each step
+    guided    [n_od] bool        which OD pairs received guidance (None: not known)
     """
 
     spec: NetworkSpec
@@ -29,6 +30,7 @@ class RunResult:
     mu_per_min: float
     compliance: float
     extra: dict = field(default_factory=dict)
+    guided: np.ndarray | None = None
 
     # ----------------------------------------------------------------- access
     @property
