@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,11 @@ from mixflow import compile_spec, initial_state, load_scenario, parse_scenario
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
 CORRIDOR = ROOT / "scenarios" / "corridor3.toml"
+# for subprocesses (``python -m mixflow.cli ...``): this tree's package first, whatever their cwd
+SUBPROCESS_ENV = {
+    **os.environ,
+    "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "src"), os.environ.get("PYTHONPATH")])),
+}
 
 
 def fd(vf_kmh=72.0, cap_veh_h=3600.0, kj_veh_km=200.0):

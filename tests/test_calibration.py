@@ -30,7 +30,7 @@ from mixflow.calibration.stats import (
 from mixflow.cli import main
 from mixflow.scenario import ScenarioError, load_scenario, scenario_to_dict
 
-from .conftest import PAPER
+from .conftest import PAPER, SUBPROCESS_ENV
 
 # --------------------------------------------------------------------------- eq. (13) and its fit
 
@@ -346,16 +346,17 @@ def _sumo_or_skip():
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
+    # relative --out and --as, as typed in a shell: SUMO runs in each run's folder, not in this cwd
     _sumo_or_skip()
-    out = tmp_path_factory.mktemp("calibrate")
-    target = out / "calibrated.toml"
+    cwd = tmp_path_factory.mktemp("calibrate")
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", str(out),
-         "--write-scenario", str(PAPER), "--as", str(target)],
-        capture_output=True, text=True, timeout=600,
+        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal",
+         "--write-scenario", str(PAPER), "--as", "calibrated.toml"],
+        capture_output=True, text=True, timeout=600, cwd=cwd, env=SUBPROCESS_ENV,
     )  # fmt: skip
-    return {"out": out, "proc": proc, "target": target, "wall_s": time.monotonic() - t0}
+    wall = time.monotonic() - t0
+    return {"cwd": cwd, "out": cwd / "out" / "cal", "proc": proc, "target": cwd / "calibrated.toml", "wall_s": wall}
 
 
 def test_quick_calibration_end_to_end(quick):
@@ -364,9 +365,10 @@ def test_quick_calibration_end_to_end(quick):
     assert quick["wall_s"] < 300  # about 30 s on 2 cores
     lines = proc.stdout.splitlines()
     assert sum(1 for x in lines if x.startswith("[")) == 15  # a progress line per run
+    assert "into out/cal" in lines[0] and "wrote out/cal/calibration.json" in proc.stdout  # --out as typed
     assert any(x.startswith("run ") for x in lines) and any("eq. (13)" in x for x in lines)
     cal = json.loads((out / "calibration.json").read_text())
-    assert cal["complete"] and cal["quick"] and cal["mode"] == "meso"
+    assert cal["complete"] and cal["quick"] and cal["mode"] == "meso" and not cal["failed_runs"]
     tl = cal["trip_lengths_m"]
     assert 1200 < tl["interior_interior"] < 3500
     assert 500 < tl["interior_onramp"] < tl["interior_interior"]
@@ -415,8 +417,8 @@ def test_quick_rerun_skips_finished_runs(quick):
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/result.json")}
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", str(out)],
-        capture_output=True, text=True, timeout=300,
+        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal"],
+        capture_output=True, text=True, timeout=300, cwd=quick["cwd"], env=SUBPROCESS_ENV,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert time.monotonic() - t0 < 60

@@ -143,7 +143,8 @@ def _options(args):
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out}: --out: not a directory")
     return Options(
-        out=out,
+        out=out,  # made absolute by Options, so that no SUMO run gets a path relative to this cwd
+        out_shown=args.out,
         quick=args.quick,
         jobs=args.jobs,
         shares=shares,
@@ -232,7 +233,7 @@ def cmd_calibrate(args) -> int:
     try:
         opts.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"{opts.out}: --out: cannot create directory ({exc.strerror})") from None
+        raise UsageError(f"{opts.out_shown}: --out: cannot create directory ({exc.strerror})") from None
     from .pipeline import calibrate
 
     cal, _results, _used = calibrate(opts, tools, log=lambda s: print(s, flush=True))
@@ -262,7 +263,7 @@ def cmd_calibrate(args) -> int:
     for f in cal["failed_runs"]:
         print(f"failed: {f['run_id']}: {f['error']}; rerun with the same --out to retry it")
     print(
-        f"calibrate: {cal['runtime_s']:.1f} s; wrote {opts.out}/calibration.json"
+        f"calibrate: {cal['runtime_s']:.1f} s; wrote {Path(opts.out_shown) / 'calibration.json'}"
         + (", " + ", ".join(cal.get("figures", [])) if cal.get("figures") else "")
     )
     if cal.get("error"):

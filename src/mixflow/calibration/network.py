@@ -263,7 +263,11 @@ def build_network(workdir: Path, netconvert: str, env: dict | None = None, timeo
         "--no-warnings", "true",
         "-o", tmp.name,
     ]  # fmt: skip
-    proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout_s)
+    try:
+        proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout_s)
+    except BaseException:  # an interrupt or the timeout: leave no half-written network behind
+        tmp.unlink(missing_ok=True)
+        raise
     if proc.returncode != 0 or not tmp.exists():
         tail = (proc.stdout + proc.stderr)[-2000:]
         raise RuntimeError(f"netconvert failed (exit {proc.returncode}): {tail}")

@@ -50,7 +50,7 @@ NOT_CALIBRATED = {
 
 @dataclass
 class Options:
-    out: Path
+    out: Path  # made absolute when the options are built: SUMO runs in each run's folder, not in ours
     quick: bool = False
     jobs: int = 2
     shares: tuple[float, ...] = DEFAULT_SHARES
@@ -64,6 +64,11 @@ class Options:
     limits: FlagLimits = field(default_factory=FlagLimits)
     period_s: float = 60.0
     command: str = ""
+    out_shown: str = ""  # ``out`` as the user wrote it, for messages (default: the absolute path)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out).absolute()
+        self.out_shown = self.out_shown or str(self.out)
 
     @property
     def n_first(self) -> int:
@@ -242,7 +247,8 @@ def calibrate(
     total_veh = sum(expected_count(s.scenario) for s in specs)
     log(
         f"calibrate: {len(specs)} runs ({len(opts.scenarios)} loading scenarios x {len(opts.shares)} shares s), "
-        f"SUMO {tools.version} {opts.sim_mode}, {total_veh} vehicles in all, {opts.jobs} at a time, into {out}"
+        f"SUMO {tools.version} {opts.sim_mode}, {total_veh} vehicles in all, {opts.jobs} at a time, "
+        f"into {opts.out_shown}"
     )
 
     def report(done: int, total: int, r: dict, skipped: bool) -> None:

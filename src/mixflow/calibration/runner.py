@@ -6,7 +6,8 @@ Each run (one loading scenario at one ETV share ``s``) lives in its own folder
 that file is written atomically and last, so an interrupted batch resumes by skipping finished runs.
 Runs go to a ``ProcessPoolExecutor``; each SUMO run is a child process with a time limit (killed by
 its PID when it runs over), and a failed run is reported with the end of its log without losing the
-others.
+others.  Workers and their SUMO children end with the process that started them (``mixflow.procs``),
+also when it is killed outright; on Ctrl-C or SIGTERM the parent ends them itself and waits for them.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from .. import procs
 from ..io import write_json, write_text
 from .demand import LoadingScenario, draw_trips, expected_count, trips_xml
 from .network import detectors_xml, layout
@@ -163,7 +165,18 @@ def load_result(rundir: Path, spec: RunSpec) -> dict | None:
     return res
 
 
+_running = False  # a run is in progress in this worker process
+_terminating = False
+
+
 def _on_term(signum, frame):  # noqa: ARG001
+    """SIGTERM in a worker: unwind a run in progress (once), end an idle worker at once."""
+    global _terminating
+    if not _running:
+        os._exit(143)  # between runs: nothing to clean up, and nothing of the pool's machinery to disturb
+    if _terminating:
+        return  # already unwinding: let the cleanup finish
+    _terminating = True
     raise SystemExit(143)
 
 
@@ -184,13 +197,70 @@ def _term_as_interrupt():
         signal.signal(signal.SIGTERM, old)
 
 
+@contextmanager
+def _interrupts_deferred():
+    """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then raise KeyboardInterrupt.
+
+    A process forked meanwhile (a pool worker, before its initializer has run) inherits the handler: there
+    a SIGTERM ends the process at once and a SIGINT is ignored.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner = os.getpid()
+    got = []
+
+    def hold(signum, frame):  # noqa: ARG001
+        if os.getpid() == owner:
+            got.append(signum)
+        elif signum == signal.SIGTERM:
+            os._exit(143)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if got:
+        raise KeyboardInterrupt
+
+
+@contextmanager
+def _no_interrupts():
+    """Ignore SIGINT and SIGTERM (in the main thread): a second Ctrl-C must not break off ending the workers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def _worker_init() -> None:
-    # a terminated worker unwinds, and run_with_limit kills its SUMO child on the way out
+    # ends with the parent (SIGTERM from the kernel), leaves Ctrl-C to the parent
+    procs.worker_init()
+    # a terminated worker unwinds: run_with_limit kills its SUMO child, atomic writes remove their temp files
     signal.signal(signal.SIGTERM, _on_term)
 
 
 def _work(args) -> dict:
-    spec, rundir, tools, net_path, lengths, arterial, ramps, keep_xml = args
+    global _running
+    try:
+        _running = True
+        return _run_or_report(*args)
+    except SystemExit:
+        # terminated (SIGTERM): SUMO is killed and temp files are gone by now; the pool would hand this
+        # worker its next run, so end the process instead
+        os._exit(143)
+    finally:
+        _running = False
+
+
+def _run_or_report(spec, rundir, tools, net_path, lengths, arterial, ramps, keep_xml) -> dict:
     try:
         return run_one(spec, rundir, tools, net_path, lengths, arterial, ramps, keep_xml)
     except Exception as exc:  # noqa: BLE001 - a failed run is reported, the batch goes on
@@ -209,6 +279,20 @@ def _work(args) -> dict:
             "log_tail": log_tail(rundir / "sumo.log"),
             "run_dir": str(rundir),
         }
+
+
+def _end_pool(pool: ProcessPoolExecutor) -> None:
+    """Terminate the workers (each kills its SUMO child on the way out), cancel the rest and wait for them."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # our own workers only
+    for p in workers:
+        try:
+            if p.is_alive():
+                os.kill(p.pid, signal.SIGTERM)
+        except (ProcessLookupError, ValueError):
+            pass
+    pool.shutdown(wait=True, cancel_futures=True)
+    for p in workers:
+        p.join(timeout=30)
 
 
 def run_batch(
@@ -240,18 +324,19 @@ def run_batch(
             todo.append(i)
     if todo:
         lengths, arterial, ramps = network_lengths(net_path)
-        with (
-            _term_as_interrupt(),
-            ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo))), initializer=_worker_init) as pool,
-        ):
-            futs = {
-                pool.submit(
-                    _work, (specs[i], runs_dir / run_id(specs[i]), tools, net_path, lengths, arterial, ramps, keep_xml)
-                ): i
-                for i in todo
-            }
-            pending = set(futs)
+        with _term_as_interrupt():
+            pool = None
+            futs: dict = {}
             try:
+                # the pool is created and its workers started (at the first submit) in this thread, as
+                # mixflow.procs requires; starting it is not interrupt-safe, so a Ctrl-C waits until it is done
+                with _interrupts_deferred():
+                    pool = ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo))), initializer=_worker_init)
+                    for i in todo:
+                        rd = runs_dir / run_id(specs[i])
+                        args = (specs[i], rd, tools, net_path, lengths, arterial, ramps, keep_xml)
+                        futs[pool.submit(_work, args)] = i
+                pending = set(futs)
                 while pending:
                     finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for f in finished:
@@ -272,12 +357,11 @@ def run_batch(
                         done += 1
                         if report:
                             report(done, len(specs), res, False)
+                pool.shutdown(wait=True)
             except BaseException:
-                for f in pending:
-                    f.cancel()
-                for p in list(getattr(pool, "_processes", {}).values()):  # our own workers only
-                    if p.is_alive():
-                        os.kill(p.pid, signal.SIGTERM)
+                if pool is not None:
+                    with _no_interrupts():
+                        _end_pool(pool)
                 raise
     return [results[i] for i in range(len(specs))]
 

@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .. import procs
+
 __all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "run_with_limit", "RunTimeout"]
 
 INSTALL_HINT = "SUMO is not installed: install the optional extra with pip install -e '.[sumo]' (eclipse-sumo, sumolib)"
@@ -78,12 +80,14 @@ def run_with_limit(cmd: list[str], cwd: Path, log_path: Path, limit_s: float, en
     """Run ``cmd`` with stdout+stderr to ``log_path``; kill it (by its PID) after ``limit_s`` seconds.
 
     The child runs in its own process group so that it can be ended without touching anything else;
-    on a timeout, an interrupt or any error it is killed before this returns.  Returns the wall time.
+    on a timeout, an interrupt or any error it is killed before this returns, and (on Linux) the
+    kernel kills it if this process ends first (:func:`mixflow.procs.popen_kwargs`).  Returns the wall time.
     Raises :class:`RunTimeout` on the limit and ``RuntimeError`` on a non-zero exit status.
     """
     t0 = time.monotonic()
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        # its own session (a process group to kill; Ctrl-C does not reach it), and SIGKILL when this process ends
+        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, **procs.popen_kwargs())
         try:
             rc = proc.wait(timeout=limit_s)
         except subprocess.TimeoutExpired:

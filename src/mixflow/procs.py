@@ -1,0 +1,154 @@
+"""Child processes that end with their parent: pool workers and the programs they start.
+
+A process killed outright (``kill -9``, the OOM killer) runs no cleanup, so its pool workers would
+go on with their queued work, and the programs they started would go on too, unless each child
+arranges to end when its parent does.  On Linux the kernel does it: ``prctl(PR_SET_PDEATHSIG, sig)``
+makes it send ``sig`` to a process when its parent ends.  Elsewhere (or if ``prctl`` fails) a
+watchdog thread polls ``os.getppid()``.
+
+Pool workers (``concurrent.futures`` or ``multiprocessing``, start method ``fork`` or ``spawn``)::
+
+    from concurrent.futures import ProcessPoolExecutor
+
+    from mixflow import procs
+
+    with ProcessPoolExecutor(max_workers=2, initializer=procs.worker_init) as pool:
+        ...
+
+A pool that needs an initializer of its own calls ``procs.worker_init()`` from it.  A worker gets
+SIGTERM when its parent ends, which by default ends it at once.  To clean up first, install a SIGTERM
+handler after ``worker_init``: one that raises ``SystemExit`` while a task runs (so that ``finally``
+blocks and context managers run) and calls ``os._exit`` between tasks (where an exception would land in
+the pool's own machinery); ``mixflow.calibration.runner`` does this.  Workers ignore SIGINT: Ctrl-C in
+a terminal signals the whole foreground process group, and the parent alone should handle it (and
+end its workers).  Other helper processes (e.g. a ``multiprocessing`` manager's server) can take the
+same initializer: ``SyncManager(ctx=ctx).start(initializer=procs.worker_init)``.
+
+Programs started from a worker (or from any process)::
+
+    subprocess.Popen(cmd, **procs.popen_kwargs())  # SIGKILL to the child when its parent ends
+
+``popen_kwargs`` also starts the child in a session (and process group) of its own, so that Ctrl-C
+does not reach it and ``os.killpg(child.pid, ...)`` ends it with whatever it started.
+
+Caveat (Linux): the parent-death signal is sent when the *thread* that created the child ends, not
+the process.  Create (and grow) pools, and start children, from the main thread or from a thread that
+lives as long as they should.  ``ProcessPoolExecutor`` starts its workers in the thread that calls
+``submit``: submit from the main thread, and do not use ``max_tasks_per_child`` (replacement workers
+are started by the pool's management thread).  The start method ``forkserver`` is not supported: its
+workers are children of the fork server, not of the pool's owner.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+
+__all__ = ["worker_init", "child_preexec", "popen_kwargs", "set_parent_death_signal"]
+
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+WATCHDOG_POLL_S = 1.0
+WATCHDOG_GRACE_S = 5.0  # after the watchdog's SIGTERM, before it ends the process itself
+
+
+@functools.cache
+def _prctl():
+    """libc's ``prctl`` (resolved once, before any fork), or None where there is none."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def set_parent_death_signal(sig: int) -> bool:
+    """Have the kernel send ``sig`` to this process when its parent ends (Linux); False where it cannot.
+
+    The setting survives ``exec`` and is not inherited by children.  See the module's caveat on threads.
+    """
+    fn = _prctl()
+    return fn is not None and fn(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+
+
+def _expected_parent(parent_pid: int | None) -> int:
+    if parent_pid is not None:
+        return parent_pid
+    parent = multiprocessing.parent_process()  # the pid recorded when the parent created this process
+    return parent.pid if parent is not None else os.getppid()
+
+
+def worker_init(parent_pid: int | None = None) -> None:
+    """Initializer for pool workers: end this process when its parent ends; ignore SIGINT.
+
+    On Linux the kernel sends SIGTERM when the parent ends (``PR_SET_PDEATHSIG``); if the parent has
+    already ended before that was set, the worker ends at once (``os._exit(1)``).  Elsewhere, or if
+    ``prctl`` fails, a daemon thread checks ``os.getppid()`` about once a second and, once the parent
+    is gone, sends the same SIGTERM to this process (so that a SIGTERM handler can clean up) and ends
+    it with ``os._exit(1)`` if it is still there :data:`WATCHDOG_GRACE_S` seconds later.
+
+    ``parent_pid`` is the pid of the parent; by default the one ``multiprocessing`` recorded when it
+    created this worker (for a process not started by ``multiprocessing``: ``os.getppid()`` now).
+    Call it from the worker's main thread (initializers run there).
+    """
+    expected = _expected_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if os.getppid() != expected and _alive(expected):
+        raise RuntimeError(
+            f"worker_init: this process's parent is {os.getppid()}, not {expected}: the forkserver start method "
+            "is not supported (use fork or spawn)"
+        )
+    if set_parent_death_signal(signal.SIGTERM):
+        if os.getppid() != expected:  # the parent ended before prctl: no signal will come
+            os._exit(1)
+        return
+    threading.Thread(target=_watchdog, args=(expected,), name="parent-watchdog", daemon=True).start()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _watchdog(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(WATCHDOG_POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)  # what PR_SET_PDEATHSIG would send
+    time.sleep(WATCHDOG_GRACE_S)
+    os._exit(1)
+
+
+def child_preexec(parent_pid: int | None = None) -> None:
+    """``preexec_fn`` for ``subprocess``: the child gets SIGKILL when the process that started it ends.
+
+    Runs in the child between fork and exec (Linux; elsewhere it does nothing, and the parent must end
+    its children itself).  SIGINT is reset to its default (a worker ignores it, and an ignored signal
+    stays ignored across exec).  With ``parent_pid`` (the pid of the process calling ``Popen``, as
+    :func:`popen_kwargs` passes it) a child whose parent ended before the signal was set ends at once.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    if set_parent_death_signal(signal.SIGKILL) and parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def popen_kwargs(new_session: bool = True) -> dict:
+    """Keyword arguments for ``subprocess.Popen``/``run``: :func:`child_preexec` and a session of its own.
+
+    Call it in the process (and thread) that starts the child, just before starting it.
+    """
+    _prctl()  # resolve the function before the fork, not in the child
+    return {"preexec_fn": functools.partial(child_preexec, os.getpid()), "start_new_session": new_session}

@@ -1,0 +1,265 @@
+"""Processes end with their parent (``mixflow.procs``): pool workers, SUMO children, Ctrl-C (Linux only)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from .conftest import SUBPROCESS_ENV
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; PR_SET_PDEATHSIG")
+
+# --------------------------------------------------------------------------- processes from /proc
+
+
+def _stat(pid: int) -> tuple[int, str, int] | None:
+    """(ppid, state, start time) of ``pid`` from /proc/PID/stat, or None when there is no such process."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()  # after "pid (comm) "; comm may hold spaces
+    return int(fields[1]), fields[0], int(fields[19])  # fields 4, 3 and 22 of proc(5)
+
+
+def _comm(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return ""
+
+
+def _children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit() and (st := _stat(int(d))) is not None:
+            kids.setdefault(st[0], []).append(int(d))
+    return kids
+
+
+def _descendants(roots) -> dict[int, int]:
+    """pid -> start time of every living descendant of ``roots``."""
+    kids = _children()
+    found: dict[int, int] = {}
+    todo = list(roots)
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            st = _stat(c)
+            if c not in found and st is not None and st[1] not in "ZX":
+                found[c] = st[2]
+                todo.append(c)
+    return found
+
+
+def _alive(pid: int, start: int) -> bool:
+    """The process recorded as (pid, start) still runs (a zombie or a reused pid counts as gone)."""
+    st = _stat(pid)
+    return st is not None and st[2] == start and st[1] not in "ZX"
+
+
+def _wait_gone(seen: dict[int, int], timeout_s: float) -> dict[int, str]:
+    """Wait until every process in ``seen`` is gone; return those left (pid -> name).
+
+    Children that recorded processes start meanwhile are added to ``seen`` (and waited for too).
+    """
+    t_end = time.monotonic() + timeout_s
+    while True:
+        seen.update(_descendants([p for p, s in seen.items() if _alive(p, s)]))
+        left = {p: _comm(p) for p, s in seen.items() if _alive(p, s)}
+        if not left or time.monotonic() > t_end:
+            return left
+        time.sleep(0.05)
+
+
+def _kill_all(seen: dict[int, int]) -> None:
+    for pid, start in seen.items():
+        if _alive(pid, start):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+# --------------------------------------------------------------------------- procs.worker_init on its own
+
+HELPER = """
+import os, signal, subprocess, sys, time
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+from mixflow import procs
+
+
+def watchdog_init():  # as where prctl is missing
+    procs.set_parent_death_signal = lambda sig: False
+    procs.WATCHDOG_POLL_S = 0.1
+    procs.worker_init()
+
+
+if __name__ == "__main__":
+    method, variant = sys.argv[1:3]
+    init = procs.worker_init if variant == "prctl" else watchdog_init
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context(method), initializer=init)
+    worker = pool.submit(os.getpid).result()
+    os.kill(worker, signal.SIGINT)  # ignored by the worker
+    assert pool.submit(os.getpid).result() == worker
+    pool.submit(time.sleep, 60)
+    child = subprocess.Popen(["sleep", "60"], **procs.popen_kwargs())
+    print(worker, child.pid, flush=True)
+    time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("method, variant", [("spawn", "prctl"), ("fork", "prctl"), ("spawn", "watchdog")])
+def test_worker_and_child_end_with_their_parent(tmp_path, method, variant):
+    script = tmp_path / "helper.py"
+    script.write_text(HELPER)
+    helper = subprocess.Popen(
+        [sys.executable, str(script), method, variant],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=SUBPROCESS_ENV,
+        cwd=tmp_path,
+    )
+    seen: dict[int, int] = {}
+    try:
+        line = helper.stdout.readline()
+        assert line, f"helper exited with {helper.wait()}"
+        worker, child = map(int, line.split())
+        seen = _descendants([helper.pid])
+        assert worker in seen and child in seen and _comm(child) == "sleep"
+        assert _stat(worker)[0] == helper.pid  # the worker is the helper's child (not the fork server's)
+        helper.kill()  # SIGKILL: the helper runs no cleanup at all
+        helper.wait()
+        t0 = time.monotonic()
+        assert _wait_gone(seen, 5.0) == {}
+        assert time.monotonic() - t0 < (4.0 if variant == "watchdog" else 2.0)  # the kernel's signal: at once
+    finally:
+        helper.kill()
+        helper.stdout.close()
+        _kill_all(seen)
+
+
+def test_worker_init_ends_a_worker_whose_parent_is_already_gone():
+    def worker_init(arg: str) -> subprocess.CompletedProcess:
+        code = f"from mixflow import procs; procs.worker_init({arg}); print('survived', flush=True)"
+        return subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60
+        )
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    # the race prctl alone leaves open: the parent died before the worker asked for the signal
+    died = worker_init(f"parent_pid={gone.pid}")
+    assert died.returncode == 1 and died.stdout == "" and died.stderr == ""
+    ok = worker_init("")  # not a multiprocessing child: the parent is os.getppid()
+    assert ok.returncode == 0 and ok.stdout == "survived\n"
+    other = worker_init("parent_pid=1")  # a living process that is not the parent: refused, not ignored
+    assert other.returncode == 1 and "forkserver start method is not supported" in other.stderr
+
+
+# --------------------------------------------------------------------------- mixflow calibrate
+
+
+def _sumo_or_skip():
+    pytest.importorskip("sumolib")
+    from mixflow.calibration import sumo as sumo_mod
+
+    try:
+        sumo_mod.find_sumo()
+    except sumo_mod.SumoMissing as exc:
+        pytest.skip(str(exc))
+
+
+def _calibrate(out: Path, cwd: Path, **kw) -> subprocess.Popen:
+    """``mixflow calibrate --quick --jobs 2`` in a session of its own, stdout and stderr to files in ``cwd``."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--jobs", "2", "--out", str(out)],
+        cwd=cwd,
+        env=SUBPROCESS_ENV,
+        stdout=open(cwd / "stdout.txt", "w"),  # noqa: SIM115 - the child holds it
+        stderr=open(cwd / "stderr.txt", "w"),  # noqa: SIM115
+        start_new_session=True,
+        **kw,
+    )
+
+
+def _wait_for_sumo(proc: subprocess.Popen, cwd: Path, timeout_s: float = 60.0) -> dict[int, int]:
+    """Wait until ``proc`` has two workers and a SUMO child runs; return all its descendants."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        assert proc.poll() is None, (cwd / "stderr.txt").read_text()[-2000:]
+        found = _descendants([proc.pid])
+        workers = [p for p in found if _stat(p) and _stat(p)[0] == proc.pid and _comm(p) != "netconvert"]
+        if len(workers) >= 2 and any(_comm(p) == "sumo" for p in found):
+            return found
+        time.sleep(0.05)
+    pytest.fail("no SUMO run started within a minute")
+
+
+def _end(proc: subprocess.Popen, seen: dict[int, int]) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+    _kill_all(seen)
+
+
+def test_kill_9_of_calibrate_ends_its_workers_and_sumo(tmp_path):
+    _sumo_or_skip()
+    out = tmp_path / "cal"
+    proc = _calibrate(out, tmp_path)
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_sumo(proc, tmp_path)
+        os.kill(proc.pid, signal.SIGKILL)  # the parent only
+        proc.wait()
+        assert _wait_gone(seen, 10.0) == {}
+        assert len(seen) >= 3
+        assert not list(out.rglob(".*.tmp"))  # the workers unwound (SIGTERM), removing their temp files
+    finally:
+        _end(proc, seen)
+
+
+def test_ctrl_c_exits_130_quietly_and_a_rerun_completes(tmp_path):
+    _sumo_or_skip()
+    out = tmp_path / "cal"
+    proc = _calibrate(out, tmp_path)
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_sumo(proc, tmp_path)
+        started = {p.name for p in (out / "runs").iterdir()}
+        t0 = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
+        assert proc.wait(timeout=60) == 130
+        assert time.monotonic() - t0 < 10
+        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"  # one line, no traceback
+        assert _wait_gone(seen, 10.0) == {}
+    finally:
+        _end(proc, seen)
+    assert not list(out.rglob(".*.tmp"))
+    finished = {p.parent.name for p in out.glob("runs/*/result.json")}
+    assert finished <= started  # no run taken up after the interrupt was finished
+    assert started - finished  # the runs SUMO was busy with were broken off: no result
+    rerun = subprocess.run(
+        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--jobs", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=SUBPROCESS_ENV,
+        timeout=600,
+    )
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    lines = [x for x in rerun.stdout.splitlines() if x.startswith("[")]
+    assert len(lines) == 15
+    assert sum("skipped, finished before" in x for x in lines) == len(finished)
+    cal = json.loads((out / "calibration.json").read_text())
+    assert cal["complete"] and not cal["failed_runs"] and {r["status"] for r in cal["runs"]} == {"ok"}
+    assert started <= {p.parent.name for p in out.glob("runs/*/result.json")}
