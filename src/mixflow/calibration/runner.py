@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -281,6 +283,11 @@ def _run_or_report(spec, rundir, tools, net_path, lengths, arterial, ramps, keep
         }
 
 
+def _pool_context():
+    """fork on Linux, spawn elsewhere: the start methods mixflow.procs supports (Python 3.14 defaults to forkserver)."""
+    return multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+
+
 def _end_pool(pool: ProcessPoolExecutor) -> None:
     """Terminate the workers (each kills its SUMO child on the way out), cancel the rest and wait for them."""
     workers = list((getattr(pool, "_processes", None) or {}).values())  # our own workers only
@@ -331,7 +338,9 @@ def run_batch(
                 # the pool is created and its workers started (at the first submit) in this thread, as
                 # mixflow.procs requires; starting it is not interrupt-safe, so a Ctrl-C waits until it is done
                 with _interrupts_deferred():
-                    pool = ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo))), initializer=_worker_init)
+                    pool = ProcessPoolExecutor(
+                        max_workers=max(1, min(jobs, len(todo))), mp_context=_pool_context(), initializer=_worker_init
+                    )
                     for i in todo:
                         rd = runs_dir / run_id(specs[i])
                         args = (specs[i], rd, tools, net_path, lengths, arterial, ramps, keep_xml)
