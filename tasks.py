@@ -8,12 +8,15 @@
     python3 tasks.py venv                   # only create / update .venv
 
 Each creates ./.venv on first use (and again when pyproject.toml changes) and installs
-mixflow into it with its test tools and Eclipse SUMO (the optional extra ``sumo``).
+mixflow into it with what that job needs: the case study and the benchmark need mixflow
+alone; the tests need the test tools and Eclipse SUMO (the extras ``dev`` and ``sumo``: the
+suite runs the SUMO calibration); ``calibrate`` needs SUMO. Extras installed once are kept.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -27,19 +30,49 @@ PY = BIN / ("python.exe" if os.name == "nt" else "python")
 STAMP = VENV / ".mixflow-installed"
 
 
-def ensure_venv(extras: str = "dev,sumo") -> None:
+#: the optional extras (pyproject.toml) each job needs
+EXTRAS = {"case-study": (), "bench": (), "calibrate": ("sumo",), "test": ("dev", "sumo"), "venv": ("dev", "sumo")}
+
+
+def plan(stamp: dict | None, pyproject_key: str, needed) -> tuple[str, ...] | None:
+    """The extras to install now, or None when the environment already has what is needed.
+
+    ``stamp`` is what the last install recorded (``{"pyproject": key, "extras": [...]}``): an install
+    for the same pyproject.toml that covered ``needed`` is enough; otherwise install ``needed``
+    together with what was there (so that running the case study does not drop the test tools).
+    """
+    needed = set(needed)
+    if stamp and stamp.get("pyproject") == pyproject_key:
+        have = set(stamp.get("extras", ()))
+        if needed <= have:
+            return None
+        return tuple(sorted(needed | have))
+    have = set(stamp.get("extras", ())) if stamp else set()
+    return tuple(sorted(needed | have))
+
+
+def _read_stamp() -> dict | None:
+    try:
+        return json.loads(STAMP.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def ensure_venv(job: str) -> None:
     if sys.version_info < (3, 11):  # noqa: UP036 - tasks.py runs on whatever python3 is there
         sys.exit(f"tasks.py: Python 3.11 or newer is needed (this is {sys.version.split()[0]})")
-    key = hashlib.sha256((ROOT / "pyproject.toml").read_bytes() + extras.encode()).hexdigest()
-    if STAMP.exists() and STAMP.read_text().strip() == key and PY.exists():
+    key = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    extras = plan(_read_stamp() if PY.exists() else None, key, EXTRAS[job])
+    if extras is None:
         return
     if not PY.exists():
         print(f"tasks.py: creating {VENV}", flush=True)
         venv.EnvBuilder(with_pip=True, clear=True).create(VENV)
-    print(f"tasks.py: installing mixflow[{extras}] into {VENV}", flush=True)
+    target = f".[{','.join(extras)}]" if extras else "."
+    print(f"tasks.py: installing mixflow{target[1:]} into {VENV}", flush=True)
     subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True)
-    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "-e", f".[{extras}]"], cwd=ROOT, check=True)
-    STAMP.write_text(key)
+    subprocess.run([str(PY), "-m", "pip", "install", "--quiet", "-e", target], cwd=ROOT, check=True)
+    STAMP.write_text(json.dumps({"pyproject": key, "extras": list(extras)}))
 
 
 def run(cmd: list[str]) -> int:
@@ -51,21 +84,16 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 0
     job, rest = argv[0], argv[1:]
-    if job == "venv":
-        ensure_venv()
-        return 0
-    if job == "test":
-        ensure_venv()
-        return run([str(PY), "-m", "pytest", *rest])
-    if job == "case-study":
-        ensure_venv()
-        return run([str(BIN / "mixflow"), "reproduce", *rest])
-    if job == "calibrate":
-        ensure_venv()
-        return run([str(BIN / "mixflow"), "calibrate", *rest])
-    if job == "bench":
-        ensure_venv()
-        return run([str(PY), "benchmarks/bench_model.py", *rest])
+    commands = {
+        "venv": None,
+        "test": [str(PY), "-m", "pytest", *rest],
+        "case-study": [str(BIN / "mixflow"), "reproduce", *rest],
+        "calibrate": [str(BIN / "mixflow"), "calibrate", *rest],
+        "bench": [str(PY), "benchmarks/bench_model.py", *rest],
+    }
+    if job in commands:
+        ensure_venv(job)
+        return 0 if commands[job] is None else run(commands[job])
     print(f"tasks.py: unknown job {job!r} (case-study, test, calibrate, bench, venv)", file=sys.stderr)
     return 2
 

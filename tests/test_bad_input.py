@@ -100,11 +100,6 @@ def test_good_input_runs(capsys, tmp_path):
             "regions[0].trip_lengths_m.interior_onramp",
             ["missing", "R->E"],
         ),
-        (
-            lambda d: d["regions"][0]["trip_lengths_m"].update(boundary_boundary=900.0),
-            "regions[0].trip_lengths_m.boundary_boundary",
-            ["no route"],
-        ),
         (lambda d: d["simulation"].update(control_step_s=65.0), "simulation", ["multiple"]),
         (lambda d: d["behaviour"].update(compliance=1.5), "behaviour.compliance", ["less than or equal to 1"]),
         (lambda d: d["demand"].append(copy.deepcopy(d["demand"][0])), "demand[4]", ["twice"]),
@@ -114,6 +109,16 @@ def test_bad_scenarios(capsys, tmp_path, mutate, field, words):
     d = good()
     mutate(d)
     _check(capsys, tmp_path, d, field, words)
+
+
+def test_unused_trip_length_is_a_warning(capsys, tmp_path):
+    d = good()
+    d["regions"][0]["trip_lengths_m"]["boundary_boundary"] = 900.0
+    p = _write(tmp_path, d)
+    rc, err = _run(capsys, p)
+    assert rc == 0
+    field = "regions[0].trip_lengths_m.boundary_boundary"
+    assert err == f"mixflow: warning: {p}: {field}: given but no route with demand uses it"
 
 
 def test_missing_file(capsys, tmp_path):

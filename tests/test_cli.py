@@ -124,3 +124,104 @@ def test_results_are_ordinary_files(paper_run):
     os.umask(umask)
     mode = stat.S_IMODE((paper_run / "summary.json").stat().st_mode)
     assert mode == 0o666 & ~umask
+
+
+def test_bare_mixflow_lists_the_commands_and_version(capsys):
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    for cmd in ("run", "routes", "check", "reproduce", "calibrate"):
+        assert f"    {cmd}" in out
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    from mixflow import __version__
+
+    assert capsys.readouterr().out.strip() == f"mixflow {__version__}"
+
+
+def test_routes_are_numbered_as_guidance_shares(capsys, paper_spec, tmp_path):
+    assert main(["routes", str(PAPER)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    i = out.index("SR1 -> SR2, 2 alternatives")
+    assert out[i + 1 : i + 3] == ["  [0] SR1 -> SR2", "  [1] SR1 -> E12 -> SR2"]
+    # share [0] is the first route's: guidance 1,0 with epsilon 1 sends every SR1 -> SR2 trip on SR1 -> SR2
+    o = tmp_path / "g"
+    rc = main(
+        ["run", str(PAPER), "--policy", "fixed", "--set", "guidance.SR1:SR2=1,0", "--compliance", "1"]
+        + ["--out", str(o), "--no-plots", "--no-progress"]
+    )
+    assert rc == 0
+    df = pd.read_csv(o / "timeseries.csv")
+    assert (df["share_SR1->SR2"] == 1.0).all() and (df["share_SR1->E12->SR2"] == 0.0).all()
+
+
+def test_run_lists_what_it_wrote_and_times_the_writing(paper_run, capsys, tmp_path):
+    out = tmp_path / "r"
+    assert main(["run", str(PAPER), "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    listed = text.split(f"wrote {out}/: ")[1].strip().split(", ")
+    assert sorted(listed) == sorted(p.name for p in out.iterdir())
+    s = json.loads((out / "summary.json").read_text())
+    assert s["wall_s"] > s["simulation_wall_s"] > 0  # writing the figures is in the printed wall time
+    assert f"wall {s['wall_s']:.2f} s" in text
+
+
+def test_policy_with_nothing_to_act_on_warns(capsys, tmp_path):
+    import tomli_w
+
+    from .conftest import corridor_one_region
+
+    p = tmp_path / "noboundary.toml"
+    p.write_text(tomli_w.dumps(corridor_one_region(horizon=600.0)))
+    rc = main(["run", str(p), "--policy", "perimeter", "--out", str(tmp_path / "o"), "--no-plots", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert err == f"mixflow: warning: {p}: policy perimeter: the scenario has no boundaries: nothing to control\n"
+
+
+def test_progress_without_a_terminal_is_plain_lines():
+    import io
+
+    from mixflow.progress import Progress
+
+    buf = io.StringIO()
+    with Progress(5, "cgc", unit="control step", stream=buf, interval=0.0) as p:
+        for _ in range(5):
+            p.update(1)
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 5 and "\r" not in buf.getvalue()
+    assert lines[0].startswith("cgc: 1/5 control steps, ") and lines[-1].startswith("cgc: 5/5 control steps")
+
+
+def test_first_decision_time_leaves_out_the_compilation(monkeypatch, small_spec):
+    """The numba compile before the first MPC decision is warmup_s, not part of max_solve_s."""
+    import time
+
+    from mixflow.control.mpc import MPCPolicy
+    from mixflow.policies import run_policy
+
+    real = MPCPolicy._warm_up
+
+    def slow_warm_up(self, spec):
+        time.sleep(1.0)  # as a cold numba cache would
+        return real(self, spec) + 1.0
+
+    monkeypatch.setattr(MPCPolicy, "_warm_up", slow_warm_up)
+    s = run_policy(small_spec, "ncgc", progress=False).summary()["mpc"]
+    assert s["warmup_s"] >= 1.0 and s["max_solve_s"] < 1.0
+
+
+def test_tasks_installs_only_what_a_job_needs():
+    import importlib.util
+
+    from .conftest import ROOT
+
+    spec = importlib.util.spec_from_file_location("tasks", ROOT / "tasks.py")
+    tasks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tasks)
+    assert "sumo" not in tasks.EXTRAS["case-study"] and "sumo" in tasks.EXTRAS["calibrate"]
+    assert tasks.plan(None, "k", tasks.EXTRAS["case-study"]) == ()  # a fresh machine: mixflow alone
+    have = {"pyproject": "k", "extras": ["dev", "sumo"]}
+    assert tasks.plan(have, "k", tasks.EXTRAS["case-study"]) is None  # nothing to install
+    assert tasks.plan({"pyproject": "k", "extras": []}, "k", ("dev", "sumo")) == ("dev", "sumo")
+    assert tasks.plan({"pyproject": "old", "extras": ["dev"]}, "k", ()) == ("dev",)  # keep what was there

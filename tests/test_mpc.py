@@ -46,7 +46,7 @@ def test_same_seed_same_summary():
     sa, sb = a.summary(), b.summary()
     for s in (sa, sb):
         s.pop("wall_s")
-        for k in ("mean_solve_s", "max_solve_s"):
+        for k in ("mean_solve_s", "max_solve_s", "warmup_s"):
             s["mpc"].pop(k)
     assert sa == sb
     d = two_regions(horizon=1800.0)

@@ -263,3 +263,71 @@ def test_ctrl_c_exits_130_quietly_and_a_rerun_completes(tmp_path):
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["complete"] and not cal["failed_runs"] and {r["status"] for r in cal["runs"]} == {"ok"}
     assert started <= {p.parent.name for p in out.glob("runs/*/result.json")}
+
+
+# --------------------------------------------------------------------------- mixflow reproduce
+
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
+
+
+def _reproduce(out: Path, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mixflow.cli", "reproduce", "--quick", "--jobs", "2", "--out", str(out)]
+        + ["--scenario", str(PAPER)],
+        cwd=cwd,
+        env=SUBPROCESS_ENV,
+        stdout=open(cwd / "stdout.txt", "w"),  # noqa: SIM115 - the child holds it
+        stderr=open(cwd / "stderr.txt", "w"),  # noqa: SIM115
+        start_new_session=True,
+    )
+
+
+def _wait_for_workers(proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: float = 60.0) -> dict[int, int]:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        assert proc.poll() is None, (cwd / "stderr.txt").read_text()[-2000:]
+        found = _descendants([proc.pid])
+        if sum(1 for p in found if _stat(p) and _stat(p)[0] == proc.pid) >= n and (cwd / "rep").exists():
+            return found
+        time.sleep(0.05)
+    pytest.fail("no workers within a minute")
+
+
+def test_kill_9_of_reproduce_ends_its_workers(tmp_path):
+    proc = _reproduce(tmp_path / "rep", tmp_path)
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_workers(proc, tmp_path)
+        time.sleep(1.0)  # the workers are at work
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        assert _wait_gone(seen, 10.0) == {}
+        assert len(seen) >= 2
+    finally:
+        _end(proc, seen)
+
+
+def test_ctrl_c_of_reproduce_exits_130_quietly(tmp_path):
+    out = tmp_path / "rep"
+    proc = _reproduce(out, tmp_path)
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_workers(proc, tmp_path)
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
+        assert _wait_gone(seen, 10.0) == {}
+    finally:
+        _end(proc, seen)
+    assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
+    rerun = subprocess.run(
+        [sys.executable, "-m", "mixflow.cli", "reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)],
+        capture_output=True,
+        text=True,
+        env=SUBPROCESS_ENV,
+        timeout=600,
+    )
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    assert not (out / "INCOMPLETE").exists() and (out / "manifest.json").exists()
+    assert not list(out.rglob(".*.tmp"))

@@ -6,6 +6,9 @@ model of every expressway direction coupled with a route-specific MFD model of e
 arterial region, logit route choice and partial compliance with guidance.
 """
 
+__version__ = "0.1.0"
+
+from .controls import Controls, controls, no_control  # noqa: E402
 from .policies import make_policy, run_policy
 from .results import RunResult
 from .scenario import Scenario, ScenarioError, load_scenario, parse_scenario
@@ -14,9 +17,8 @@ from .spec import NetworkSpec, compile_spec
 from .state import State, initial_state
 from .topology import Route, enumerate_routes
 
-__version__ = "0.1.0"
-
 __all__ = [
+    "__version__",
     "Scenario",
     "ScenarioError",
     "load_scenario",
@@ -32,4 +34,7 @@ __all__ = [
     "RunResult",
     "run_policy",
     "make_policy",
+    "Controls",
+    "controls",
+    "no_control",
 ]

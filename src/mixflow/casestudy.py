@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import procs
+
 __all__ = ["RUNS", "reproduce", "add_reproduce_parser", "PAPER_TABLE2", "PAPER_TABLE3"]
 
 PAPER_TABLE2 = {  # average trip completion flows (veh/s)
@@ -62,12 +64,22 @@ RUNS = (
 QUICK_MPC = {"particles": 6, "iterations": 6, "patience": 3, "prediction_steps": 10, "control_steps": 1}
 
 
-def _scenario_data(path: str, quick: bool) -> dict:
-    from .scenario import load_scenario, scenario_to_dict
+def _scenario_data(path: str, quick: bool, limits=None) -> dict:
+    from .scenario import load_scenario, parse_scenario, scenario_to_dict
 
-    data = scenario_to_dict(load_scenario(path))
+    data = scenario_to_dict(load_scenario(path, limits=limits))
     if quick:
         data["control"]["mpc"].update(QUICK_MPC)
+    import warnings
+
+    from .cli import check_policy
+    from .spec import compile_spec
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the file's warnings were given once already
+        spec = compile_spec(parse_scenario(json.loads(json.dumps(data)), source=path, limits=limits))
+    for policy in sorted({r.policy for r in RUNS}):
+        check_policy(spec, policy, path, limits)
     return data
 
 
@@ -78,7 +90,17 @@ def _fingerprint(data: dict, run: RunSpec) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, progress=None) -> dict:
+_PROGRESS = None  # in a worker: the queue its progress goes to
+
+
+def _worker_init(queue) -> None:
+    """Pool worker: ends with the parent, leaves Ctrl-C to it, sends its progress to ``queue``."""
+    global _PROGRESS
+    procs.worker_init()
+    _PROGRESS = queue
+
+
+def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str) -> dict:
     """Worker: simulate one run, write its files atomically, return its summary."""
     from .io import atomic_path, write_json
     from .policies import make_policy, run_policy
@@ -94,8 +116,8 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, progress=None
         policy.parallel = False  # one thread per worker: runs in parallel use the cores
 
     def on_step(k, n):
-        if progress is not None:
-            progress[run.name] = (k, n)
+        if _PROGRESS is not None:
+            _PROGRESS.put((run.name, k, n))
 
     res = run_policy(spec, policy, progress=False, on_step=on_step)
     summary = res.summary()
@@ -104,7 +126,7 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, progress=None
     rdir = Path(out) / "runs" / run.name
     with atomic_path(rdir / "records.npz") as tmp:
         with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, records=res.records, controls=res.controls)
+            np.savez_compressed(fh, records=res.records, controls=res.controls, guided=res.guided)
     write_json(rdir / "summary.json", summary)  # written last: its presence marks the run finished
     return summary
 
@@ -112,17 +134,35 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, progress=None
 def _load_result(spec, rdir: Path, summary: dict):
     from .results import RunResult
 
-    z = np.load(rdir / "records.npz")
+    with np.load(rdir / "records.npz") as z:
+        records, controls = z["records"], z["controls"]
+        guided = z["guided"] if "guided" in z.files else None
     return RunResult(
         spec=spec,
         policy=summary["policy"],
-        records=z["records"],
-        controls=z["controls"],
+        records=records,
+        controls=controls,
+        guided=guided,
         conservation_error_veh=summary["conservation_error_veh"],
         wall_s=summary["wall_s"],
         mu_per_min=summary["mu_per_min"],
         compliance=summary["compliance"],
     )
+
+
+def _finished(rdir: Path, fingerprint: str) -> dict | None:
+    """The summary of a finished run with this fingerprint whose records load whole, or None."""
+    try:
+        s = json.loads((rdir / "summary.json").read_text())
+        if s.get("fingerprint") != fingerprint:
+            return None
+        with np.load(rdir / "records.npz") as z:
+            rec, ctl = z["records"], z["controls"]
+        if rec.ndim != 2 or ctl.ndim != 2 or rec.shape[0] != ctl.shape[0] or not np.all(np.isfinite(rec)):
+            return None
+        return s
+    except Exception:  # noqa: BLE001 - missing, truncated or foreign files: the run is recomputed
+        return None
 
 
 def reproduce(
@@ -133,62 +173,105 @@ def reproduce(
     jobs: int | None = None,
     progress: bool = True,
     runs: tuple[RunSpec, ...] = RUNS,
+    limits=None,
 ) -> dict:
-    """Run (or resume) the case study and write its tables and figures; return the summaries."""
-    import multiprocessing as mp
+    """Run (or resume) the case study and write its tables and figures; return the summaries.
+
+    The folder is locked while this runs; ``INCOMPLETE`` marks it until the tables, figures and
+    ``manifest.json`` (written last) are all there.
+    """
+    from .io import write_text
+    from .outdir import locked, prepare_resumable
 
     out_p = Path(out)
-    data = _scenario_data(scenario, quick)
+    data = _scenario_data(scenario, quick, limits)
+    with locked(out_p):
+        prepare_resumable(out_p)
+        for name in (*_OUTPUTS, "manifest.json"):
+            (out_p / name).unlink(missing_ok=True)
+        for f in out_p.glob("fig*.png"):
+            f.unlink()
+        write_text(
+            out_p / "INCOMPLETE",
+            f"mixflow reproduce (pid {os.getpid()}) is writing this folder; if it is not running any more, run "
+            "the same command again to finish it (finished runs are kept).\n",
+        )
+        summaries = _run_all(data, out_p, runs, jobs, progress)
+        write_outputs(scenario, data, out_p, summaries, runs)
+        (out_p / "INCOMPLETE").unlink()
+    return summaries
+
+
+_OUTPUTS = ("tables.md", "tables.csv", "summaries.json")
+
+
+def _run_all(data: dict, out_p: Path, runs, jobs, progress) -> dict:
+    import multiprocessing as mp
+
     todo, summaries = [], {}
     for run in runs:
         fp = _fingerprint(data, run)
-        sfile = out_p / "runs" / run.name / "summary.json"
-        if sfile.exists():
-            try:
-                s = json.loads(sfile.read_text())
-            except (OSError, ValueError):
-                s = {}
-            if s.get("fingerprint") == fp and (sfile.parent / "records.npz").exists():
-                summaries[run.name] = s
-                continue
-        todo.append((run, fp))
+        s = _finished(out_p / "runs" / run.name, fp)
+        if s is not None:
+            summaries[run.name] = s
+        else:
+            todo.append((run, fp))
     if progress and summaries:
         print(f"reproduce: {len(summaries)} run(s) already finished in {out_p / 'runs'}, skipped", flush=True)
+    if not todo:
+        return summaries
     jobs = jobs or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
-    if todo:
-        ctx = mp.get_context("spawn")
-        with ctx.Manager() as manager:
-            prog = manager.dict()
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-                futs = {pool.submit(_run_one, data, run, str(out_p), fp, prog): run for run, fp in todo}
-                pending = set(futs)
-                while pending:
-                    done = {f for f in pending if f.done()}
-                    for f in done:
-                        run = futs[f]
-                        summaries[run.name] = f.result()
-                        if progress:
-                            s = summaries[run.name]
-                            _line(
-                                f"{run.name}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
-                                f"conservation error {s['conservation_error_veh']:.1e} veh",
-                                end="\n",
-                            )
-                    pending -= done
-                    if progress and pending:
-                        parts = [
-                            f"{futs[f].name} {prog.get(futs[f].name, (0, 0))[0]}/{prog.get(futs[f].name, (0, 0))[1]}"
-                            for f in pending
-                            if futs[f].name in prog
-                        ]
+    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no numba threads inherited
+    queue = ctx.Queue()
+    state: dict[str, tuple[int, int]] = {}
+    last_line = 0.0
+    tty = sys.stdout.isatty()
+    with procs.term_as_interrupt():
+        pool = None
+        try:
+            with procs.interrupts_deferred():  # starting a pool is not interrupt-safe
+                pool = ProcessPoolExecutor(
+                    max_workers=min(jobs, len(todo)), mp_context=ctx, initializer=_worker_init, initargs=(queue,)
+                )
+                futs = {pool.submit(_run_one, data, run, str(out_p), fp): run for run, fp in todo}
+            pending = set(futs)
+            while pending:
+                done = {f for f in pending if f.done()}
+                for f in done:
+                    run = futs[f]
+                    summaries[run.name] = f.result()
+                    state.pop(run.name, None)
+                    if progress:
+                        s = summaries[run.name]
                         _line(
-                            f"[{len(summaries)}/{len(runs)} done, {time.perf_counter() - t0:.0f} s] "
-                            + " | ".join(parts)
+                            f"{run.name}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
+                            f"conservation error {s['conservation_error_veh']:.1e} veh",
+                            end="\n",
                         )
-                    if pending:
-                        time.sleep(0.5)
-    write_outputs(scenario, data, out_p, summaries, runs)
+                pending -= done
+                while True:
+                    try:
+                        name, k, n = queue.get_nowait()
+                    except Exception:  # noqa: BLE001 - queue.Empty: nothing more for now
+                        break
+                    if any(futs[f].name == name for f in pending):
+                        state[name] = (k, n)
+                now = time.perf_counter()
+                if progress and pending and (tty or now - last_line >= 10.0):
+                    last_line = now
+                    parts = " | ".join(f"{nm} {k}/{n}" for nm, (k, n) in state.items())
+                    _line(f"[{len(summaries)}/{len(runs)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
+                if pending:
+                    time.sleep(0.2)
+            pool.shutdown(wait=True)
+        except BaseException:
+            if pool is not None:
+                with procs.no_interrupts():
+                    procs.end_pool(pool)
+            raise
+        finally:
+            queue.close()
     return summaries
 
 
@@ -289,12 +372,23 @@ def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -
     write_text(out / "tables.csv", csv)
     write_json(out / "summaries.json", summaries)
 
-    spec = compile_spec(parse_scenario(data))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the scenario's warnings were given when it was loaded
+        spec = compile_spec(parse_scenario(json.loads(json.dumps(data))))
     res = {name: _load_result(spec, out / "runs" / name, s) for name, s in summaries.items()}
     from . import casestudy_plots as cp
+    from .outdir import write_manifest
 
+    files = ["tables.md", "tables.csv", "summaries.json"]
     for fname, fig in cp.all_figures(res):
         save_figure(fig, out / fname)
+        files.append(fname)
+    files += [f"runs/{name}/{f}" for name in summaries for f in ("summary.json", "records.npz")]
+    from .cli import command_line
+
+    write_manifest(out, command=command_line(), files=files, extra={"scenario": scenario, "runs": list(summaries)})
 
 
 def add_reproduce_parser(sub) -> None:
@@ -313,18 +407,24 @@ def add_reproduce_parser(sub) -> None:
 
 
 def _cmd(args) -> int:
-    from .cli import UsageError, _ensure_dir
+    from .cli import UsageError, limits_from
 
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
-    _ensure_dir(Path(args.out))
     t0 = time.perf_counter()
-    s = reproduce(args.scenario, args.out, quick=args.quick, jobs=args.jobs, progress=not args.no_progress)
+    s = reproduce(
+        args.scenario,
+        args.out,
+        quick=args.quick,
+        jobs=args.jobs,
+        progress=not args.no_progress,
+        limits=limits_from(args),
+    )
     md, _, rel = _tables(s)
     print(md)
     print(rel)
     print(
         f"reproduce: {len(s)} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/tables.md, "
-        f"tables.csv, summaries.json and figures"
+        f"tables.csv, summaries.json, figures and manifest.json"
     )
     return 0

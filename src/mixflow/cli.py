@@ -1,20 +1,26 @@
-"""Command line: ``mixflow run | routes | check`` (and the case study and calibration).
+"""Command line: ``mixflow run | routes | check | reproduce | calibrate``.
 
-Every problem with the input -- a malformed scenario, an impossible parameter, a
-missing optional dependency -- ends with one line on stderr naming the file, the field
-and the problem, and exit status 2.
+Every problem with the input -- a malformed scenario, an impossible parameter, a busy or
+unwritable output folder, a missing optional dependency -- ends with one line per problem on
+stderr naming the file, the field and the problem, and exit status 2; Ctrl-C exits 130 with
+one line. Warnings are one line each (``mixflow: warning: ...``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shlex
 import sys
+import time
+import warnings
 from pathlib import Path
 
+from . import __version__
 from .scenario import ScenarioError
 
-__all__ = ["main"]
+__all__ = ["main", "UsageError", "build_parser"]
 
 POLICIES_BASE = ("ngnc", "fixed")
 
@@ -28,20 +34,28 @@ class UsageError(Exception):
     """A bad command-line value: reported in one line, exit status 2."""
 
 
+class PolicyWarning(UserWarning):
+    """A policy with nothing to act on in this scenario."""
+
+
 def _policies() -> tuple[str, ...]:
-    try:
-        from .control import CONTROLLERS
-    except ImportError:
-        return POLICIES_BASE
+    from .control import CONTROLLERS
+
     return POLICIES_BASE + tuple(CONTROLLERS)
 
 
-def _load(path: str, *, mu=None, compliance=None, seed=None):
+def limits_from(args):
+    from .limits import Limits
+
+    return Limits(allow_large=bool(getattr(args, "allow_large", False)))
+
+
+def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
     """Load, apply command-line overrides, validate again; return (scenario, spec)."""
     from .scenario import load_scenario, parse_scenario, scenario_to_dict
     from .spec import compile_spec
 
-    sc = load_scenario(path)
+    sc = load_scenario(path, limits=limits)
     if mu is not None or compliance is not None or seed is not None:
         data = scenario_to_dict(sc)
         if mu is not None:
@@ -50,8 +64,43 @@ def _load(path: str, *, mu=None, compliance=None, seed=None):
             data["behaviour"]["compliance"] = compliance
         if seed is not None:
             data["control"]["mpc"]["seed"] = seed
-        sc = parse_scenario(data, source=f"{path} (with command-line values)")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the file's warnings were given once already
+            sc = parse_scenario(data, source=f"{path} (with command-line values)", limits=limits)
     return sc, compile_spec(sc, source=path)
+
+
+def check_policy(spec, policy_name: str, source: str, limits) -> None:
+    """Refuse an MPC run that would not fit the limits; warn when a policy has nothing to act on."""
+    from .limits import policy_problems
+
+    problems = policy_problems(spec.scenario, list(spec.routes), policy_name, limits)
+    if problems:
+        raise ScenarioError(source, problems=problems)
+    sl = spec.control_slices()
+    n_u = sl["perimeter"].stop - sl["perimeter"].start
+    n_eta = sl["metering"].stop - sl["metering"].start
+    n_g = sl["guidance"].stop - sl["guidance"].start
+    eps = spec.compliance
+    nothing = {
+        "perimeter": (n_u == 0, "has no boundaries"),
+        "alinea": (n_eta == 0, "has no on-ramps"),
+        "alinea+perimeter": (n_u + n_eta == 0, "has neither boundaries nor on-ramps"),
+        "ncgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
+        "cgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
+    }
+    if policy_name in nothing and nothing[policy_name][0]:
+        warnings.warn(
+            PolicyWarning(
+                f"{source}: policy {policy_name}: the scenario {nothing[policy_name][1]}: nothing to control"
+            ),
+            stacklevel=2,
+        )
+    if policy_name in ("ncgc", "cgc") and n_g and eps == 0:
+        warnings.warn(
+            PolicyWarning(f"{source}: behaviour.compliance: is 0, so {policy_name}'s route guidance has no effect"),
+            stacklevel=2,
+        )
 
 
 def _resolved_toml(spec, policy, fixed_ov) -> str:
@@ -71,38 +120,43 @@ def _resolved_toml(spec, policy, fixed_ov) -> str:
     return header + tomli_w.dumps(data)
 
 
+def command_line() -> str:
+    return "mixflow " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
 def cmd_run(args) -> int:
     from .io import write_json, write_text
+    from .outdir import RunFolder, write_manifest
     from .plotting import save_figure
     from .policies import make_policy, parse_assignments, run_policy
 
-    sc, spec = _load(args.scenario, mu=args.mu, compliance=args.compliance, seed=args.seed)
+    t0 = time.perf_counter()
+    limits = limits_from(args)
+    sc, spec = load(args.scenario, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
     fixed_ov = parse_assignments(args.set) if args.set else {}
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario)
-    out = Path(args.out)
-    _ensure_dir(out)
-    res = run_policy(spec, policy, progress=not args.no_progress)
-    summary = res.summary()
-    write_text(out / "timeseries.csv", res.to_pandas().to_csv(index=False, float_format="%.6g"))
-    write_json(out / "summary.json", summary)
-    write_text(out / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov))
-    if not args.no_plots:
-        for kind in ("overview", "density", "mfd"):
-            save_figure(res.plot(kind), out / f"{kind}.png")
-    _print_summary(summary, out)
+    check_policy(spec, args.policy, args.scenario, limits)
+    with RunFolder(args.out) as folder:
+        res = run_policy(spec, policy, progress=not args.no_progress)
+        d = folder.path
+        files = ["timeseries.csv", "summary.json", "scenario.resolved.toml"]
+        summary = res.summary()
+        write_text(d / "timeseries.csv", res.to_pandas().to_csv(index=False, float_format="%.6g"))
+        write_text(d / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov))
+        if not args.no_plots:
+            for kind in ("overview", "density", "mfd") if spec.expressway_names else ("overview", "mfd"):
+                save_figure(res.plot(kind), d / f"{kind}.png")
+                files.append(f"{kind}.png")
+        summary["wall_s"] = time.perf_counter() - t0  # the whole command, writing included
+        summary["simulation_wall_s"] = res.wall_s
+        write_json(d / "summary.json", summary)
+        write_manifest(d, command=command_line(), files=files, extra={"policy": policy.name})
+        folder.commit()
+    _print_summary(summary, Path(args.out), files + ["manifest.json"])
     return 0
 
 
-def _ensure_dir(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{out}: --out: cannot create directory ({exc.strerror})") from None
-    if not out.is_dir():
-        raise UsageError(f"{out}: --out: not a directory")
-
-
-def _print_summary(s: dict, out: Path) -> None:
+def _print_summary(s: dict, out: Path, files: list[str]) -> None:
     acc, flw = s["avg_accumulation"], s["avg_completion_flow"]
     names = [k for k in acc if k != "total"] + ["total"]
     w = max(len(n) for n in names) + 2
@@ -112,36 +166,44 @@ def _print_summary(s: dict, out: Path) -> None:
         print(f"{n:{w}}{acc[n]:>24.1f}{flw[n]:>30.3f}")
     print(
         f"TTS {s['tts_veh_h']:.1f} veh h   max origin queue {s['max_origin_queue_veh']:.1f} veh   "
-        f"conservation error {s['conservation_error_veh']:.2e} veh   wall {s['wall_s']:.2f} s"
+        f"conservation error {s['conservation_error_veh']:.2e} veh"
     )
     if "mpc" in s:
         m = s["mpc"]
         print(
             f"MPC: {m['decisions']} decisions, mean {m['mean_solve_s']:.3f} s, max {m['max_solve_s']:.3f} s, "
-            f"{m['model_evaluations']} particle rollouts"
+            f"{m['model_evaluations']} particle rollouts (compilation before the first decision: {m['warmup_s']:.1f} s)"
         )
-    print(f"wrote {out}/timeseries.csv, summary.json, scenario.resolved.toml")
+    print(f"wall {s['wall_s']:.2f} s (simulation {s['simulation_wall_s']:.2f} s, the rest writing)")
+    print(f"wrote {out}/: " + ", ".join(files))
 
 
 def cmd_routes(args) -> int:
     from .scenario import load_scenario
-    from .topology import enumerate_routes
+    from .topology import enumerate_routes, od_routes
 
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, limits=limits_from(args))
     routes = enumerate_routes(sc)
     if args.json:
         print(json.dumps([list(r.nodes) for r in routes]))
         return 0
     with_demand = {(d.origin, d.destination) for d in sc.demand}
-    print(f"{len(routes)} routes in {args.scenario}:")
-    for r in routes:
-        mark = "" if (r.origin, r.destination) in with_demand else "   (no demand)"
-        print(f"  {r.origin:>6} -> {r.destination:<6}  {' -> '.join(r.nodes)}{mark}")
+    by_od = od_routes(routes)
+    print(
+        f"{len(routes)} routes in {args.scenario}, by OD pair; [j] is the route's place in guidance shares "
+        "(--set guidance.O:D=S0,S1,... and [fixed_control] guidance)"
+    )
+    for (o, d), rts in by_od.items():
+        note = "" if (o, d) in with_demand else "   (no demand)"
+        alt = f", {len(rts)} alternatives" if len(rts) > 1 else ""
+        print(f"{o} -> {d}{alt}{note}")
+        for j, r in enumerate(rts):
+            print(f"  [{j}] {' -> '.join(r.nodes)}")
     return 0
 
 
 def cmd_check(args) -> int:
-    _, spec = _load(args.scenario)
+    _, spec = load(args.scenario, limits=limits_from(args))
     print(
         f"{args.scenario}: ok ({len(spec.region_names)} regions, {len(spec.expressway_names)} expressway "
         f"directions, {len(spec.routes)} routes with demand, {spec.n_controls} control variables, "
@@ -150,15 +212,29 @@ def cmd_check(args) -> int:
     return 0
 
 
+def _add_allow_large(p) -> None:
+    p.add_argument(
+        "--allow-large",
+        action="store_true",
+        help="run a scenario that exceeds the size limits (memory, estimated time, file size, profile points)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(prog="mixflow", description="Mixed expressway/arterial network model and cooperative control.")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    ap = _Parser(
+        prog="mixflow",
+        description="Mixed expressway/arterial network model and cooperative control (Di et al.).",
+        epilog="mixflow COMMAND --help describes a command.",
+    )
+    ap.add_argument("--version", action="version", version=f"mixflow {__version__}")
+    sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
 
     r = sub.add_parser(
         "run",
         help="simulate a scenario under a policy",
         description="Simulate SCENARIO under a policy and write timeseries.csv, summary.json, "
-        "scenario.resolved.toml and figures to --out.",
+        "scenario.resolved.toml, figures and manifest.json to --out (written beside it and renamed into "
+        "place when complete; an earlier run there is replaced).",
     )
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--policy", default="ngnc", choices=_policies(), help="control policy (default: ngnc)")
@@ -175,51 +251,90 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
     r.add_argument("--seed", type=int, default=None, help="override the MPC's random seed (control.mpc.seed)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--no-progress", action="store_true", help="no progress display")
+    _add_allow_large(r)
     r.set_defaults(func=cmd_run)
 
     q = sub.add_parser(
         "routes",
         help="list the routes the topology allows",
-        description="List the routes enumerated from SCENARIO's topology.",
+        description="List the routes enumerated from SCENARIO's topology, by OD pair, numbered in the order "
+        "guidance shares use.",
     )
     q.add_argument("scenario")
     q.add_argument("--json", action="store_true", help="print a JSON list of node-name lists")
+    _add_allow_large(q)
     q.set_defaults(func=cmd_routes)
 
     c = sub.add_parser("check", help="validate a scenario file", description="Validate SCENARIO and compile it.")
     c.add_argument("scenario")
+    _add_allow_large(c)
     c.set_defaults(func=cmd_check)
 
-    try:
-        from .casestudy import add_reproduce_parser
+    from .casestudy import add_reproduce_parser
 
-        add_reproduce_parser(sub)
-    except ImportError:
-        pass
-    try:
-        from .calibration.cli import add_calibrate_parser
+    add_reproduce_parser(sub)
+    _add_allow_large(sub.choices["reproduce"])
+    from .calibration.cli import add_calibrate_parser
 
-        add_calibrate_parser(sub)
-    except ImportError:
-        pass
+    add_calibrate_parser(sub)
     return ap
 
 
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None):  # noqa: ARG001
+    text = str(message).replace("\n", " ")
+    if not issubclass(category, UserWarning) or category is UserWarning:
+        text = f"{text} ({category.__name__})"
+    try:
+        print(f"mixflow: warning: {text}", file=sys.stderr, flush=True)
+    except (BrokenPipeError, ValueError):
+        pass
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: send what is left of stdout nowhere (and no error at exit)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
+    from .outdir import OutputError
+    from .records import NonFiniteError
+
     ap = build_parser()
     args = ap.parse_args(argv)
+    if args.command is None:
+        ap.print_help()
+        return 0
+    old = warnings.showwarning
+    warnings.showwarning = _one_line_warnings
     try:
         return int(args.func(args) or 0)
     except ScenarioError as exc:
+        for line in exc.lines():
+            print(f"mixflow: {line}", file=sys.stderr)
+        return 2
+    except (UsageError, OutputError) as exc:
         print(f"mixflow: {exc}", file=sys.stderr)
         return 2
-    except UsageError as exc:
-        print(f"mixflow: {exc}", file=sys.stderr)
+    except NonFiniteError as exc:
+        src = getattr(args, "scenario", None)
+        print(f"mixflow: {src + ': ' if src else ''}{exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("mixflow: out of memory (the run is larger than this machine can hold)", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("mixflow: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `mixflow routes x.toml | head`
+        _quiet_stdout()
+        return 141
+    finally:
+        warnings.showwarning = old
 
 
 if __name__ == "__main__":

@@ -26,6 +26,8 @@ __all__ = [
 ]
 
 _TINY = 1e-300
+#: m/s: the speed of a jammed cell in travel-time estimates (a finite, very long time)
+MIN_SPEED = 1e-9
 
 
 def ctm_sending(K, vf, cap):
@@ -58,7 +60,7 @@ def cell_travel_time(length, K, vf, w, kj):
     V is eq. (11) (written out, so that the compiled kernel can inline it).
     """
     speed = np.minimum(vf, w * (kj - K) / np.maximum(K, _TINY))
-    return length / np.maximum(speed, 1e-9)
+    return length / np.maximum(speed, MIN_SPEED)
 
 
 def mfd_speed(n, vf, ncr, xi, gamma):

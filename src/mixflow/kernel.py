@@ -18,6 +18,7 @@ from . import equations as _eq
 
 __all__ = ["rollout_serial", "rollout_parallel"]
 
+_MIN_SPEED = _eq.MIN_SPEED
 _send = njit(inline="always")(_eq.ctm_sending)
 _recv = njit(inline="always")(_eq.ctm_receiving)
 _mcap = njit(inline="always")(_eq.merge_capacity)
@@ -25,8 +26,12 @@ _mcap = njit(inline="always")(_eq.merge_capacity)
 
 @njit(inline="always")
 def _ctt(length, K, vf, w, kj):
-    """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division."""
-    return length * max(1.0 / vf, K / max(w * (kj - K), 1e-300))
+    """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division.
+
+    As :func:`mixflow.equations.cell_travel_time`, the speed of a jammed cell is floored at
+    ``MIN_SPEED`` so that its time stays finite.
+    """
+    return length * min(max(1.0 / vf, K / max(w * (kj - K), 1e-300)), 1.0 / _MIN_SPEED)
 
 
 @njit(inline="always")
@@ -170,7 +175,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 shares[y] = 1.0
                 q[y] = dem[k, d]
                 continue
-            tmin = 1e300
+            tmin = np.inf
             for jj in range(m):
                 y = A.d_routes[d, jj]
                 t = 0.0
@@ -441,7 +446,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
             for y in range(nY):
                 queued += queue[y]
             err = cum[0] - cum[1] - inside - queued
-            if abs(err) > maxerr:
+            if not abs(err) <= maxerr and maxerr == maxerr:  # NaN sticks: it must not pass as 0
                 maxerr = abs(err)
             rk[roff[13]] = err
     for sl in range(nS):  # scatter the slots back into the dense state

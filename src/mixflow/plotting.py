@@ -391,7 +391,7 @@ def plot_compare(results: dict, *, what: str = "total"):
     styles = line_styles(len(results))
     for (name, res), (c, ls) in zip(results.items(), styles, strict=True):
         t = res.time_s / 3600.0
-        flow = res.group("region_M").sum(1) + res.group("exp_out").sum(1)
+        flow = res.completion_flow().sum(1) + res.group("exp_out").sum(1)  # as Table II: M + F + last cells
         acc = res.group("region_acc").sum(1) + res.group("exp_acc").sum(1)
         axs[0].plot(t, flow, color=c, ls=ls, label=name)
         axs[1].plot(t, acc, color=c, ls=ls, label=name)

@@ -18,6 +18,9 @@ from typing import Protocol
 
 import numpy as np
 
+from .controls import controls, shares_to_guidance
+from .progress import Progress
+from .records import NonFiniteError, check_finite
 from .results import RunResult
 from .scenario import ScenarioError
 from .simulate import simulate
@@ -58,78 +61,22 @@ class NoControl:
         return np.ones(spec.n_controls)
 
 
-def shares_to_guidance(shares) -> np.ndarray:
-    """Route shares (summing to 1) -> the m-1 stick-breaking guidance variables."""
-    shares = np.asarray(shares, float)
-    g = np.zeros(len(shares) - 1)
-    rest = 1.0
-    for j in range(len(shares) - 1):
-        g[j] = min(max(shares[j] / rest, 0.0), 1.0) if rest > 1e-12 else 0.0
-        rest -= shares[j]
-    return g
-
-
 class FixedControlPolicy:
-    """Constant perimeter rates, metering rates and guidance shares."""
+    """Constant perimeter rates, metering rates and guidance shares (:func:`mixflow.controls.controls`)."""
 
     open_loop = True
 
     def __init__(self, spec: NetworkSpec, *, perimeter=None, metering=None, guidance=None, source="(fixed)"):
         self.name = "fixed"
-        ctrl = np.ones(spec.n_controls)
-        sl = spec.control_slices()
-        guided = np.zeros(len(spec.od_pairs), bool)
-        for label, val in (perimeter or {}).items():
-            if label not in spec.boundary_labels:
-                raise ScenarioError(
-                    source,
-                    f"perimeter.{label}",
-                    f"unknown boundary direction (known: {', '.join(spec.boundary_labels)})",
-                )
-            ctrl[sl["perimeter"].start + spec.boundary_labels.index(label)] = _unit(val, source, f"perimeter.{label}")
-        for label, val in (metering or {}).items():
-            if label not in spec.onramp_labels:
-                raise ScenarioError(
-                    source, f"metering.{label}", f"unknown on-ramp (known: {', '.join(spec.onramp_labels)})"
-                )
-            ctrl[sl["metering"].start + spec.onramp_labels.index(label)] = _unit(val, source, f"metering.{label}")
-        od_labels = [f"{o}:{d}" for o, d in spec.od_pairs]
-        for label, shares in (guidance or {}).items():
-            if label not in od_labels:
-                raise ScenarioError(
-                    source, f"guidance.{label}", "unknown OD pair (give ORIGIN:DESTINATION with demand)"
-                )
-            d = od_labels.index(label)
-            m = len(spec.od_route_index[d])
-            if m < 2:
-                raise ScenarioError(source, f"guidance.{label}", "this OD pair has a single route")
-            shares = [_unit(s, source, f"guidance.{label}") for s in np.atleast_1d(shares)]
-            if len(shares) != m:
-                routes = ", ".join(spec.routes[y].label for y in spec.od_route_index[d])
-                raise ScenarioError(source, f"guidance.{label}", f"give {m} route shares, in the order {routes}")
-            if abs(sum(shares) - 1.0) > 1e-6:
-                raise ScenarioError(source, f"guidance.{label}", f"route shares sum to {sum(shares):g}, not 1")
-            off = sl["guidance"].start + int(spec.arrays.d_goff[d])
-            ctrl[off : off + m - 1] = shares_to_guidance(shares)
-            guided[d] = True
-        self.ctrl = ctrl
-        self._guided = guided
+        c = controls(spec, perimeter=perimeter, metering=metering, guidance=guidance, source=source)
+        self.ctrl = c.values
+        self._guided = c.guided
 
     def guided(self, spec):
         return self._guided
 
     def decide(self, spec, state, k_ctrl):
         return self.ctrl
-
-
-def _unit(val, source, field) -> float:
-    try:
-        x = float(val)
-    except (TypeError, ValueError):
-        raise ScenarioError(source, field, f"{val!r} is not a number") from None
-    if not (0.0 <= x <= 1.0):
-        raise ScenarioError(source, field, f"{x:g} is outside [0, 1]")
-    return x
 
 
 def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict]:
@@ -157,12 +104,13 @@ def make_policy(spec: NetworkSpec, name: str, *, overrides: list[str] | None = N
     if name == "fixed":
         fc = spec.scenario.fixed_control
         per, met, gui = dict(fc.perimeter), dict(fc.metering), dict(fc.guidance)
-        if overrides:
+        if overrides:  # the scenario's own values were checked on load: problems are the overrides'
             ov = parse_assignments(overrides)
             per.update(ov["perimeter"])
             met.update(ov["metering"])
             gui.update(ov["guidance"])
-        return FixedControlPolicy(spec, perimeter=per, metering=met, guidance=gui, source=source or "fixed_control")
+        src = "--set" if overrides else (source or "fixed_control")
+        return FixedControlPolicy(spec, perimeter=per, metering=met, guidance=gui, source=src)
     from .control import make_controller  # the MPC and feedback policies
 
     return make_controller(spec, name)
@@ -182,6 +130,7 @@ def run_policy(
     """Run ``policy`` on the plant (the model itself) over the scenario's horizon.
 
     ``on_step(k, n)`` is called after each of the n control steps of a closed-loop policy.
+    Raises :class:`mixflow.records.NonFiniteError` as soon as the model produces NaN or inf.
     """
     if isinstance(policy, str):
         policy = make_policy(spec, policy)
@@ -197,38 +146,39 @@ def run_policy(
         ctrl = np.array([policy.decide(spec, st, kc) for kc in range(nck)])
         ro = simulate(spec, st, controls=ctrl[None], mu_per_s=mu, compliance=eps_od, record=True)
         recs = ro.records[0]
+        check_finite(spec, recs)
+        _check_state(spec, ro.state, spec.n_steps)
         err = float(ro.max_error[0])
         steps_ctrl = np.repeat(ctrl, spc, axis=0)[: spec.n_steps]
     else:
-        bar = _progress(nck, f"{label or policy.name}", progress)
         if hasattr(policy, "reset"):
             policy.reset(spec, mu_per_s=mu, compliance=eps)
         chunks, applied, err = [], [], 0.0
-        for kc in range(nck):
-            c = np.asarray(policy.decide(spec, st, kc), float)
-            k0 = kc * spc
-            n = min(spc, spec.n_steps - k0)
-            ro = simulate(
-                spec,
-                st,
-                controls=c[None, None],
-                start_step=k0,
-                n_steps=n,
-                mu_per_s=mu,
-                compliance=eps_od,
-                record=True,
-                parallel=False,
-            )
-            st = ro.state
-            chunks.append(ro.records[0])
-            applied.append(np.repeat(c[None], n, axis=0))
-            err = max(err, float(ro.max_error[0]))
-            if bar is not None:
+        with Progress(nck, label or policy.name, unit="control step", enabled=progress) as bar:
+            for kc in range(nck):
+                c = np.asarray(policy.decide(spec, st, kc), float)
+                k0 = kc * spc
+                n = min(spc, spec.n_steps - k0)
+                ro = simulate(
+                    spec,
+                    st,
+                    controls=c[None, None],
+                    start_step=k0,
+                    n_steps=n,
+                    mu_per_s=mu,
+                    compliance=eps_od,
+                    record=True,
+                    parallel=False,
+                )
+                check_finite(spec, ro.records[0], start_step=k0)
+                _check_state(spec, ro.state, k0 + n)
+                st = ro.state
+                chunks.append(ro.records[0])
+                applied.append(np.repeat(c[None], n, axis=0))
+                err = max(err, float(ro.max_error[0]))
                 bar.update(1)
-            if on_step is not None:
-                on_step(kc + 1, nck)
-        if bar is not None:
-            bar.close()
+                if on_step is not None:
+                    on_step(kc + 1, nck)
         recs = np.concatenate(chunks)
         steps_ctrl = np.concatenate(applied)
     extra = policy.stats() if hasattr(policy, "stats") else {}
@@ -246,9 +196,10 @@ def run_policy(
     )
 
 
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="step", leave=False, mininterval=0.5)
+def _check_state(spec: NetworkSpec, st: State, k: int) -> None:
+    for name, a in zip(("n", "K", "Kon", "Koff", "queue", "cum"), st.arrays(), strict=True):
+        if not np.all(np.isfinite(a)):
+            raise NonFiniteError(
+                f"the model produced a non-finite state ({name}) at t = {k * float(spec.arrays.ts):g} s; "
+                "a parameter of the scenario is probably out of range"
+            )

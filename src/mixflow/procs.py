@@ -49,8 +49,19 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
-__all__ = ["worker_init", "child_preexec", "popen_kwargs", "set_parent_death_signal"]
+__all__ = [
+    "worker_init",
+    "child_preexec",
+    "popen_kwargs",
+    "set_parent_death_signal",
+    "pool_context",
+    "end_pool",
+    "interrupts_deferred",
+    "no_interrupts",
+    "term_as_interrupt",
+]
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 WATCHDOG_POLL_S = 1.0
@@ -152,3 +163,82 @@ def popen_kwargs(new_session: bool = True) -> dict:
     """
     _prctl()  # resolve the function before the fork, not in the child
     return {"preexec_fn": functools.partial(child_preexec, os.getpid()), "start_new_session": new_session}
+
+
+@contextmanager
+def term_as_interrupt():
+    """While the batch runs, SIGTERM to this process unwinds like Ctrl-C (so the workers are ended too)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextmanager
+def interrupts_deferred():
+    """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then raise KeyboardInterrupt.
+
+    A process forked meanwhile (a pool worker, before its initializer has run) inherits the handler: there
+    a SIGTERM ends the process at once and a SIGINT is ignored.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    owner = os.getpid()
+    got = []
+
+    def hold(signum, frame):  # noqa: ARG001
+        if os.getpid() == owner:
+            got.append(signum)
+        elif signum == signal.SIGTERM:
+            os._exit(143)
+
+    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if got:
+        raise KeyboardInterrupt
+
+
+@contextmanager
+def no_interrupts():
+    """Ignore SIGINT and SIGTERM (in the main thread): a second Ctrl-C must not break off ending the workers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def pool_context():
+    """fork on Linux, spawn elsewhere: the start methods mixflow.procs supports (Python 3.14 defaults to forkserver)."""
+    return multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+
+
+def end_pool(pool) -> None:
+    """Terminate the workers (each kills its SUMO child on the way out), cancel the rest and wait for them."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())  # our own workers only
+    for p in workers:
+        try:
+            if p.is_alive():
+                os.kill(p.pid, signal.SIGTERM)
+        except (ProcessLookupError, ValueError):
+            pass
+    pool.shutdown(wait=True, cancel_futures=True)
+    for p in workers:
+        p.join(timeout=30)

@@ -8,7 +8,11 @@ import numpy as np
 
 from .spec import NetworkSpec
 
-__all__ = ["record_layout"]
+__all__ = ["record_layout", "NonFiniteError", "check_finite"]
+
+
+class NonFiniteError(ArithmeticError):
+    """The model produced NaN or inf; the message says in which column and when first."""
 
 
 @lru_cache(maxsize=64)
@@ -26,7 +30,7 @@ def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.nd
     spec_groups = [
         ("region_acc", [f"acc_{r}" for r in R]),
         ("exp_acc", [f"acc_{e}" for e in E]),
-        ("ramp_acc", [f"acc_ramps_{e}" for e in E]),
+        ("ramp_acc", [f"ramps_{e}" for e in E]),  # on- and off-ramp cells of each direction
         ("region_M", [f"M_{r}" for r in R]),  # trips ended + boundary transfers, eqs. (14)-(15)
         ("region_F", [f"F_{r}" for r in R]),  # transfers to on-ramps, eqs. (16)-(17)
         ("region_done", [f"arrived_{r}" for r in R]),
@@ -45,7 +49,30 @@ def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.nd
         offsets.append(len(columns))
         columns.extend(cols)
     offsets.append(len(columns))
+    if len(set(columns)) != len(columns):  # names are validated on load so that this cannot happen
+        dup = sorted({c for c in columns if columns.count(c) > 1})
+        raise ValueError(f"record columns collide: {', '.join(dup)}")
     return groups, columns, np.array(offsets, dtype=np.int64)
+
+
+def check_finite(spec: NetworkSpec, records: np.ndarray, *, start_step: int = 0, what: str = "the model") -> None:
+    """Raise :class:`NonFiniteError` if ``records`` [n_steps, n_cols] holds NaN or inf, naming the first."""
+    bad = ~np.isfinite(records)
+    if not bad.any():
+        return
+    _, cols, _ = record_layout(spec)
+    k = int(np.flatnonzero(bad.any(axis=1))[0])
+    where = [cols[j] for j in np.flatnonzero(bad[k])]
+    val = records[k, np.flatnonzero(bad[k])[0]]
+    more = (
+        f" (and {len(where) - 1} more: {', '.join(where[1:4])}{', ...' if len(where) > 4 else ''})"
+        if len(where) > 1
+        else ""
+    )
+    raise NonFiniteError(
+        f"{what} produced a non-finite value ({val}) at t = {(start_step + k) * float(spec.arrays.ts):g} s in "
+        f"{where[0]}{more}; a parameter of the scenario is probably out of range"
+    )
 
 
 GROUPS = (

@@ -49,6 +49,15 @@ class RunResult:
         """[n_steps, n_regions] G = M + F: all flow leaving each region's arterial network."""
         return self.group("region_M") + self.group("region_F")
 
+    def vehicles_total(self) -> float:
+        """Vehicles the run handled: the initial load plus all demand generated (what conservation counts)."""
+        sp = self.spec
+        init = float(sp.initial["region_veh"].sum())
+        A = sp.arrays
+        if len(A.g_exp):
+            init += float((sp.initial["density_veh_m"][A.g_exp] * A.e_ls[A.g_exp]).sum())
+        return init + float(sp.demand[: self.records.shape[0]].sum() * float(A.ts))
+
     @property
     def tts_veh_h(self) -> float:
         return float(self.group("tts").sum() / 3600.0)
@@ -111,6 +120,7 @@ class RunResult:
                 **{k: float(v) for k, v in zip(E, self.group("exp_acc")[-1], strict=True)},
             },
             "tts_veh_h": float(self.group("tts")[sel].sum() / 3600.0),
+            "vehicles_total": self.vehicles_total(),
             "conservation_error_veh": float(self.conservation_error_veh),
             "wall_s": float(self.wall_s),
         }

@@ -23,11 +23,15 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 __all__ = [
     "ScenarioError",
+    "ScenarioWarning",
     "Scenario",
     "load_scenario",
     "parse_scenario",
+    "scenario_to_dict",
     "scenario_to_toml",
+    "fixed_control_problems",
     "TRIP_LENGTH_KEYS",
+    "RESERVED_NAMES",
 ]
 
 #: the path types (alpha, beta) of Section III-B, as keys of ``trip_lengths_m``
@@ -43,19 +47,44 @@ TRIP_LENGTH_KEYS = (
 )
 
 
-class ScenarioError(ValueError):
-    """A scenario problem: ``str(err)`` is one line ``file: field: problem``."""
+#: names a region or expressway cannot take: they are keys of the results (``total`` sums the columns)
+RESERVED_NAMES = ("total",)
+#: the most problems one error lists (a hostile file can have millions)
+MAX_PROBLEMS = 25
 
-    def __init__(self, source: str, field: str, problem: str):
+
+class ScenarioError(ValueError):
+    """Problems with a scenario: ``str(err)`` has one line ``file: field: problem`` per problem.
+
+    ``problems`` lists ``(field, problem)`` pairs; ``field`` and ``problem`` are the first.
+    """
+
+    def __init__(self, source: str, field: str | None = None, problem: str | None = None, *, problems=None):
         self.source = source
-        self.field = field
-        self.problem = problem
-        super().__init__(f"{source}: {field}: {problem}")
+        self.problems = list(problems) if problems else [(field, problem)]
+        self.field, self.problem = self.problems[0]
+        super().__init__("\n".join(self.lines()))
+
+    def lines(self) -> list[str]:
+        return [f"{self.source}: {f}: {p}" for f, p in self.problems]
+
+
+class ScenarioWarning(UserWarning):
+    """Something in a scenario that is allowed but probably not meant (``str`` is ``file: field: problem``)."""
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
+
+#: the largest xi (n_max / n_cr)^gamma of eq. (13): the speed at n_max stays at least 1e-12 v_f
+MAX_MFD_EXPONENT = 27.6
+#: more cells in one expressway direction than this is not a road (50,000 km of 500 m cells)
+MAX_CELLS = 100_000
+#: an upper bound on counts (particles, iterations, steps) far beyond any use
+MAX_COUNT = 1_000_000
+#: the most vehicles one OD pair may demand over the horizon (floating point counts far beyond it)
+MAX_VEHICLES = 1e12
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
@@ -77,7 +106,11 @@ class Simulation(_Model):
     def _multiples(self) -> Simulation:
         for key, val in (("control_step_s", self.control_step_s), ("horizon_s", self.horizon_s)):
             r = val / self.time_step_s
-            if abs(r - round(r)) > 1e-9 or round(r) < 1:
+            if not math.isfinite(r):
+                raise ValueError(
+                    f"{key} / time_step_s = {val:g} / {self.time_step_s:g} is not a finite number of steps"
+                )
+            if abs(r - round(r)) > 1e-9 * max(1.0, r) or round(r) < 1:
                 raise ValueError(f"{key} = {val} is not a positive multiple of time_step_s = {self.time_step_s}")
         return self
 
@@ -147,7 +180,7 @@ class Ramp(_Model):
 
 class Expressway(_Model):
     name: Name
-    cells: Annotated[int, Field(ge=1)]  # L
+    cells: Annotated[int, Field(ge=1, le=MAX_CELLS)]  # L
     cell_length_m: Pos  # L_s
     initial_density_veh_km: NonNeg
     mainline: FundamentalDiagram
@@ -188,17 +221,17 @@ class Forecast(_Model):
 class MPCConfig(_Model):
     """Model predictive control solved by particle swarm optimisation (Section V-B)."""
 
-    prediction_steps: Annotated[int, Field(ge=1)] = 20  # N_p, in control steps T_c
-    control_steps: Annotated[int, Field(ge=1)] = 1  # N_c, in control steps; the last move holds
-    particles: Annotated[int, Field(ge=2)] = 20
-    iterations: Annotated[int, Field(ge=1)] = 40
-    patience: Annotated[int, Field(ge=1)] = 10  # stop after this many iterations without gain
+    prediction_steps: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 20  # N_p, in control steps T_c
+    control_steps: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 1  # N_c, in control steps; the last move holds
+    particles: Annotated[int, Field(ge=2, le=MAX_COUNT)] = 20
+    iterations: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 40
+    patience: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 10  # stop after this many iterations without gain
     tolerance: NonNeg = 1e-6  # relative gain that counts as improvement
     inertia_start: Annotated[float, Field(ge=0, le=1.5)] = 0.9
     inertia_end: Annotated[float, Field(ge=0, le=1.5)] = 0.4
     cognitive: NonNeg = 1.5
     social: NonNeg = 1.5
-    seed: Annotated[int, Field(ge=0)] = 2024
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 2024
     search: Annotated[str, Field(pattern=r"^(joint|blocks|alternate)$")] = "blocks"  # CGC: see control/mpc.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
     forecast: Forecast = Forecast()
@@ -258,13 +291,68 @@ def _loc(loc: tuple) -> str:
     return out or "(top level)"
 
 
+def _unwrap(tp):
+    """The model / list / dict inside an annotation (Annotated, Optional and unions unwrapped)."""
+    import types
+    import typing
+
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is Annotated:
+            tp = typing.get_args(tp)[0]
+        elif origin in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            if len(args) != 1:
+                return tp
+            tp = args[0]
+        else:
+            return tp
+
+
+def _keys_at(loc: tuple) -> list[str]:
+    """The keys the schema allows in the table at ``loc`` (for "did you mean")."""
+    import typing
+
+    tp = Scenario
+    for part in loc:
+        tp = _unwrap(tp)
+        origin = typing.get_origin(tp)
+        if origin is list and isinstance(part, int):
+            tp = typing.get_args(tp)[0]
+        elif origin is dict:
+            tp = typing.get_args(tp)[1]
+        elif isinstance(tp, type) and issubclass(tp, BaseModel) and part in tp.model_fields:
+            tp = tp.model_fields[part].annotation
+        else:
+            return []
+    tp = _unwrap(tp)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return list(tp.model_fields)
+    return []
+
+
+def _did_you_mean(loc: tuple) -> str:
+    import difflib
+
+    key = str(loc[-1])
+    allowed = _keys_at(loc[:-1])
+    if not allowed:
+        return ""
+    close = [k for k in allowed if k.startswith(key) or key.startswith(k)]  # a unit or suffix left out
+    if not close:
+        close = difflib.get_close_matches(key, allowed, n=3, cutoff=0.6)  # a typo
+    if close:
+        return " (did you mean " + " or ".join(repr(k) for k in close[:3]) + "?)"
+    return " (allowed: " + ", ".join(allowed) + ")"
+
+
 def _pydantic_problem(err: dict) -> tuple[str, str]:
     loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-")))
     typ = err["type"]
     if typ == "missing":
         return _loc(loc), "missing required key"
     if typ == "extra_forbidden":
-        return _loc(loc), "unknown key"
+        return _loc(loc), "unknown key" + _did_you_mean(loc)
     if typ == "finite_number":
         return _loc(loc), "must be a finite number (NaN or inf given)"
     msg = err["msg"]
@@ -272,26 +360,136 @@ def _pydantic_problem(err: dict) -> tuple[str, str]:
         msg = msg[len("Value error, ") :]
     inp = err.get("input")
     if typ in ("float_type", "int_type", "string_type", "list_type", "dict_type", "bool_type", "model_type"):
-        msg = f"{msg} (got {type(inp).__name__} {inp!r})" if not isinstance(inp, dict) else msg
+        if not isinstance(inp, dict | list):
+            shown = repr(inp)
+            msg = f"{msg} (got {type(inp).__name__} {shown if len(shown) <= 40 else shown[:37] + '...'})"
     return _loc(loc), msg
 
 
-def parse_scenario(data: dict, *, source: str = "<scenario>") -> Scenario:
-    """Validate a scenario given as a dict (as read from TOML); raise ScenarioError."""
+def _capped(problems: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    if len(problems) <= MAX_PROBLEMS:
+        return problems
+    return problems[: MAX_PROBLEMS - 1] + [("...", f"and {len(problems) - MAX_PROBLEMS + 1} more problems")]
+
+
+def _count_points(data: dict) -> int:
+    """Points of every demand profile and inline demand (before validation: anything may be there)."""
+    n = 0
+    profiles = data.get("profiles") if isinstance(data, dict) else None
+    if isinstance(profiles, dict):
+        for p in profiles.values():
+            if isinstance(p, dict) and isinstance(p.get("times_s"), list):
+                n += len(p["times_s"])
+    demand = data.get("demand") if isinstance(data, dict) else None
+    if isinstance(demand, list):
+        for d in demand:
+            if isinstance(d, dict) and isinstance(d.get("times_s"), list):
+                n += len(d["times_s"])
+    return n
+
+
+def parse_scenario(data: dict, *, source: str = "<scenario>", limits=None) -> Scenario:
+    """Validate a scenario given as a dict (as read from TOML); raise :class:`ScenarioError`.
+
+    Every problem is reported at once (schema first; the checks that need a valid schema --
+    names, ramps, routes, controls, size -- when it is). Warnings (:class:`ScenarioWarning`)
+    go through :mod:`warnings`. ``limits`` (:class:`mixflow.limits.Limits`) bounds the size.
+    """
+    from .limits import Limits
+
+    limits = limits or Limits()
+    if not isinstance(data, dict):
+        raise ScenarioError(source, "(top level)", "a scenario is a table of tables")
+    points = _count_points(data)
+    if points > limits.profile_points and not limits.allow_large:
+        raise ScenarioError(
+            source,
+            "profiles",
+            f"{points} demand points in all; the limit is {limits.profile_points} (--allow-large to load anyway)",
+        )
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = exc.errors()
-        field, problem = _pydantic_problem(errors[0])
-        if len(errors) > 1:
-            problem += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-        raise ScenarioError(source, field, problem) from None
-    _check_semantics(sc, source)
+        raise ScenarioError(source, problems=_capped([_pydantic_problem(e) for e in exc.errors()])) from None
+    except RecursionError:
+        raise ScenarioError(source, "(top level)", "nested too deeply") from None
+    from .limits import scenario_problems
+
+    problems = _semantic_problems(sc)
+    if problems:  # what the size is without the routes (a lower bound) is worth saying too
+        problems += [p for p in scenario_problems(sc, [], limits) if p not in problems]
+    else:
+        from .topology import od_routes, routes_with_demand
+
+        routes = routes_with_demand(sc)
+        problems = _route_problems(sc, od_routes(routes), source) + scenario_problems(sc, routes, limits)
+    if problems:
+        raise ScenarioError(source, problems=_capped(problems))
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file."""
+def _prescan(text: str, max_parts: int) -> tuple[int, int] | None:
+    """(line, parts) of the first TOML key with more than ``max_parts`` dotted parts, or None.
+
+    tomllib's time grows with the square of a key's parts (20,000 parts: seconds; more: minutes),
+    so keys are measured first, in one linear pass: outside strings and comments, a run of
+    bare-key and number characters with two or more dots, or one dot after a letter, is a key.
+    """
+    import re
+
+    token = re.compile(r"[A-Za-z0-9_\-+:.]+")
+    i, n, line, dots = 0, len(text), 1, 0
+    while i < n:
+        c = text[i]
+        if c == "\n":
+            line += 1
+            dots = 0
+            i += 1
+        elif c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+        elif c in "\"'":
+            if text.startswith(c * 3, i):
+                j = i + 3
+                while True:
+                    j = text.find(c * 3, j)
+                    if j < 0:
+                        return None  # unterminated: tomllib says so
+                    k = j
+                    while c == '"' and k > i + 3 and text[k - 1] == "\\":
+                        k -= 1
+                    if (j - k) % 2 == 0:
+                        break
+                    j += 1
+                line += text.count("\n", i, j)
+                dots = 0
+                i = j + 3
+            else:
+                j = i + 1
+                while j < n and text[j] != c and text[j] != "\n":
+                    j += 2 if (c == '"' and text[j] == "\\") else 1
+                i = j + 1
+        else:
+            m = token.match(text, i)
+            if m is None:
+                i += 1
+                continue
+            tok = m.group(0)
+            k = tok.count(".")
+            if k == 1 and (tok[0].isdigit() or tok[0] in "+-"):
+                k = 0  # a float or a time
+            dots += k
+            if dots + 1 > max_parts:
+                return line, dots + 1
+            i = m.end()
+    return None
+
+
+def load_scenario(path: str | Path, *, limits=None) -> Scenario:
+    """Read and validate a scenario TOML file (a UTF-8 byte-order mark is allowed)."""
+    from .limits import Limits
+
+    limits = limits or Limits()
     path = Path(path)
     src = str(path)
     try:
@@ -302,13 +500,32 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(src, "(file)", "is a directory, not a scenario file") from None
     except OSError as exc:
         raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror}") from None
+    if len(raw) > limits.file_bytes and not limits.allow_large:
+        raise ScenarioError(
+            src,
+            "(file)",
+            f"{len(raw) / 2**20:.3g} MiB; the limit for a scenario file is {limits.file_bytes / 2**20:.3g} MiB "
+            "(--allow-large to load anyway)",
+        )
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise ScenarioError(src, "(file)", "not UTF-8 text") from None
+    long_key = _prescan(text, limits.key_parts)
+    if long_key is not None:
+        raise ScenarioError(
+            src, "(toml)", f"line {long_key[0]}: a key of more than {limits.key_parts} dotted parts ({long_key[1]}+)"
+        )
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(src, "(toml)", f"invalid TOML: {exc}") from None
-    return parse_scenario(data, source=src)
+    except RecursionError:
+        raise ScenarioError(src, "(toml)", "arrays or tables nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        msg = str(exc).split(";")[0]
+        raise ScenarioError(src, "(toml)", f"invalid value: {msg}") from None
+    return parse_scenario(data, source=src, limits=limits)
 
 
 def scenario_to_dict(sc: Scenario) -> dict:
@@ -324,17 +541,22 @@ def scenario_to_toml(sc: Scenario) -> str:
 # --------------------------------------------------------------------------- semantics
 
 
-def _check_semantics(sc: Scenario, src: str) -> None:  # noqa: C901 - a flat list of checks
-    def fail(field: str, problem: str):
-        raise ScenarioError(src, field, problem)
+def _semantic_problems(sc: Scenario) -> list[tuple[str, str]]:  # noqa: C901 - a flat list of checks
+    """Checks across fields that the schema cannot express; every problem, in file order."""
+    out: list[tuple[str, str]] = []
+
+    def fail(field: str, problem: str) -> None:
+        out.append((field, problem))
 
     ts = sc.simulation.time_step_s
     names: dict[str, str] = {}
     for kind, items in (("regions", sc.regions), ("expressways", sc.expressways)):
         for i, it in enumerate(items):
+            if it.name in RESERVED_NAMES:
+                fail(f"{kind}[{i}].name", f"{it.name!r} is reserved (results use it for the sum of the columns)")
             if it.name in names:
                 fail(f"{kind}[{i}].name", f"name {it.name!r} already used by {names[it.name]}")
-            names[it.name] = f"{kind}[{i}]"
+            names.setdefault(it.name, f"{kind}[{i}]")
     region_names = {r.name for r in sc.regions}
 
     for i, r in enumerate(sc.regions):
@@ -343,6 +565,19 @@ def _check_semantics(sc: Scenario, src: str) -> None:  # noqa: C901 - a flat lis
             fail(f"{f}.critical_accumulation_veh", "must be below max_accumulation_veh")
         if r.initial_accumulation_veh > r.max_accumulation_veh:
             fail(f"{f}.initial_accumulation_veh", "exceeds max_accumulation_veh")
+        ratio = r.max_accumulation_veh / r.critical_accumulation_veh
+        try:
+            exponent = r.xi * ratio**r.gamma
+        except OverflowError:
+            exponent = math.inf
+        if not exponent <= MAX_MFD_EXPONENT:  # eq. (13) must stay a usable speed for 0 <= n <= n_max
+            fail(
+                f"{f}.xi",
+                f"the MFD speed at max_accumulation_veh, v_f exp(-xi (n_max/n_cr)^gamma) = v_f exp(-{exponent:.4g}), "
+                f"is degenerate (it underflows, and every travel time with it): xi (n_max/n_cr)^gamma must be at most "
+                f"{MAX_MFD_EXPONENT:g}, a speed at n_max of at least 1e-12 v_f; lower xi or gamma, or raise "
+                "critical_accumulation_veh",
+            )
         if r.receiving_capacity_veh_s * ts > r.max_accumulation_veh:
             fail(f"{f}.receiving_capacity_veh_s", "times time_step_s exceeds max_accumulation_veh")
         for key in TRIP_LENGTH_KEYS:
@@ -403,13 +638,13 @@ def _check_semantics(sc: Scenario, src: str) -> None:  # noqa: C901 - a flat lis
                     fail(f"{g}.cell", f"cell {rp.cell} outside 1..{e.cells}")
                 if rp.cell in used_cells:
                     fail(f"{g}.cell", f"cell {rp.cell} already has a ramp ({used_cells[rp.cell]}); one ramp per cell")
-                used_cells[rp.cell] = f"{kind}[{j}]"
+                used_cells.setdefault(rp.cell, f"{kind}[{j}]")
                 if rp.region in seen_r:
                     fail(f"{g}.region", f"region {rp.region!r} has two {kind.replace('_', '-')[:-1]}s on {e.name}")
                 seen_r.add(rp.region)
-        on_cell = {rp.region: rp.cell for rp in e.on_ramps}
+        on_cell = {rp.region: rp.cell for rp in e.on_ramps if 1 <= rp.cell <= e.cells}
         for j, rp in enumerate(e.off_ramps):
-            if rp.region in on_cell and rp.cell >= on_cell[rp.region]:
+            if rp.region in on_cell and on_cell[rp.region] <= rp.cell <= e.cells:
                 fail(
                     f"{f}.off_ramps[{j}].cell",
                     f"off-ramp to {rp.region} (cell {rp.cell}) must lie upstream of {rp.region}'s on-ramp "
@@ -437,26 +672,120 @@ def _check_semantics(sc: Scenario, src: str) -> None:  # noqa: C901 - a flat lis
         shaped = d.profile is not None or d.rate_veh_s is not None
         if inline and shaped:
             fail(f, "give either times_s + rates_veh_s, or profile + rate_veh_s, not both")
-        if inline:
+        elif inline:
             if d.times_s is None or d.rates_veh_s is None:
                 fail(f, "times_s and rates_veh_s go together")
-            if len(d.times_s) != len(d.rates_veh_s):
-                fail(f"{f}.rates_veh_s", f"has {len(d.rates_veh_s)} entries but times_s has {len(d.times_s)}")
-            _check_times(d.times_s, horizon, f"{f}.times_s", fail)
+            else:
+                if len(d.times_s) != len(d.rates_veh_s):
+                    fail(f"{f}.rates_veh_s", f"has {len(d.rates_veh_s)} entries but times_s has {len(d.times_s)}")
+                _check_times(d.times_s, horizon, f"{f}.times_s", fail)
         elif shaped:
             if d.profile is None or d.rate_veh_s is None:
                 fail(f, "profile and rate_veh_s go together")
-            if d.profile not in sc.profiles:
+            elif d.profile not in sc.profiles:
                 fail(f"{f}.profile", f"unknown profile {d.profile!r}")
         else:
             fail(f, "missing demand: give times_s + rates_veh_s, or profile + rate_veh_s")
+            continue
+        peak = max(d.rates_veh_s) if inline and d.rates_veh_s else None
+        if shaped and d.profile in sc.profiles and d.rate_veh_s is not None:
+            peak = d.rate_veh_s * max(sc.profiles[d.profile].values)
+        if peak is not None and peak * horizon > MAX_VEHICLES:
+            fail(
+                f,
+                f"{peak:.3g} veh/s over {horizon:g} s is {peak * horizon:.3g} vehicles: more than {MAX_VEHICLES:.0e} "
+                "is not a road network",
+            )
+    return out
 
 
 def _check_times(times: list[float], horizon: float, field: str, fail) -> None:
-    if times[0] != 0:
-        fail(field, f"must start at 0 (starts at {times[0]:g})")
-    for a, b in zip(times, times[1:], strict=False):
-        if not b > a:
-            fail(field, f"times must increase strictly ({a:g} then {b:g})")
-    if times[-1] < horizon and len(times) > 0 and not math.isclose(times[-1], horizon):
-        fail(field, f"ends at {times[-1]:g} s, before horizon_s = {horizon:g} s")
+    """A piecewise-linear profile starts at 0, increases strictly and reaches the horizon.
+
+    A single point is a constant rate.
+    """
+    import numpy as np
+
+    t = np.asarray(times, float)
+    if t[0] != 0:
+        fail(field, f"must start at 0 (starts at {t[0]:g})")
+        return
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        a, b = t[bad[0]], t[bad[0] + 1]
+        fail(field, f"times must increase strictly ({a:g} then {b:g})")
+        return
+    if len(t) > 1 and t[-1] < horizon and not math.isclose(t[-1], horizon):
+        fail(field, f"ends at {t[-1]:g} s, before horizon_s = {horizon:g} s (a single point is a constant rate)")
+
+
+def _route_problems(sc: Scenario, by_od: dict, source: str) -> list[tuple[str, str]]:
+    """The checks that need the routes: every OD has one, every leg its trip length; fixed controls."""
+    import warnings
+
+    from .topology import RegionLeg
+
+    out: list[tuple[str, str]] = []
+    ridx = {r.name: i for i, r in enumerate(sc.regions)}
+    for i, d in enumerate(sc.demand):
+        if (d.origin, d.destination) not in by_od:
+            out.append((f"demand[{i}]", f"no route from {d.origin} to {d.destination} under the routing rules"))
+    missing: dict[str, str] = {}
+    used = set()
+    for routes in by_od.values():
+        for rt in routes:
+            for leg in rt.legs:
+                if isinstance(leg, RegionLeg):
+                    used.add((leg.region, leg.trip_length_key))
+                    ri = ridx[leg.region]
+                    if getattr(sc.regions[ri].trip_lengths_m, leg.trip_length_key) is None:
+                        missing.setdefault(f"regions[{ri}].trip_lengths_m.{leg.trip_length_key}", rt.label)
+    out += [(field, f"missing: route {label} needs it") for field, label in missing.items()]
+    for ri, r in enumerate(sc.regions):
+        for key, val in r.trip_lengths_m.model_dump().items():
+            if val is not None and (r.name, key) not in used:
+                warnings.warn(
+                    ScenarioWarning(
+                        f"{source}: regions[{ri}].trip_lengths_m.{key}: given but no route with demand uses it"
+                    ),
+                    stacklevel=4,
+                )
+    out += fixed_control_problems(sc, sc.fixed_control.model_dump(), by_od, prefix="fixed_control.")
+    return out
+
+
+def fixed_control_problems(sc: Scenario, fc: dict, by_od: dict, *, prefix: str = "") -> list[tuple[str, str]]:
+    """Problems of a ``[fixed_control]``-shaped dict: labels that exist, shares in [0, 1] that sum to 1.
+
+    ``by_od`` maps (origin, destination) to the OD's routes in guidance order. Used for the
+    scenario's table and for ``--set`` values alike.
+    """
+    out: list[tuple[str, str]] = []
+    boundaries = [f"{x}:{z}" for b in sc.boundaries for x, z in (b.regions, b.regions[::-1])]
+    onramps = [f"{rp.region}:{e.name}" for e in sc.expressways for rp in e.on_ramps]
+    for kind, known, what in (("perimeter", boundaries, "boundary direction"), ("metering", onramps, "on-ramp")):
+        for label, val in fc.get(kind, {}).items():
+            field = f"{prefix}{kind}.{label}"
+            if label not in known:
+                out.append((field, f"unknown {what} (known: {', '.join(known) or 'none'})"))
+            elif not (isinstance(val, int | float) and 0.0 <= val <= 1.0):
+                out.append((field, f"{val!r} is outside [0, 1]"))
+    for label, shares in fc.get("guidance", {}).items():
+        field = f"{prefix}guidance.{label}"
+        od = tuple(label.split(":", 1)) if ":" in label else None
+        routes = by_od.get(od) if od else None
+        if routes is None:
+            out.append((field, "unknown OD pair (give ORIGIN:DESTINATION with demand)"))
+            continue
+        if len(routes) < 2:
+            out.append((field, "this OD pair has a single route"))
+            continue
+        if len(shares) != len(routes):
+            order = ", ".join(rt.label for rt in routes)
+            out.append((field, f"give {len(routes)} route shares, in the order {order} (got {len(shares)})"))
+            continue
+        if any(not (0.0 <= s <= 1.0) for s in shares):
+            out.append((field, f"route shares must lie in [0, 1] (got {shares})"))
+        elif abs(sum(shares) - 1.0) > 1e-6:
+            out.append((field, f"route shares sum to {sum(shares):g}, not 1"))
+    return out

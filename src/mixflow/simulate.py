@@ -33,9 +33,7 @@ class Rollout:
 
 
 def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) -> np.ndarray:
-    nc = -(-n_steps // spc)
-    if controls is None:
-        return np.ones((P, nc, spec.n_controls))
+    nc = max(-(-n_steps // spc), 1)
     c = np.asarray(controls, dtype=np.float64)
     if c.ndim == 1:
         c = np.broadcast_to(c, (P, nc, c.shape[0]))
@@ -64,12 +62,23 @@ def simulate(
 ) -> Rollout:
     """Advance every row of ``state`` over ``n_steps`` steps of T_s.
 
-    ``controls`` is ``[P, n_control_steps, n_controls]`` (or 2-D / 1-D, broadcast over
-    the batch), piecewise constant over T_c; past its end the last row holds.
-    ``demand`` defaults to the scenario's, from ``start_step``. ``mu_per_s`` and
-    ``compliance`` (a scalar, or one value per OD pair: 0 leaves an OD to the logit
-    alone) default to the scenario's behaviour. The input state is not modified.
+    ``controls`` is a :class:`mixflow.controls.Controls` (a named, constant control with
+    the OD pairs it guides; None is :func:`~mixflow.controls.no_control`: everything open,
+    nobody guided), or a raw array ``[P, n_control_steps, n_controls]`` (or 2-D / 1-D,
+    broadcast over the batch), piecewise constant over T_c, the last row holding past its
+    end. ``compliance`` is a scalar or one value per OD pair (0 leaves an OD to the logit
+    alone); it defaults to the scenario's epsilon on the guided OD pairs of a ``Controls``
+    and on *every* OD pair of a raw array. ``demand`` defaults to the scenario's, from
+    ``start_step``; ``mu_per_s`` to the scenario's. The input state is not modified.
     """
+    from .controls import Controls, no_control
+
+    if controls is None:
+        controls = no_control(spec)
+    if isinstance(controls, Controls):
+        eps_c = spec.compliance if compliance is None else compliance
+        compliance = np.where(controls.guided, np.broadcast_to(np.asarray(eps_c, float), controls.guided.shape), 0.0)
+        controls = controls.values
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
     P = state.batch

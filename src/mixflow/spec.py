@@ -196,30 +196,40 @@ def _pad(rows, width, fill, dtype):
     return out
 
 
-def _integrate_profile(times, values, t0, t1):
-    """Mean of the piecewise-linear function (times, values) over [t0, t1]."""
-    times = np.asarray(times, float)
-    values = np.asarray(values, float)
-    if len(times) == 1:
-        return float(values[0])
-    grid = np.unique(np.concatenate([[t0, t1], times[(times > t0) & (times < t1)]]))
-    v = np.interp(grid, times, values)
-    return float(np.trapezoid(v, grid) / (t1 - t0))
+def _antiderivative(times, values, x):
+    """The integral from 0 to ``x`` (array) of the piecewise-linear function (times, values).
+
+    The function is held constant past its last point (a single point is a constant);
+    ``times`` start at 0 and increase (checked on load). Exact, in O(n + len(x) log n).
+    """
+    t = np.asarray(times, float)
+    v = np.asarray(values, float)
+    x = np.asarray(x, float)
+    if len(t) == 1:
+        return v[0] * x
+    F = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    i = np.clip(np.searchsorted(t, x, side="right") - 1, 0, len(t) - 1)
+    dx = x - t[i]
+    last = i == len(t) - 1
+    j = np.minimum(i + 1, len(t) - 1)
+    slope = np.where(last, 0.0, (v[j] - v[i]) / np.where(last, 1.0, t[j] - t[i]))
+    return F[i] + v[i] * dx + 0.5 * slope * dx * dx
 
 
 def demand_matrix(sc: Scenario, od_pairs, n_steps: int, ts: float) -> np.ndarray:
+    """[n_steps, n_od] veh/s: each OD's rate averaged over every step (exactly, for linear pieces)."""
     dem = np.zeros((n_steps, len(od_pairs)))
     index = {od: i for i, od in enumerate(od_pairs)}
+    edges = np.arange(n_steps + 1) * ts
     for d in sc.demand:
         i = index[(d.origin, d.destination)]
         if d.times_s is not None:
             times, vals = d.times_s, d.rates_veh_s
         else:
             prof = sc.profiles[d.profile]
-            times, vals = prof.times_s, [d.rate_veh_s * v for v in prof.values]
-        for k in range(n_steps):
-            dem[k, i] = _integrate_profile(times, vals, k * ts, (k + 1) * ts)
-    return dem
+            times, vals = prof.times_s, np.asarray(prof.values, float) * d.rate_veh_s
+        dem[:, i] = np.diff(_antiderivative(times, vals, edges)) / ts
+    return np.maximum(dem, 0.0)
 
 
 def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  # noqa: C901
@@ -377,19 +387,6 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         y_exp_b.append(exp_leg[2])
         y_on.append(exp_leg[3])
         y_off.append(exp_leg[4])
-
-    # trip-length keys given but never used are errors (nothing silently ignored)
-    used = set()
-    for rt in routes:
-        for leg in rt.legs:
-            if isinstance(leg, RegionLeg):
-                used.add((leg.region, leg.trip_length_key))
-    for ri, r in enumerate(sc.regions):
-        for key, val in r.trip_lengths_m.model_dump().items():
-            if val is not None and (r.name, key) not in used:
-                raise ScenarioError(
-                    source, f"regions[{ri}].trip_lengths_m.{key}", "given but no route with demand uses it"
-                )
 
     ncls = [len(c) for c in main_cls]
     cmax = max(ncls + [1])

@@ -20,10 +20,12 @@ of Table I (rule 2 is why there is no SR1 -> SR2 -> E21).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from .scenario import Scenario
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
-__all__ = ["RegionLeg", "ExpresswayLeg", "Route", "enumerate_routes", "od_routes"]
+__all__ = ["RegionLeg", "ExpresswayLeg", "Route", "enumerate_routes", "od_routes", "routes_with_demand"]
 
 
 @dataclass(frozen=True)
@@ -134,3 +136,9 @@ def od_routes(routes: list[Route]) -> dict[tuple[str, str], list[Route]]:
     for rt in routes:
         out.setdefault((rt.origin, rt.destination), []).append(rt)
     return out
+
+
+def routes_with_demand(sc: Scenario) -> list[Route]:
+    """The routes of the OD pairs that have demand, in :func:`enumerate_routes` order."""
+    ods = {(d.origin, d.destination) for d in sc.demand}
+    return [rt for rt in enumerate_routes(sc) if (rt.origin, rt.destination) in ods]

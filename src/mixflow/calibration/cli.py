@@ -230,13 +230,15 @@ def cmd_calibrate(args) -> int:
             raise UsageError(f"{args.write_as}: --as: is a directory, not a file name")
         if Path(args.write_as).resolve() == Path(args.write_scenario).resolve():
             raise UsageError(f"{args.write_as}: --as: is the input scenario itself; write the copy elsewhere")
-    try:
-        opts.out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{opts.out_shown}: --out: cannot create directory ({exc.strerror})") from None
+    from ..outdir import OutputError, locked, prepare_resumable
     from .pipeline import calibrate
 
-    cal, _results, _used = calibrate(opts, tools, log=lambda s: print(s, flush=True))
+    try:
+        with locked(opts.out):
+            prepare_resumable(opts.out)  # writable, and no temp files of killed writers left
+            cal, _results, _used = calibrate(opts, tools, log=lambda s: print(s, flush=True))
+    except OutputError as exc:
+        raise UsageError(str(exc).replace(str(opts.out), opts.out_shown, 1)) from None
     print(_table(cal))
     paper = cal["paper"]
     if cal.get("trip_lengths_m"):

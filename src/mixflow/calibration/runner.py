@@ -14,16 +14,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
 import os
 import signal
-import sys
-import threading
 import time
 import traceback
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -182,66 +178,6 @@ def _on_term(signum, frame):  # noqa: ARG001
     raise SystemExit(143)
 
 
-@contextmanager
-def _term_as_interrupt():
-    """While the batch runs, SIGTERM to this process unwinds like Ctrl-C (so the workers are ended too)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):  # noqa: ARG001
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
-@contextmanager
-def _interrupts_deferred():
-    """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then raise KeyboardInterrupt.
-
-    A process forked meanwhile (a pool worker, before its initializer has run) inherits the handler: there
-    a SIGTERM ends the process at once and a SIGINT is ignored.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    owner = os.getpid()
-    got = []
-
-    def hold(signum, frame):  # noqa: ARG001
-        if os.getpid() == owner:
-            got.append(signum)
-        elif signum == signal.SIGTERM:
-            os._exit(143)
-
-    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    if got:
-        raise KeyboardInterrupt
-
-
-@contextmanager
-def _no_interrupts():
-    """Ignore SIGINT and SIGTERM (in the main thread): a second Ctrl-C must not break off ending the workers."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def _worker_init() -> None:
     # ends with the parent (SIGTERM from the kernel), leaves Ctrl-C to the parent
     procs.worker_init()
@@ -283,25 +219,6 @@ def _run_or_report(spec, rundir, tools, net_path, lengths, arterial, ramps, keep
         }
 
 
-def _pool_context():
-    """fork on Linux, spawn elsewhere: the start methods mixflow.procs supports (Python 3.14 defaults to forkserver)."""
-    return multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
-
-
-def _end_pool(pool: ProcessPoolExecutor) -> None:
-    """Terminate the workers (each kills its SUMO child on the way out), cancel the rest and wait for them."""
-    workers = list((getattr(pool, "_processes", None) or {}).values())  # our own workers only
-    for p in workers:
-        try:
-            if p.is_alive():
-                os.kill(p.pid, signal.SIGTERM)
-        except (ProcessLookupError, ValueError):
-            pass
-    pool.shutdown(wait=True, cancel_futures=True)
-    for p in workers:
-        p.join(timeout=30)
-
-
 def run_batch(
     specs: list[RunSpec],
     runs_dir: Path,
@@ -331,15 +248,17 @@ def run_batch(
             todo.append(i)
     if todo:
         lengths, arterial, ramps = network_lengths(net_path)
-        with _term_as_interrupt():
+        with procs.term_as_interrupt():
             pool = None
             futs: dict = {}
             try:
                 # the pool is created and its workers started (at the first submit) in this thread, as
                 # mixflow.procs requires; starting it is not interrupt-safe, so a Ctrl-C waits until it is done
-                with _interrupts_deferred():
+                with procs.interrupts_deferred():
                     pool = ProcessPoolExecutor(
-                        max_workers=max(1, min(jobs, len(todo))), mp_context=_pool_context(), initializer=_worker_init
+                        max_workers=max(1, min(jobs, len(todo))),
+                        mp_context=procs.pool_context(),
+                        initializer=_worker_init,
                     )
                     for i in todo:
                         rd = runs_dir / run_id(specs[i])
@@ -369,8 +288,8 @@ def run_batch(
                 pool.shutdown(wait=True)
             except BaseException:
                 if pool is not None:
-                    with _no_interrupts():
-                        _end_pool(pool)
+                    with procs.no_interrupts():
+                        procs.end_pool(pool)
                 raise
     return [results[i] for i in range(len(specs))]
 

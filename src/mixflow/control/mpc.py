@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from .. import equations as eq
+from ..records import NonFiniteError
 from ..reference import route_travel_times
 from ..scenario import MPCConfig
 from ..simulate import simulate
@@ -121,6 +122,17 @@ class MPCPolicy:
         self.solve_s: list[float] = []
         self.nfev = 0
         self.iterations: list[int] = []
+        if not hasattr(self, "warmup_s"):
+            self.warmup_s = None  # compiled on the first decision, before its clock starts
+
+    def _warm_up(self, spec: NetworkSpec) -> float:
+        """Compile the model (or load it from numba's cache) before any decision is timed."""
+        from ..state import initial_state
+
+        t0 = time.perf_counter()
+        st = initial_state(spec, P=self.config.particles)
+        simulate(spec, st, controls=np.ones(spec.n_controls), n_steps=1, record=False, parallel=self.parallel)
+        return time.perf_counter() - t0
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
         return np.ones(len(spec.od_pairs), bool)
@@ -136,6 +148,7 @@ class MPCPolicy:
                 "model_evaluations": int(self.nfev),
                 "model_steps": int(self.nfev * c.prediction_steps * self._spc),
                 "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
+                "warmup_s": float(self.warmup_s or 0.0),
                 "prediction_steps": c.prediction_steps,
                 "control_steps": c.control_steps,
                 "particles": c.particles,
@@ -146,6 +159,13 @@ class MPCPolicy:
         }
 
     def decide(self, spec: NetworkSpec, state: State, k_ctrl: int) -> np.ndarray:
+        if self.warmup_s is None:
+            self.warmup_s = self._warm_up(spec)
+        if not all(np.all(np.isfinite(a)) for a in state.arrays()):
+            raise NonFiniteError(
+                f"the state the MPC starts from at decision {k_ctrl} is not finite; a parameter of the scenario "
+                "is probably out of range"
+            )
         t0 = time.perf_counter()
         self._spc = spec.steps_per_control
         dem = self._forecast(spec, k_ctrl)
@@ -248,7 +268,7 @@ class MPCPolicy:
 
     def _no_guidance(self, spec: NetworkSpec, state: State) -> np.ndarray:
         """Guidance variables that reproduce the current logit split (guidance that changes nothing)."""
-        from ..policies import shares_to_guidance
+        from ..controls import shares_to_guidance
 
         st = state.row(0)
         T = route_travel_times(spec, st.region_accumulation(spec), st.K.sum(2), st.Kon.sum(2), st.Koff.sum(2))[0]
@@ -278,9 +298,14 @@ class MPCPolicy:
                 record=False,
                 parallel=self.parallel,
             )
-            if self.config.terminal_cost:
-                return ro.tts_veh_s + cost_to_go(spec, ro.state)
-            return ro.tts_veh_s
+            val = ro.tts_veh_s + cost_to_go(spec, ro.state) if self.config.terminal_cost else ro.tts_veh_s
+            if not np.all(np.isfinite(val)):
+                raise NonFiniteError(
+                    f"the MPC's prediction produced a non-finite TTS at decision {k_ctrl} "
+                    f"(t = {k_ctrl * spec.steps_per_control * float(spec.arrays.ts):g} s); a parameter of the "
+                    "scenario is probably out of range"
+                )
+            return val
 
         seeds = []
         if key in self.prev:  # warm start: the previous decision shifted by one step

@@ -1,0 +1,149 @@
+"""The README as a user types it: every code block runs, from a scratch copy, with relative paths.
+
+* ``sh`` blocks run as bash scripts in a copy of the repository (only what git tracks, as a fresh
+  clone has), with the repository's environment; ``reproduce`` and ``calibrate`` get ``--quick``
+  (the full ones are the slow tests). ``python3 tasks.py test`` is the command running this.
+* ``console`` blocks are transcripts: each ``$ command`` runs and its output must be what is shown.
+* ``python`` blocks run in that copy too.
+* the scenario table names every key of the schema.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from mixflow.scenario import Scenario, _keys_at
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
+
+
+def blocks(lang: str) -> list[str]:
+    return [body for kind, body in BLOCK.findall(README) if kind == lang]
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory) -> Path:
+    """A copy of the files git tracks (what a fresh clone has), sharing this checkout's environment."""
+    dst = tmp_path_factory.mktemp("clone") / "mixflow"
+    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout
+    for rel in filter(None, files.decode().split("\0")):
+        src = ROOT / rel
+        if src.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+    venv = Path(sys.prefix)
+    (dst / ".venv").symlink_to(venv)  # tasks.py finds its environment installed for this pyproject.toml
+    return dst
+
+
+def env_for(scratch: Path) -> dict:
+    bin_dir = str(Path(sys.executable).parent)
+    return {
+        **os.environ,
+        "PATH": bin_dir + os.pathsep + os.environ.get("PATH", ""),
+        "PYTHONPATH": str(scratch / "src"),  # the copy's code, not this checkout's
+    }
+
+
+def quick(script: str) -> str:
+    out = []
+    for line in script.replace("\\\n", " ").splitlines():
+        if re.search(r"\b(mixflow reproduce|mixflow calibrate|tasks\.py case-study|tasks\.py calibrate)\b", line):
+            cmd, _, comment = line.partition("#")
+            line = cmd.rstrip() + " --quick"
+        if re.search(r"tasks\.py test\b", line):
+            continue  # that is this suite
+        out.append(line)
+    return "\n".join(out)
+
+
+def test_the_readme_has_what_this_file_runs():
+    assert len(blocks("sh")) >= 2 and blocks("console") and blocks("python")
+    first = blocks("sh")[0]
+    assert "python3 tasks.py case-study" in first and "python3 tasks.py test" in first
+
+
+def test_sh_blocks_run_as_written(scratch):
+    for i, body in enumerate(blocks("sh")):
+        script = "set -euo pipefail\n" + quick(body)
+        r = subprocess.run(
+            ["bash", "-c", script], cwd=scratch, env=env_for(scratch), capture_output=True, text=True, timeout=1200
+        )
+        tail = f"--- stdout\n{r.stdout[-3000:]}\n--- stderr\n{r.stderr[-3000:]}"
+        assert r.returncode == 0, f"block {i}:\n{script}\n{tail}"
+        assert "Traceback" not in r.stderr
+    # what the "Using it" block wrote is where it says, with relative paths
+    for folder in ("out/ngnc", "out/cgc", "out/fixed"):
+        assert (scratch / folder / "manifest.json").exists(), folder
+    assert (scratch / "out/reproduce/tables.md").exists()
+    cal = scratch / "out/cal/calibration.json"
+    assert cal.exists() and '"complete": true' in cal.read_text()
+
+
+def test_console_transcripts_print_what_they_show(scratch):
+    for body in blocks("console"):
+        cmd, expected = None, []
+        items = []
+        for line in body.splitlines():
+            if line.startswith("$ "):
+                if cmd is not None:
+                    items.append((cmd, expected))
+                cmd, expected = line[2:], []
+            else:
+                expected.append(line)
+        items.append((cmd, expected))
+        for cmd, expected in items:
+            r = subprocess.run(
+                ["bash", "-c", cmd],
+                cwd=scratch,
+                env=env_for(scratch),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,  # interleaved, as on a terminal
+                text=True,
+                timeout=600,
+            )
+            got = r.stdout.strip().splitlines()
+            assert got == [x for x in expected if x.strip()], cmd
+
+
+def test_python_blocks_run(scratch):
+    for body in blocks("python"):
+        r = subprocess.run(
+            [sys.executable, "-c", body], cwd=scratch, env=env_for(scratch), capture_output=True, text=True, timeout=600
+        )
+        assert r.returncode == 0, f"{body}\n--- stderr\n{r.stderr[-3000:]}"
+        assert r.stderr == "", r.stderr
+
+
+def _all_keys(loc=()) -> set[str]:
+    keys = set()
+    for k in _keys_at(loc):
+        keys.add(k)
+        keys |= _all_keys((*loc, k, 0)) | _all_keys((*loc, k, "NAME")) | _all_keys((*loc, k))
+    return keys
+
+
+def test_the_scenario_table_lists_every_key():
+    start = README.index("## Describing your own network")
+    section = README[start : README.index("\n## ", start + 10)]
+    table = "\n".join(x for x in section.splitlines() if x.startswith("|"))
+    words = set(re.findall(r"`\[*([A-Za-z_][A-Za-z0-9_.]*)", table))
+    words |= {part for w in words for part in w.split(".")}
+    missing = sorted(k for k in _all_keys() if k not in words)
+    assert not missing, f"keys the README's scenario table does not name: {missing}"
+    assert set(Scenario.model_fields) <= words
+
+
+def test_readme_toml_blocks_parse():
+    for body in blocks("toml"):
+        tomllib.loads(body)
