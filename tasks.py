@@ -65,6 +65,8 @@ def ensure_venv(job: str) -> None:
     extras = plan(_read_stamp() if PY.exists() else None, key, EXTRAS[job])
     if extras is None:
         return
+    if os.environ.get("MIXFLOW_NO_INSTALL"):  # set by the test that runs the README's commands
+        sys.exit(f"tasks.py: {VENV} needs mixflow{list(extras)} installed, and MIXFLOW_NO_INSTALL is set")
     if not PY.exists():
         print(f"tasks.py: creating {VENV}", flush=True)
         venv.EnvBuilder(with_pip=True, clear=True).create(VENV)

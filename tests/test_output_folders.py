@@ -226,3 +226,12 @@ def test_reproduce_refuses_a_second_writer(tmp_path, capsys):
     with locked(out):
         rc = main(["reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER), "--no-progress"])
     assert rc == 2 and "another mixflow process" in capsys.readouterr().err
+
+
+def test_calibrate_refuses_a_second_writer(tmp_path, capsys):
+    pytest.importorskip("sumolib")
+    out = tmp_path / "cal"
+    with locked(out):
+        rc = main(["calibrate", "--quick", "--out", str(out)])
+    assert rc == 2 and "another mixflow process" in capsys.readouterr().err
+    assert not (out / "runs").exists()  # refused before any SUMO run

@@ -52,6 +52,7 @@ def env_for(scratch: Path) -> dict:
         **os.environ,
         "PATH": bin_dir + os.pathsep + os.environ.get("PATH", ""),
         "PYTHONPATH": str(scratch / "src"),  # the copy's code, not this checkout's
+        "MIXFLOW_NO_INSTALL": "1",  # the environment is this checkout's: tasks.py must not install into it
     }
 
 
@@ -74,6 +75,19 @@ def test_the_readme_has_what_this_file_runs():
 
 
 def test_sh_blocks_run_as_written(scratch):
+    import importlib.util
+    import json
+
+    spec = importlib.util.spec_from_file_location("tasks", ROOT / "tasks.py")
+    tasks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tasks)
+    try:
+        stamp = json.loads((Path(sys.prefix) / ".mixflow-installed").read_text())
+    except (OSError, ValueError):
+        stamp = None
+    key = tasks.hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if tasks.plan(stamp, key, tasks.EXTRAS["test"]) is not None:
+        pytest.skip("this environment was not installed by python3 tasks.py for this pyproject.toml")
     for i, body in enumerate(blocks("sh")):
         script = "set -euo pipefail\n" + quick(body)
         r = subprocess.run(
