@@ -351,7 +351,7 @@ def test_unknown_key_without_a_close_match_lists_the_allowed(capsys, tmp_path):
     p = tmp_path / "zzz.toml"
     p.write_text(tomli_w.dumps(d))
     rc, _, err = run_cli(capsys, "check", str(p))
-    assert_refused(rc, err, p, "behaviour.zzz: unknown key (allowed: logit_mu_per_min, compliance)")
+    assert_refused(rc, err, p, "behaviour.zzz: unknown key (allowed: logit_mu_per_min, logit_mu_per_s, compliance, travel_time)")
 
 
 def test_broken_pipe_is_quiet(tmp_path):

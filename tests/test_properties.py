@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mixflow import initial_state, simulate
 from mixflow.records import record_layout
 from mixflow.state import State
+
+from .conftest import build, two_regions
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -76,10 +79,17 @@ def test_conservation_bounds_and_shares(small_spec, seed, load, dscale, mu, eps)
             i += len(routes)
 
 
+@pytest.fixture(scope="module")
+def small_queue_aware_spec():
+    d = two_regions()
+    d["behaviour"]["travel_time"] = "queue_aware"
+    return build(d)
+
+
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), load=st.floats(0.0, 0.9))
-def test_compiled_equals_reference(small_spec, seed, load):
-    spec = small_spec
+@given(seed=st.integers(0, 2**32 - 1), load=st.floats(0.0, 0.9), queue_aware=st.booleans())
+def test_compiled_equals_reference(small_spec, small_queue_aware_spec, seed, load, queue_aware):
+    spec = small_queue_aware_spec if queue_aware else small_spec
     rng = np.random.default_rng(seed)
     P = 3
     s0 = random_state(spec, rng, P, load)

@@ -5,10 +5,18 @@ Runs NGNC, NCGC and CGC at mu = 0.5, epsilon = 0.5; the NGNC mu sweep 0.05 / 0.5
 Tables II and III beside the paper's values (markdown and CSV) and PNG figures in the
 manner of Figs. 10-16.
 
+The paper leaves room for several defensible readings (travel times instantaneous as eq. (21)
+or queue-aware, mu per minute or per second, Table II's region columns as M + F or M); each has
+a scenario of its own with its demand refitted to the NGNC rows (``scenarios/readings/``, and
+``scenarios/paper.toml`` for the reading that agrees best). The case study is run under each,
+NGNC, NCGC, CGC, CGC with epsilon = 0 and the NGNC mu sweep, and compared in ``readings.md``
+and ``readings.json``.
+
 Independent runs go to a process pool (``--jobs``, both cores by default), each
 single-threaded. Each run's result is written atomically under ``OUT/runs/NAME/``
-with a fingerprint of its inputs; rerunning with the same ``--out`` skips finished runs.
-``--quick`` uses a small swarm and short horizons (what the tests run).
+(``OUT/runs/readings/READING/NAME/`` for the other readings) with a fingerprint of its
+inputs; rerunning with the same ``--out`` skips finished runs. ``--quick`` uses a small swarm
+(what the tests run).
 """
 
 from __future__ import annotations
@@ -63,6 +71,10 @@ RUNS = (
 
 QUICK_MPC = {"particles": 6, "iterations": 6, "patience": 3, "prediction_steps": 10, "control_steps": 1}
 
+#: the runs each reading of the paper is compared by (all of them part of RUNS)
+READING_RUNS = tuple(r for r in RUNS if r.name in ("ngnc", "ncgc", "cgc", "cgc_eps0", "ngnc_mu0.05", "ngnc_mu2"))
+SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+
 
 def _scenario_data(path: str, quick: bool, limits=None) -> dict:
     from .scenario import load_scenario, parse_scenario, scenario_to_dict
@@ -83,6 +95,27 @@ def _scenario_data(path: str, quick: bool, limits=None) -> dict:
     return data
 
 
+def reading_of(data: dict) -> dict:
+    """How a scenario reads the paper: travel times, the unit of mu, Table II's region columns."""
+    b = data["behaviour"]
+    return {
+        "travel_time": b.get("travel_time", "instantaneous"),
+        "mu_unit": "s" if "logit_mu_per_s" in b else "min",
+        "table2": data["meta"].get("paper_table2_flows", "M+F"),
+    }
+
+
+def reading_label(r: dict) -> str:
+    return f"travel times {r['travel_time'].replace('_', '-')}, mu per {r['mu_unit']}, Table II regions {r['table2']}"
+
+
+def default_readings(scenario: str) -> list[str]:
+    """The other readings' scenarios: those in scenarios/readings/ when the main one is the paper's."""
+    if Path(scenario).resolve() != (SCENARIOS / "paper.toml").resolve():
+        return []
+    return [str(p) for p in sorted((SCENARIOS / "readings").glob("*.toml"))]
+
+
 def _fingerprint(data: dict, run: RunSpec) -> str:
     from . import __version__
 
@@ -100,15 +133,16 @@ def _worker_init(queue) -> None:
     _PROGRESS = queue
 
 
-def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str) -> dict:
-    """Worker: simulate one run, write its files atomically, return its summary."""
+def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
+    """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
     from .io import atomic_path, write_json
     from .policies import make_policy, run_policy
     from .scenario import parse_scenario
     from .spec import compile_spec
 
     d = json.loads(json.dumps(data))
-    d["behaviour"]["logit_mu_per_min"] = run.mu
+    mu_key = "logit_mu_per_s" if "logit_mu_per_s" in d["behaviour"] else "logit_mu_per_min"
+    d["behaviour"][mu_key] = run.mu  # the paper's mu values, in the scenario's unit
     d["behaviour"]["compliance"] = run.eps
     spec = compile_spec(parse_scenario(d, source=f"{run.name} scenario"))
     policy = make_policy(spec, run.policy)
@@ -117,13 +151,13 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str) -> dict:
 
     def on_step(k, n):
         if _PROGRESS is not None:
-            _PROGRESS.put((run.name, k, n))
+            _PROGRESS.put((key, k, n))
 
     res = run_policy(spec, policy, progress=False, on_step=on_step)
     summary = res.summary()
     summary["run"] = run.name
     summary["fingerprint"] = fingerprint
-    rdir = Path(out) / "runs" / run.name
+    rdir = Path(out) / "runs" / key
     with atomic_path(rdir / "records.npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, records=res.records, controls=res.controls, guided=res.guided)
@@ -173,21 +207,30 @@ def reproduce(
     jobs: int | None = None,
     progress: bool = True,
     runs: tuple[RunSpec, ...] = RUNS,
+    readings: list[str] | None = None,
     limits=None,
 ) -> dict:
     """Run (or resume) the case study and write its tables and figures; return the summaries.
 
-    The folder is locked while this runs; ``INCOMPLETE`` marks it until the tables, figures and
-    ``manifest.json`` (written last) are all there.
+    ``readings`` are the scenarios of the other readings of the paper (default:
+    :func:`default_readings`), each run with :data:`READING_RUNS` and compared with the main
+    one in ``readings.md`` / ``readings.json``. The folder is locked while this runs;
+    ``INCOMPLETE`` marks it until the tables, figures and ``manifest.json`` (written last) are
+    all there.
     """
     from .io import write_text
     from .outdir import locked, prepare_resumable
 
     out_p = Path(out)
     data = _scenario_data(scenario, quick, limits)
+    readings = default_readings(scenario) if readings is None else list(readings)
+    others = {Path(r).stem: (r, _scenario_data(r, quick, limits)) for r in readings}
+    items = [(run.name, data, run) for run in runs]
+    for name, (_, d) in others.items():
+        items += [(f"readings/{name}/{run.name}", d, run) for run in READING_RUNS]
     with locked(out_p):
         prepare_resumable(out_p)
-        for name in (*_OUTPUTS, "manifest.json"):
+        for name in (*_OUTPUTS, "readings.md", "readings.json", "manifest.json"):
             (out_p / name).unlink(missing_ok=True)
         for f in out_p.glob("fig*.png"):
             f.unlink()
@@ -196,7 +239,14 @@ def reproduce(
             f"mixflow reproduce (pid {os.getpid()}) is writing this folder; if it is not running any more, run "
             "the same command again to finish it (finished runs are kept).\n",
         )
-        summaries = _run_all(data, out_p, runs, jobs, progress)
+        done = _run_all(items, out_p, jobs, progress)
+        summaries = {run.name: done[run.name] for run in runs}
+        by_reading = {Path(scenario).stem: (scenario, data, summaries)}
+        for name, (path, d) in others.items():
+            by_reading[name] = (path, d, {run.name: done[f"readings/{name}/{run.name}"] for run in READING_RUNS})
+        by_reading = {k: v for k, v in by_reading.items() if all(r.name in v[2] for r in READING_RUNS)}
+        if by_reading:  # (a subset of the runs compares no reading)
+            write_readings(out_p, by_reading)
         write_outputs(scenario, data, out_p, summaries, runs)
         (out_p / "INCOMPLETE").unlink()
     return summaries
@@ -205,17 +255,18 @@ def reproduce(
 _OUTPUTS = ("tables.md", "tables.csv", "summaries.json")
 
 
-def _run_all(data: dict, out_p: Path, runs, jobs, progress) -> dict:
+def _run_all(items, out_p: Path, jobs, progress) -> dict:
+    """Run every (key, scenario data, RunSpec) not finished yet; return the summaries by key."""
     import multiprocessing as mp
 
     todo, summaries = [], {}
-    for run in runs:
+    for key, data, run in items:
         fp = _fingerprint(data, run)
-        s = _finished(out_p / "runs" / run.name, fp)
+        s = _finished(out_p / "runs" / key, fp)
         if s is not None:
-            summaries[run.name] = s
+            summaries[key] = s
         else:
-            todo.append((run, fp))
+            todo.append((key, data, run, fp))
     if progress and summaries:
         print(f"reproduce: {len(summaries)} run(s) already finished in {out_p / 'runs'}, skipped", flush=True)
     if not todo:
@@ -234,18 +285,18 @@ def _run_all(data: dict, out_p: Path, runs, jobs, progress) -> dict:
                 pool = ProcessPoolExecutor(
                     max_workers=min(jobs, len(todo)), mp_context=ctx, initializer=_worker_init, initargs=(queue,)
                 )
-                futs = {pool.submit(_run_one, data, run, str(out_p), fp): run for run, fp in todo}
+                futs = {pool.submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
             pending = set(futs)
             while pending:
                 done = {f for f in pending if f.done()}
                 for f in done:
-                    run = futs[f]
-                    summaries[run.name] = f.result()
-                    state.pop(run.name, None)
+                    key = futs[f]
+                    summaries[key] = f.result()
+                    state.pop(key, None)
                     if progress:
-                        s = summaries[run.name]
+                        s = summaries[key]
                         _line(
-                            f"{run.name}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
+                            f"{key}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
                             f"conservation error {s['conservation_error_veh']:.1e} veh",
                             end="\n",
                         )
@@ -255,13 +306,13 @@ def _run_all(data: dict, out_p: Path, runs, jobs, progress) -> dict:
                         name, k, n = queue.get_nowait()
                     except Exception:  # noqa: BLE001 - queue.Empty: nothing more for now
                         break
-                    if any(futs[f].name == name for f in pending):
+                    if any(futs[f] == name for f in pending):
                         state[name] = (k, n)
                 now = time.perf_counter()
                 if progress and pending and (tty or now - last_line >= 10.0):
                     last_line = now
                     parts = " | ".join(f"{nm} {k}/{n}" for nm, (k, n) in state.items())
-                    _line(f"[{len(summaries)}/{len(runs)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
+                    _line(f"[{len(summaries)}/{len(items)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
                 if pending:
                     time.sleep(0.2)
             pool.shutdown(wait=True)
@@ -285,11 +336,17 @@ def _line(text: str, end: str = "") -> None:
 # ------------------------------------------------------------------------------ outputs
 
 
-def _tables(summaries: dict) -> tuple[str, str, str]:
+def _tables(summaries: dict, flow_key: str = "avg_completion_flow") -> tuple[str, str, str]:
     cols = ["SR1", "SR2", "E12", "E21", "total"]
     md, csv = [], ["table,policy,column,ours,paper,difference_pct"]
+    which = "M + F, every vehicle leaving the arterial network" if flow_key == "avg_completion_flow" else "M alone"
     for title, key, paper, fmt in (
-        ("Table II: average trip completion flows (veh/s)", "avg_completion_flow", PAPER_TABLE2, "{:.3f}"),
+        (
+            f"Table II: average trip completion flows (veh/s); regions: {which}; expressways: last-cell outflow",
+            flow_key,
+            PAPER_TABLE2,
+            "{:.3f}",
+        ),
         ("Table III: average accumulations (veh)", "avg_accumulation", PAPER_TABLE3, "{:.0f}"),
     ):
         md.append(f"### {title}\n")
@@ -323,13 +380,107 @@ def _tables(summaries: dict) -> tuple[str, str, str]:
     return "\n".join(md), "\n".join(csv) + "\n", "\n".join(rel)
 
 
+def _flow_key(data: dict) -> str:
+    return "avg_internal_completion_flow" if reading_of(data)["table2"] == "M" else "avg_completion_flow"
+
+
+def reading_summary(path: str, data: dict, s: dict) -> dict:
+    """What readings.json says of one reading (``s``: summaries of READING_RUNS by run name)."""
+    cols = ["SR1", "SR2", "E12", "E21"]
+    acc = {p: s[p]["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc", "cgc_eps0")}
+    fkey = _flow_key(data)
+    ngnc_acc = {c: s["ngnc"]["avg_accumulation"][c] for c in cols}
+    ngnc_flow = {c: s["ngnc"][fkey][c] for c in cols}
+    diff = {f"accumulation {c}": 100 * (ngnc_acc[c] / PAPER_TABLE3["ngnc"][c] - 1) for c in cols}
+    diff |= {f"completion flow {c}": 100 * (ngnc_flow[c] / PAPER_TABLE2["ngnc"][c] - 1) for c in cols}
+    return {
+        "scenario": path,
+        **reading_of(data),
+        "label": reading_label(reading_of(data)),
+        "ngnc": acc["ngnc"],
+        "ncgc": acc["ncgc"],
+        "cgc": acc["cgc"],
+        "cgc_eps0": acc["cgc_eps0"],
+        "mu_sweep": {
+            "0.05": s["ngnc_mu0.05"]["avg_accumulation"]["total"],
+            "0.5": acc["ngnc"],
+            "2": s["ngnc_mu2"]["avg_accumulation"]["total"],
+        },  # fmt: skip
+        "tts_veh_h": {p: s[p]["tts_veh_h"] for p in ("ngnc", "ncgc", "cgc", "cgc_eps0")},
+        "ngnc_columns": {"accumulation": ngnc_acc, "completion_flow": ngnc_flow, "completion_flow_key": fkey},
+        "ngnc_difference_pct": diff,
+        "ngnc_max_abs_difference_pct": max(abs(v) for v in diff.values()),
+        "ncgc_vs_ngnc_pct": 100 * (acc["ncgc"] / acc["ngnc"] - 1),
+        "cgc_vs_ncgc_pct": 100 * (acc["cgc"] / acc["ncgc"] - 1),
+        "cgc_vs_ngnc_pct": 100 * (acc["cgc"] / acc["ngnc"] - 1),
+        "cgc_eps0_vs_ngnc_pct": 100 * (acc["cgc_eps0"] / acc["ngnc"] - 1),
+        "conservation_error_veh": max(abs(x["conservation_error_veh"]) for x in s.values()),
+    }
+
+
+PAPER_READING = {
+    "ngnc": PAPER_TABLE3["ngnc"]["total"],
+    "ncgc": PAPER_TABLE3["ncgc"]["total"],
+    "cgc": PAPER_TABLE3["cgc"]["total"],
+    "mu_sweep": {f"{k:g}": v for k, v in PAPER_MU_TOTALS.items()},
+    "ncgc_vs_ngnc_pct": 100 * (PAPER_TABLE3["ncgc"]["total"] / PAPER_TABLE3["ngnc"]["total"] - 1),
+    "cgc_vs_ncgc_pct": 100 * (PAPER_TABLE3["cgc"]["total"] / PAPER_TABLE3["ncgc"]["total"] - 1),
+    "cgc_vs_ngnc_pct": 100 * (PAPER_TABLE3["cgc"]["total"] / PAPER_TABLE3["ngnc"]["total"] - 1),
+    "table2_ngnc": {k: v for k, v in PAPER_TABLE2["ngnc"].items() if k != "total"},
+    "table3_ngnc": {k: v for k, v in PAPER_TABLE3["ngnc"].items() if k != "total"},
+    "cgc_eps0": "not given (Fig. 16: the weakest of the CGC runs)",
+}
+
+
+def write_readings(out: Path, by_reading: dict) -> None:
+    """readings.json and readings.md: the case study under each reading, beside the paper."""
+    from .io import write_json, write_text
+
+    rs = {name: reading_summary(path, d, s) for name, (path, d, s) in by_reading.items()}
+    write_json(out / "readings.json", {"paper": PAPER_READING, "readings": rs})
+    lines = [
+        "# The case study under each reading of the paper\n",
+        "Mean total accumulation (veh) of each policy (Table III's total column); NGNC columns are each",
+        "reading's NGNC run against Tables II-III (Table II's region columns read as that reading says:",
+        "M + F, every vehicle leaving the arterial network, or M, eqs. 14-15 alone); mu values in the",
+        "reading's unit.\n",
+        "| reading | scenario | NGNC columns: largest difference | NGNC | NCGC (vs NGNC) | CGC (vs NCGC) "
+        "| CGC, epsilon = 0 (vs NGNC) | NGNC at mu = 0.05 / 0.5 / 2 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rs.values():
+        m = r["mu_sweep"]
+        lines.append(
+            f"| {r['label']} | `{Path(r['scenario']).name}` | {r['ngnc_max_abs_difference_pct']:.1f}% "
+            f"| {r['ngnc']:.0f} | {r['ncgc']:.0f} ({r['ncgc_vs_ngnc_pct']:+.1f}%) "
+            f"| {r['cgc']:.0f} ({r['cgc_vs_ncgc_pct']:+.1f}%) "
+            f"| {r['cgc_eps0']:.0f} ({r['cgc_eps0_vs_ngnc_pct']:+.1f}%) "
+            f"| {m['0.05']:.0f} / {m['0.5']:.0f} / {m['2']:.0f} |"
+        )
+    p = PAPER_READING
+    lines.append(
+        f"| **the paper** (Tables II-III, Fig. 11) | | | {p['ngnc']} | {p['ncgc']} ({p['ncgc_vs_ngnc_pct']:+.1f}%) "
+        f"| {p['cgc']} ({p['cgc_vs_ncgc_pct']:+.1f}%) | not given | {p['mu_sweep']['0.05']} / {p['mu_sweep']['0.5']} / "
+        f"{p['mu_sweep']['2']} |"
+    )
+    lines += ["", "### NGNC columns against Tables II and III, per reading (difference, %)\n"]
+    keys = list(next(iter(rs.values()))["ngnc_difference_pct"])
+    lines.append("| reading | " + " | ".join(keys) + " |")
+    lines.append("|---|" + "---|" * len(keys))
+    for r in rs.values():
+        lines.append(f"| {r['label']} | " + " | ".join(f"{r['ngnc_difference_pct'][k]:+.1f}" for k in keys) + " |")
+    cons = max(r["conservation_error_veh"] for r in rs.values())
+    lines += ["", f"Largest conservation error over these runs: {cons:.2e} veh.", ""]
+    write_text(out / "readings.md", "\n".join(lines))
+
+
 def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -> None:
     from .io import write_json, write_text
     from .plotting import save_figure
     from .scenario import parse_scenario
     from .spec import compile_spec
 
-    md, csv, rel = _tables(summaries)
+    md, csv, rel = _tables(summaries, _flow_key(data))
     sweep = [
         "### NGNC: mean total accumulation against mu (Fig. 11)\n",
         "| mu (1/min) | ours (veh) | paper (veh) |",
@@ -420,7 +571,7 @@ def _cmd(args) -> int:
         progress=not args.no_progress,
         limits=limits_from(args),
     )
-    md, _, rel = _tables(s)
+    md, _, rel = _tables(s, _flow_key(_scenario_data(args.scenario, args.quick, limits_from(args))))
     print(md)
     print(rel)
     print(

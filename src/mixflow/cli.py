@@ -59,7 +59,7 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
     if mu is not None or compliance is not None or seed is not None:
         data = scenario_to_dict(sc)
         if mu is not None:
-            data["behaviour"]["logit_mu_per_min"] = mu
+            data["behaviour"][sc.behaviour.mu_key()] = mu  # in the scenario's own unit
         if compliance is not None:
             data["behaviour"]["compliance"] = compliance
         if seed is not None:
@@ -160,7 +160,10 @@ def _print_summary(s: dict, out: Path, files: list[str]) -> None:
     acc, flw = s["avg_accumulation"], s["avg_completion_flow"]
     names = [k for k in acc if k != "total"] + ["total"]
     w = max(len(n) for n in names) + 2
-    print(f"{s['scenario']} / {s['policy']}   (mu = {s['mu_per_min']:g} /min, epsilon = {s['compliance']:g})")
+    print(
+        f"{s['scenario']} / {s['policy']}   (mu = {s['mu']:g} /{s['mu_unit']}, epsilon = {s['compliance']:g}, "
+        f"travel times {s['travel_time']})"
+    )
     print(f"{'':{w}}{'avg accumulation (veh)':>24}{'avg completion flow (veh/s)':>30}")
     for n in names:
         print(f"{n:{w}}{acc[n]:>24.1f}{flw[n]:>30.3f}")
@@ -247,7 +250,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a constant control for --policy fixed: perimeter.SR1:SR2=0.5, metering.SR1:E12=0.8, "
         "guidance.SR1:SR2=0.7,0.3 (route shares in the order of `mixflow routes`); repeatable",
     )
-    r.add_argument("--mu", type=float, default=None, help="override the logit mu (per minute)")
+    r.add_argument(
+        "--mu",
+        type=float,
+        default=None,
+        help="override the logit mu (in the scenario's unit: per minute or per second)",
+    )
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
     r.add_argument("--seed", type=int, default=None, help="override the MPC's random seed (control.mpc.seed)")
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")

@@ -28,6 +28,8 @@ __all__ = [
 _TINY = 1e-300
 #: m/s: the speed of a jammed cell in travel-time estimates (a finite, very long time)
 MIN_SPEED = 1e-9
+#: the smallest admitted share in queue-aware travel times (an exit closed by u = 0: a finite, very long time)
+MIN_ADMITTED = 1e-9
 
 
 def ctm_sending(K, vf, cap):
@@ -81,6 +83,16 @@ def leg_outflow_demand(n_leg, v, atl):
 def region_receiving(n, cmax, nmax):
     """Eq. (19), second term: c_max (1 - n / n_max), never below zero."""
     return np.maximum(cmax * (1.0 - n / nmax), 0.0)
+
+
+def queue_aware_time(atl, v, phi):
+    """A region leg's time when its exit admits only the share ``phi`` of its demand (docs/model.md).
+
+    The leg's vehicles leave at phi n v / ATL (eqs. 14-17 limited by (19)-(20)), so by Little's law
+    they spend ATL / (v phi) in it: eq. (21) plus the wait ATL/v (1/phi - 1) the admission implies;
+    with phi = 1 (nothing held back) it is eq. (21).
+    """
+    return atl / (v * np.maximum(phi, MIN_ADMITTED))
 
 
 def fifo_factor(demand, supply):

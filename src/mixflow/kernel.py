@@ -19,6 +19,7 @@ from . import equations as _eq
 __all__ = ["rollout_serial", "rollout_parallel"]
 
 _MIN_SPEED = _eq.MIN_SPEED
+_PHI_MIN = _eq.MIN_ADMITTED
 _send = njit(inline="always")(_eq.ctm_sending)
 _recv = njit(inline="always")(_eq.ctm_receiving)
 _mcap = njit(inline="always")(_eq.merge_capacity)
@@ -105,6 +106,8 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
     Db = np.empty(nB)
     bfac = np.empty(nB)
     dn = np.empty(nLeg)
+    lphi = np.empty(nLeg)
+    queue_aware = A.tt_queue_aware == 1
     nS = A.s_cell.shape[0]
     Ks = np.empty(nS)
     flow = np.empty(nS)
@@ -167,6 +170,53 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
         for g in range(nC):
             ttc[g + 1] = ttc[g] + tt[g]  # cumulative cell times: a route's mainline time is a difference
 
+        # ---- 1b. region exits (14)-(20), off-ramp discharge: what each exit admits of its demand
+        for b in range(nB):
+            Db[b] = 0.0
+        for o in range(nOn):
+            Fo[o] = 0.0
+        for lg in range(nLeg):
+            Mleg[lg] = n[lg] * v[A.leg_region[lg]] * A.leg_inv_atl[lg]
+            if A.leg_end[lg] == 1:
+                Db[A.leg_end_ref[lg]] += Mleg[lg]
+            elif A.leg_end[lg] == 2:
+                Fo[A.leg_end_ref[lg]] += Mleg[lg]
+        for o in range(nOn):
+            acc_on[o] = _fifo(Fo[o], del_on[o])
+        for r in range(nR):
+            R[r] = _rrecv(nr[r], A.r_cmax[r], A.r_nmax[r])
+            Din[r] = 0.0
+            inflow[r] = 0.0
+            want_r[r] = 0.0
+        for b in range(nB):
+            Db[b] *= ctrl[kc, u0 + b]
+            Din[A.b_to[b]] += Db[b]
+        for f in range(nOff):
+            Din[A.f_region[f]] += sig_off[f]
+        for r in range(nR):
+            psi[r] = _fifo(Din[r], R[r])
+        for b in range(nB):
+            bfac[b] = ctrl[kc, u0 + b] * psi[A.b_to[b]]
+            inflow[A.b_to[b]] += Db[b] * psi[A.b_to[b]]
+        for f in range(nOff):
+            r = A.f_region[f]
+            if Koff_tot[f] > 0.0:
+                ratio = sig_off[f] * psi[r] / Koff_tot[f]
+                for j in range(Coff):
+                    off_out[f, j] = ratio * Koff[f, j]
+                inflow[r] += sig_off[f] * psi[r]
+            else:
+                for j in range(Coff):
+                    off_out[f, j] = 0.0
+        for lg in range(nLeg):  # the share phi of its exit demand a leg's exit admits (1: trips that end)
+            end = A.leg_end[lg]
+            if end == 1:
+                lphi[lg] = bfac[A.leg_end_ref[lg]]
+            elif end == 2:
+                lphi[lg] = acc_on[A.leg_end_ref[lg]]
+            else:
+                lphi[lg] = 1.0
+
         # ---- 2. travel times (21)-(31), logit (32), compliance (33), split (34)
         for d in range(nD):
             m = A.d_nroutes[d]
@@ -181,7 +231,10 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 t = 0.0
                 for j in range(A.y_nlegs[y]):
                     lg = A.y_legs[y, j]
-                    t += A.leg_atl[lg] * vinv[A.leg_region[lg]]
+                    if queue_aware:  # the leg's vehicles leave at phi of the MFD rate: ATL / (v phi)
+                        t += A.leg_atl[lg] * vinv[A.leg_region[lg]] / max(lphi[lg], _PHI_MIN)
+                    else:  # (21)
+                        t += A.leg_atl[lg] * vinv[A.leg_region[lg]]
                 if A.y_exp[y] >= 0:
                     t += ttc[A.y_exp_b[y] + 1] - ttc[A.y_exp_a[y]]
                     if A.y_on[y] >= 0:
@@ -249,6 +302,12 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                         rk[roff[10] + i] = shares[A.d_routes[d, jj]]
                         i += 1
             rk[roff[12]] = ts * (inside + queued)
+            for lg in range(nLeg):  # vehicles held back at each exit: n (1 - phi) on the legs to it
+                end = A.leg_end[lg]
+                if end == 2:
+                    rk[roff[14] + A.leg_end_ref[lg]] += n[lg] * (1.0 - lphi[lg])
+                elif end == 1:
+                    rk[roff[14] + nOn + A.leg_end_ref[lg]] += n[lg] * (1.0 - lphi[lg])
         gen = 0.0
         for y in range(nY):
             queue[y] += q[y] * ts
@@ -302,44 +361,7 @@ def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, r
                 if A.y_origin_exp[y] == e:
                     entry[y] = queue[y] / ts * a
 
-        # ---- 5. region flows (14)-(20), off-ramp discharge, origin admission
-        for b in range(nB):
-            Db[b] = 0.0
-        for o in range(nOn):
-            Fo[o] = 0.0
-        for lg in range(nLeg):
-            Mleg[lg] = n[lg] * v[A.leg_region[lg]] * A.leg_inv_atl[lg]
-            if A.leg_end[lg] == 1:
-                Db[A.leg_end_ref[lg]] += Mleg[lg]
-            elif A.leg_end[lg] == 2:
-                Fo[A.leg_end_ref[lg]] += Mleg[lg]
-        for o in range(nOn):
-            acc_on[o] = _fifo(Fo[o], del_on[o])
-        for r in range(nR):
-            R[r] = _rrecv(nr[r], A.r_cmax[r], A.r_nmax[r])
-            Din[r] = 0.0
-            inflow[r] = 0.0
-            want_r[r] = 0.0
-        for b in range(nB):
-            Db[b] *= ctrl[kc, u0 + b]
-            Din[A.b_to[b]] += Db[b]
-        for f in range(nOff):
-            Din[A.f_region[f]] += sig_off[f]
-        for r in range(nR):
-            psi[r] = _fifo(Din[r], R[r])
-        for b in range(nB):
-            bfac[b] = ctrl[kc, u0 + b] * psi[A.b_to[b]]
-            inflow[A.b_to[b]] += Db[b] * psi[A.b_to[b]]
-        for f in range(nOff):
-            r = A.f_region[f]
-            if Koff_tot[f] > 0.0:
-                ratio = sig_off[f] * psi[r] / Koff_tot[f]
-                for j in range(Coff):
-                    off_out[f, j] = ratio * Koff[f, j]
-                inflow[r] += sig_off[f] * psi[r]
-            else:
-                for j in range(Coff):
-                    off_out[f, j] = 0.0
+        # ---- 5. origin admission (n <= n_max, (36)): room left after this step's transfers
         for y in range(nY):
             lg = A.y_first_leg[y]
             if lg >= 0:

@@ -131,7 +131,8 @@ def estimate(sc, routes) -> Size:
     alt = sum(m for m in by_od.values() if m > 1)
     guidance = sum(m - 1 for m in by_od.values() if m > 1)
     origins = len({rt.origin for rt in routes})
-    columns = 1 + 5 * nR + 3 * nE + n_b + n_on + origins + alt + cells + 2 + n_b + n_on + guidance
+    # time, 5 per region, 3 per direction, flows, queues, shares, densities, TTS and error, held back, controls
+    columns = 1 + 5 * nR + 3 * nE + n_b + n_on + origins + alt + cells + 2 + (n_on + n_b) + (n_b + n_on + guidance)
     elements = slots + legs + 2 * len(routes) + cells + 2 * (n_on + n_off) + 4 * nR + n_b
     return Size(
         steps=steps,

@@ -343,7 +343,7 @@ def _overview(res):
     guided = f"guidance compliance ε = {res.compliance:g}" if guided_ods(res) else "no guidance"
     fig.suptitle(
         f"{spec.scenario.meta.name}: {res.policy} (TTS {res.tts_veh_h:,.0f} veh h; "
-        f"logit μ = {res.mu_per_min:g} /min; {guided})"
+        f"logit μ = {_mu_text(res)}; {guided}; {spec.scenario.behaviour.travel_time.replace('_', '-')} travel times)"
     )
     return fig
 
@@ -382,6 +382,12 @@ def plot_run(res, kind: str = "overview", ax=None):
     if kind != "overview":
         raise ValueError(f"unknown plot kind {kind!r} (overview, density, mfd)")
     return _overview(res)
+
+
+def _mu_text(res) -> str:
+    if res.spec.scenario.behaviour.mu_unit == "s":
+        return f"{res.mu_per_min / 60.0:g} /s"
+    return f"{res.mu_per_min:g} /min"
 
 
 def plot_compare(results: dict, *, what: str = "total"):

@@ -136,7 +136,7 @@ def run_policy(
         policy = make_policy(spec, policy)
     t0 = time.perf_counter()
     st = initial_state(spec) if state is None else state
-    mu_min = spec.scenario.behaviour.logit_mu_per_min if mu_per_min is None else float(mu_per_min)
+    mu_min = spec.mu_per_s * 60.0 if mu_per_min is None else float(mu_per_min)
     eps = spec.compliance if compliance is None else float(compliance)
     mu = mu_min / 60.0
     eps_od = np.where(policy.guided(spec), eps, 0.0)

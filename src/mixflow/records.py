@@ -42,6 +42,8 @@ def record_layout(spec: NetworkSpec) -> tuple[dict[str, slice], list[str], np.nd
         ("density", [f"density_{c}" for c in cells]),
         ("tts", ["tts_veh_s"]),
         ("cons_err", ["conservation_error_veh"]),
+        # vehicles held back at each region exit: n (1 - phi) on the legs to it (docs/model.md)
+        ("held", [f"held_{o}" for o in spec.onramp_labels] + [f"held_{b}" for b in spec.boundary_labels]),
     ]
     groups, columns, offsets = {}, [], []
     for name, cols in spec_groups:
@@ -90,4 +92,5 @@ GROUPS = (
     "density",
     "tts",
     "cons_err",
+    "held",
 )

@@ -28,7 +28,7 @@ from .records import record_layout
 from .spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP, NetworkSpec
 from .state import State
 
-__all__ = ["step", "rollout", "route_travel_times"]
+__all__ = ["step", "rollout", "route_travel_times", "route_times"]
 
 
 def _onehot(idx, n):
@@ -63,23 +63,30 @@ def _cell_params(A):
     return A.e_vf1[e], A.e_c1[e], A.e_kj1[e], A.e_w1[e], A.e_ls[e]
 
 
-def route_travel_times(spec: NetworkSpec, nr, Ktot, Kon_tot, Koff_tot):
+def route_travel_times(spec: NetworkSpec, nr, Ktot, Kon_tot, Koff_tot, phi_leg=None):
     """Eqs. (21)-(31): estimated travel time of every route [P, n_routes] from the totals.
 
     A route's time is the sum over its legs: ATL / v(n) for each region leg (21), and
     for its expressway leg the on-ramp (22), the mainline cells it drives, each
     L_s / V (24, read as a sum over cells), and the off-ramp (23). The final arterial
-    leg after an off-ramp is included (the gap in eqs. (27) and (30)).
+    leg after an off-ramp is included (the gap in eqs. (27) and (30)). With the
+    queue-aware reading and ``phi_leg`` [P, n_legs] (the share of its demand each leg's
+    exit admits), a region leg takes ATL / (v phi) instead (docs/model.md); without
+    ``phi_leg`` nothing is taken to be held back (phi = 1, eq. (21)).
     """
     A = spec.arrays
     P = nr.shape[0]
     v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)  # [P, nR]
     ny = len(A.y_first_leg)
     T = np.zeros((P, ny))
+    qa = bool(A.tt_queue_aware) and phi_leg is not None
     for y in range(ny):
         for j in range(A.y_nlegs[y]):
             lg = A.y_legs[y, j]
-            T[:, y] += A.leg_atl[lg] / v[:, A.leg_region[lg]]
+            if qa:
+                T[:, y] += eq.queue_aware_time(A.leg_atl[lg], v[:, A.leg_region[lg]], phi_leg[:, lg])
+            else:
+                T[:, y] += A.leg_atl[lg] / v[:, A.leg_region[lg]]
     if len(A.g_exp):
         vf1, c1, kj1, w1, ls = _cell_params(A)
         tt = eq.cell_travel_time(ls, Ktot, vf1, w1, kj1)  # [P, nCells]
@@ -117,14 +124,10 @@ def route_demand(spec: NetworkSpec, T, ctrl, dem_k, mu, eps):
     return q, shares
 
 
-def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: float, eps: float):
-    """Advance every row of ``st`` by one step T_s; return ``(next_state, record)``."""
+def _state_flows(spec: NetworkSpec, st: State, u: np.ndarray) -> dict:
+    """Stages 1 and 1b of a step: what follows from the state at k and the perimeter rates ``u``."""
     A = spec.arrays
     I = _incidence(spec)
-    ts = float(A.ts)
-    P = st.n.shape[0]
-    u = ctrl[:, A.u_off : A.eta_off]  # [P, nB]
-    eta = ctrl[:, A.eta_off : A.g_off_]  # [P, nOn]
 
     # ---- 1. regions (13), cells and ramps (1)-(4), (12)
     nr = st.n @ I["leg_region"]  # [P, nR]
@@ -146,8 +149,57 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     sigma_off = eq.ctm_sending(Koff_tot, A.e_vf2[ef], A.e_c2[ef])
     delta_off = eq.ctm_receiving(Koff_tot, A.e_w2[ef], A.e_kj2[ef], A.e_c2[ef])
 
+    # ---- 1b. region exits (14)-(20): what each admits of its demand, from the state at k
+    Mleg = eq.leg_outflow_demand(st.n, v[:, A.leg_region], A.leg_atl)  # (14)-(17)
+    done = Mleg * I["complete"]  # (14) trips completed
+    Db = (Mleg @ I["leg_b"]) * u  # u M per boundary direction (19)
+    Fo = Mleg @ I["leg_on"]  # demand to each on-ramp (16)-(17)
+    acc_on = eq.fifo_factor(Fo, delta_on)  # (20)
+    R = eq.region_receiving(nr, A.r_cmax, A.r_nmax)  # (19)
+    Din = Db @ I["b_to"] + sigma_off @ I["f_region"]
+    psi = eq.fifo_factor(Din, R)  # shared by boundary inflow and off-ramp discharge
+    b_flow = Db * psi[:, A.b_to]
+    bleg = Mleg * (I["leg_b"] @ (u * psi[:, A.b_to]).T).T  # per-leg boundary transfer
+    onleg = Mleg * (I["leg_on"] @ acc_on.T).T  # per-leg transfer to its on-ramp
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share_off = np.where(Koff_tot[..., None] > 0, st.Koff / np.maximum(Koff_tot[..., None], 1e-300), 0.0)
+    off_out = sigma_off[..., None] * share_off * psi[:, A.f_region][..., None]  # [P, nOff, Coff]
+    phi_leg = np.ones_like(st.n)  # the share of its exit demand each leg's exit admits
+    phi_leg = np.where(I["leg_b"].sum(1) > 0, (u * psi[:, A.b_to]) @ I["leg_b"].T, phi_leg)
+    phi_leg = np.where(I["leg_on"].sum(1) > 0, acc_on @ I["leg_on"].T, phi_leg)
+
+    return dict(locals())
+
+
+def route_times(spec: NetworkSpec, st: State, controls=None) -> np.ndarray:
+    """[P, n_routes] s: every route's estimated travel time at state ``st`` (eqs. 21-31, in the
+    scenario's reading), as route choice sees it in the step from ``st``; ``controls`` [P, n_ctrl]
+    (default all open) sets the perimeter rates that the queue-aware reading sees."""
+    A = spec.arrays
+    ctrl = np.ones((st.batch, spec.n_controls)) if controls is None else np.atleast_2d(controls)
+    f = _state_flows(spec, st, ctrl[:, A.u_off : A.eta_off])
+    return route_travel_times(spec, f["nr"], f["Ktot"], f["Kon_tot"], f["Koff_tot"], f["phi_leg"])
+
+
+def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: float, eps: float):
+    """Advance every row of ``st`` by one step T_s; return ``(next_state, record)``."""
+    A = spec.arrays
+    I = _incidence(spec)
+    ts = float(A.ts)
+    P = st.n.shape[0]
+    u = ctrl[:, A.u_off : A.eta_off]  # [P, nB]
+    eta = ctrl[:, A.eta_off : A.g_off_]  # [P, nOn]
+    f = _state_flows(spec, st, u)  # ---- 1, 1b
+    nr, Ktot, Kon_tot, Koff_tot = f["nr"], f["Ktot"], f["Kon_tot"], f["Koff_tot"]
+    sigma, delta, sigma_on, delta_off = f["sigma"], f["delta"], f["sigma_on"], f["delta_off"]
+    done, b_flow, bleg, onleg, off_out, phi_leg = (
+        f["done"], f["b_flow"], f["bleg"], f["onleg"], f["off_out"], f["phi_leg"]
+    )  # fmt: skip
+    ls = f["ls"]
+    eo, ef = A.o_exp, A.f_exp
+
     # ---- 2. route choice (21)-(34)
-    T = route_travel_times(spec, nr, Ktot, Kon_tot, Koff_tot)
+    T = route_travel_times(spec, nr, Ktot, Kon_tot, Koff_tot, phi_leg)
     q, shares = route_demand(spec, T, ctrl, dem_k, mu, eps)
 
     # ---- 3. arrivals join the origin queues
@@ -188,22 +240,7 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
         entry[:, ys] = want * fac
         keep[:, ys] = 1.0 - fac
 
-    # ---- 5. region flows
-    Mleg = eq.leg_outflow_demand(st.n, v[:, A.leg_region], A.leg_atl)  # (14)-(17)
-    done = Mleg * I["complete"]  # (14) trips completed
-    Db = (Mleg @ I["leg_b"]) * u  # u M per boundary direction (19)
-    Fo = Mleg @ I["leg_on"]  # demand to each on-ramp (16)-(17)
-    acc_on = eq.fifo_factor(Fo, delta_on)  # (20)
-    R = eq.region_receiving(nr, A.r_cmax, A.r_nmax)  # (19)
-    Din = Db @ I["b_to"] + sigma_off @ I["f_region"]
-    psi = eq.fifo_factor(Din, R)  # shared by boundary inflow and off-ramp discharge
-    b_flow = Db * psi[:, A.b_to]
-    bleg = Mleg * (I["leg_b"] @ (u * psi[:, A.b_to]).T).T  # per-leg boundary transfer
-    onleg = Mleg * (I["leg_on"] @ acc_on.T).T  # per-leg transfer to its on-ramp
-    with np.errstate(invalid="ignore", divide="ignore"):
-        share_off = np.where(Koff_tot[..., None] > 0, st.Koff / np.maximum(Koff_tot[..., None], 1e-300), 0.0)
-    off_out = sigma_off[..., None] * share_off * psi[:, A.f_region][..., None]  # [P, nOff, Coff]
-    # origin admission: room left after this step's transfers (keeps n <= n_max, (36))
+    # ---- 5. origin admission: room left after this step's transfers (keeps n <= n_max, (36))
     inflow_r = b_flow @ I["b_to"] + off_out.sum(2) @ I["f_region"]
     space = np.maximum(A.r_nmax - nr - ts * inflow_r, 0.0) / ts
     reg_orig = A.y_first_leg >= 0
@@ -286,6 +323,8 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     rec[:, groups["density"]] = Ktot * 1000.0
     rec[:, groups["tts"]] = (ts * (tot["inside"] + tot["queued"]))[:, None]
     rec[:, groups["cons_err"]] = new.conservation_error(spec)[:, None]
+    held = st.n * (1.0 - phi_leg)  # vehicles held back at each exit: n (1 - phi) on the legs to it
+    rec[:, groups["held"]] = np.concatenate([held @ I["leg_on"], held @ I["leg_b"]], axis=1)
     return new, rec
 
 

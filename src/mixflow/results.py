@@ -84,8 +84,12 @@ class RunResult:
         vehicle leaving its arterial network: trips ended and boundary transfers, M of
         eqs. (14)-(15), plus transfers to on-ramps, F of eqs. (16)-(17), which the paper
         calls external trip completion rates) and each expressway's last-cell outflow
-        (veh/s), and their ``total`` (Section VI-B).
+        (veh/s), and their ``total`` (Section VI-B); ``avg_internal_completion_flow``:
+        the other reading of Table II, a region's M alone (the expressways' as before);
+        ``avg_held_back_veh``: per region exit (on-ramp ``R:E``, boundary ``A:B``), the
+        vehicles its admission holds back inside the region, n (1 - phi) on the legs to it.
         """
+        b = self.spec.scenario.behaviour
         t = self.time_s
         sel = np.ones(len(t), bool) if window_s is None else (t >= window_s[0]) & (t < window_s[1])
         R, E = self.spec.region_names, self.spec.expressway_names
@@ -97,19 +101,33 @@ class RunResult:
             **dict(zip(R, self.completion_flow()[sel].mean(0), strict=True)),
             **dict(zip(E, self.group("exp_out")[sel].mean(0), strict=True)),
         }
+        internal = {
+            **dict(zip(R, self.group("region_M")[sel].mean(0), strict=True)),
+            **dict(zip(E, self.group("exp_out")[sel].mean(0), strict=True)),
+        }
         acc = {k: float(v) for k, v in acc.items()}
         flw = {k: float(v) for k, v in flw.items()}
+        internal = {k: float(v) for k, v in internal.items()}
         acc["total"] = float(sum(acc.values()))
         flw["total"] = float(sum(flw.values()))
+        internal["total"] = float(sum(internal.values()))
+        _, cols, _ = record_layout(self.spec)
+        held_cols = cols[record_layout(self.spec)[0]["held"]]
+        held = {c[len("held_") :]: float(v) for c, v in zip(held_cols, self.group("held")[sel].mean(0), strict=True)}
         queue = self.group("queue")[sel]
         out = {
             "scenario": self.spec.scenario.meta.name,
             "policy": self.policy,
             "mu_per_min": self.mu_per_min,
+            "mu": self.mu_per_min / 60.0 if b.mu_unit == "s" else self.mu_per_min,
+            "mu_unit": b.mu_unit,
+            "travel_time": b.travel_time,
             "compliance": self.compliance,
             "horizon_s": float(len(t) * self.spec.arrays.ts),
             "avg_accumulation": acc,
             "avg_completion_flow": flw,
+            "avg_internal_completion_flow": internal,
+            "avg_held_back_veh": held,
             "avg_arterial_flow_M": {k: float(v) for k, v in zip(R, self.group("region_M")[sel].mean(0), strict=True)},
             "avg_flow_to_onramps_F": {k: float(v) for k, v in zip(R, self.group("region_F")[sel].mean(0), strict=True)},
             "avg_ramp_accumulation": {k: float(v) for k, v in zip(E, self.group("ramp_acc")[sel].mean(0), strict=True)},

@@ -95,6 +95,9 @@ Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
 class Meta(_Model):
     name: Name
     description: str = ""
+    # how the case study compares its region flows with Table II: M + F (every vehicle leaving the arterial
+    # network) or M alone (eqs. 14-15); a reading of the paper, used by reproduce and the demand fit
+    paper_table2_flows: Annotated[str, Field(pattern=r"^(M\+F|M)$")] = "M+F"
 
 
 class Simulation(_Model):
@@ -116,8 +119,34 @@ class Simulation(_Model):
 
 
 class Behaviour(_Model):
-    logit_mu_per_min: NonNeg  # mu of eq. (32), per minute of travel time
+    """Route choice (Section IV): the logit's mu in one of two units, compliance, travel-time reading."""
+
+    logit_mu_per_min: NonNeg | None = None  # mu of eq. (32), per minute of travel time
+    logit_mu_per_s: NonNeg | None = None  # ... or per second
     compliance: Unit  # epsilon of eq. (33)
+    travel_time: Annotated[str, Field(pattern=r"^(instantaneous|queue_aware)$")] = "instantaneous"  # docs/model.md
+
+    @model_validator(mode="after")
+    def _one_mu(self) -> Behaviour:
+        if (self.logit_mu_per_min is None) == (self.logit_mu_per_s is None):
+            raise ValueError("give the logit's mu as exactly one of logit_mu_per_min and logit_mu_per_s")
+        return self
+
+    @property
+    def mu_per_s(self) -> float:
+        return self.logit_mu_per_s if self.logit_mu_per_s is not None else self.logit_mu_per_min / 60.0
+
+    @property
+    def mu_unit(self) -> str:
+        return "s" if self.logit_mu_per_s is not None else "min"
+
+    @property
+    def mu(self) -> float:
+        """mu in the scenario's own unit (per ``mu_unit``)."""
+        return self.logit_mu_per_s if self.logit_mu_per_s is not None else self.logit_mu_per_min
+
+    def mu_key(self) -> str:
+        return "logit_mu_per_s" if self.logit_mu_per_s is not None else "logit_mu_per_min"
 
 
 class TripLengths(_Model):

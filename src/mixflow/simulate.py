@@ -43,7 +43,7 @@ def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) ->
         raise ValueError(f"controls of shape {c.shape} do not fit P={P} and {spec.n_controls} control variables")
     if not np.all((c >= 0) & (c <= 1)):
         raise ValueError("controls must lie in [0, 1]")
-    return np.ascontiguousarray(c)
+    return np.array(c, dtype=np.float64, order="C")  # writable: one compiled signature for every caller
 
 
 def simulate(
@@ -85,14 +85,14 @@ def simulate(
     if demand is None:
         end = spec.n_steps if n_steps is None else start_step + n_steps
         demand = spec.demand[start_step:end]
-    demand = np.ascontiguousarray(demand, dtype=np.float64)
+    # writable C copies (small): numba compiles a separate kernel for read-only arrays
+    demand = np.array(demand, dtype=np.float64, order="C")
     n_steps = demand.shape[0]
     spc = spec.steps_per_control
     ctrl = _as_controls(spec, controls, P, n_steps, spc)
     mu = spec.mu_per_s if mu_per_s is None else float(mu_per_s)
-    eps = np.ascontiguousarray(
-        np.broadcast_to(spec.compliance if compliance is None else np.asarray(compliance, float), (len(spec.od_pairs),))
-    )
+    eps = spec.compliance if compliance is None else np.asarray(compliance, float)
+    eps = np.array(np.broadcast_to(eps, (len(spec.od_pairs),)), dtype=np.float64, order="C")
     if engine == "numpy":
         from . import reference
 

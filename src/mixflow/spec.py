@@ -43,6 +43,7 @@ LEG_END_COMPLETE, LEG_END_BOUNDARY, LEG_END_ONRAMP = 0, 1, 2
 _FIELDS = (
     # scalars
     "ts",
+    "tt_queue_aware",  # 1: region legs' travel times see what their exits hold back (docs/model.md)
     # regions
     "r_vf",
     "r_ncr",
@@ -451,6 +452,7 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
     E = sc.expressways
     arrays = SpecArrays(
         ts=_ro(ts, np.float64),
+        tt_queue_aware=_ro(sc.behaviour.travel_time == "queue_aware", np.int64),
         r_vf=_ro([r.free_flow_speed_m_s for r in sc.regions], np.float64),
         r_ncr=_ro([r.critical_accumulation_veh for r in sc.regions], np.float64),
         r_xi=_ro([r.xi for r in sc.regions], np.float64),
@@ -554,7 +556,7 @@ def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:  #
         demand=dem,
         n_steps=n_steps,
         steps_per_control=steps_per_control,
-        mu_per_s=sc.behaviour.logit_mu_per_min / 60.0,
+        mu_per_s=sc.behaviour.mu_per_s,
         compliance=sc.behaviour.compliance,
         initial=initial,
     )

@@ -88,7 +88,8 @@ def initial_state(spec: NetworkSpec, P: int = 1) -> State:
 
     A region's initial accumulation n_i(0) and an expressway's initial density are split
     over the legs / classes present there in proportion to each route's demand at t = 0
-    (its OD's rate times its logit share at the initial state); where no route present
+    (its OD's rate times its logit share at the initial state, with the travel times of eq. (21):
+    nothing is held back before the first step); where no route present
     has demand at t = 0 the split is equal. The initial vehicles count as entered.
     """
     from .reference import route_travel_times

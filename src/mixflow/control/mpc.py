@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import equations as eq
 from ..records import NonFiniteError
-from ..reference import route_travel_times
+from ..reference import route_times
 from ..scenario import MPCConfig
 from ..simulate import simulate
 from ..spec import NetworkSpec
@@ -271,7 +271,7 @@ class MPCPolicy:
         from ..controls import shares_to_guidance
 
         st = state.row(0)
-        T = route_travel_times(spec, st.region_accumulation(spec), st.K.sum(2), st.Kon.sum(2), st.Koff.sum(2))[0]
+        T = route_times(spec, st)[0]  # as route choice sees them from this state (the scenario's reading)
         g = []
         for routes in spec.od_route_index:
             if len(routes) > 1:
