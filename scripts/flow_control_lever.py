@@ -44,16 +44,14 @@ def _scale_demand(d, k, kinds=None):
 
 SETTINGS = {
     "as given": lambda d: None,
-    "c_max 2 veh/s": lambda d: _regions(d, receiving_capacity_veh_s=2.0),
-    "c_max 1 veh/s": lambda d: _regions(d, receiving_capacity_veh_s=1.0),
+    "c_max 1.5 veh/s": lambda d: _regions(d, receiving_capacity_veh_s=1.5),
     "no capacity drop (lambda 0)": lambda d: _exps(d, lambda e: e["merge_bottleneck"].update(drop=0.0)),
-    "MFD peak at n_cr (xi 1)": lambda d: _regions(d, xi=1.0),
     "demand x0.8": lambda d: _scale_demand(d, 0.8),
     "expressway through traffic x3": lambda d: _scale_demand(d, 3.0, kinds=("EE",)),
-    "regions start empty": lambda d: _regions(d, initial_accumulation_veh=0.0),
     "SR2 half the demand": lambda d: [
         x.update(rate_veh_s=round(x["rate_veh_s"] * 0.5, 4)) for x in d["demand"] if x["origin"] == "SR2"
     ],
+    "MFD peak at n_cr (xi 1)": lambda d: _regions(d, xi=1.0),
 }
 
 POLICIES = (("ngnc", "ngnc", None), ("cgc_eps0", "cgc", 0.0), ("ncgc", "ncgc", None), ("cgc", "cgc", None))
@@ -91,10 +89,13 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="comma-separated setting names")
     ap.add_argument("--json", default=None)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--np", type=int, default=None, help="prediction steps N_p (default: the scenario's)")
     args = ap.parse_args()
     from mixflow.scenario import load_scenario, scenario_to_dict
 
     base = scenario_to_dict(load_scenario(args.scenario))
+    if args.np is not None:
+        base["control"]["mpc"]["prediction_steps"] = args.np
     names = list(SETTINGS) if args.only is None else [n.strip() for n in args.only.split(",")]
     work = []
     for n in names:

@@ -6,6 +6,7 @@ scenarios/paper.toml were chosen.
 
     python scripts/mpc_sensitivity.py [--np 5,10,20] [--nc 1,2] [--particles 20,40] [--jobs 2]
     python scripts/mpc_sensitivity.py --np 20 --nc 1 --particles 20 --policy cgc,ncgc --seeds 2024,1,2
+    python scripts/mpc_sensitivity.py --np 30 --nc 1 --particles 20 --policy cgc --compliance 0 --seeds 1,2
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(args):
-    np_, nc, particles, scenario, policy, seed, search = args
+    np_, nc, particles, scenario, policy, seed, search, eps = args
     from mixflow import compile_spec, load_scenario, parse_scenario
     from mixflow.policies import make_policy, run_policy
     from mixflow.scenario import scenario_to_dict
@@ -31,12 +32,15 @@ def one(args):
         data["control"]["mpc"]["seed"] = seed
     if search is not None:
         data["control"]["mpc"]["search"] = search
+    if eps is not None:
+        data["behaviour"]["compliance"] = eps
     spec = compile_spec(parse_scenario(data))
     pol = make_policy(spec, policy)
     pol.parallel = False
     s = run_policy(spec, pol, progress=False).summary()
     return (
-        f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy,
+        (f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy)
+        + (f" eps={eps:g}" if eps is not None else ""),
         seed if seed is not None else s["mpc"]["seed"],
         np_,
         nc,
@@ -57,19 +61,22 @@ def main() -> None:
     ap.add_argument("--particles", default="20,40")
     ap.add_argument("--seeds", default=None, help="comma-separated MPC seeds (default: the scenario's)")
     ap.add_argument("--search", default=None, help="comma-separated CGC searches: joint,blocks,alternate")
+    ap.add_argument("--compliance", default=None, help="comma-separated compliances epsilon (default: the scenario's)")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
     seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [None]
     searches = a.search.split(",") if a.search else [None]
+    comps = [float(x) for x in a.compliance.split(",")] if a.compliance else [None]
     grid = [
-        (p, c, n, a.scenario, pol, sd, se)
-        for pol, p, c, n, sd, se in itertools.product(
+        (p, c, n, a.scenario, pol, sd, se, ep)
+        for pol, p, c, n, sd, se, ep in itertools.product(
             a.policy.split(","),
             [int(x) for x in a.np.split(",")],
             [int(x) for x in a.nc.split(",")],
             [int(x) for x in a.particles.split(",")],
             seeds,
             searches,
+            comps,
         )
         if pol == "cgc" or se == searches[0]
     ]
@@ -79,7 +86,7 @@ def main() -> None:
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
         for r in pool.map(one, grid):
             print(
-                f"{r[0]:>14} {r[1]:>5} {r[2]:>3} {r[3]:>3} {r[4]:>9} | {r[5]:>10.0f} | {r[6]:>9.0f} | {r[7]:>6.3f} | "
+                f"{r[0]:>20} {r[1]:>5} {r[2]:>3} {r[3]:>3} {r[4]:>9} | {r[5]:>10.0f} | {r[6]:>9.0f} | {r[7]:>6.3f} | "
                 f"{r[8]:>6.1f}",
                 flush=True,
             )

@@ -178,7 +178,7 @@ def test_floats_and_times_are_not_keys():
         ("\ncells = 17", "\ncells = 1000000", ["expressways[0].cells", "less than or equal to 100000"]),
         ("\ncells = 17", "\ncells = " + "9" * 400, ["expressways[0].cells"]),
         ("\nparticles = 20", "\nparticles = 1000000000", ["control.mpc.particles"]),
-        ("\nprediction_steps = 20", "\nprediction_steps = 10000000", ["control.mpc.prediction_steps"]),
+        ("\nprediction_steps = 30", "\nprediction_steps = 10000000", ["control.mpc.prediction_steps"]),
     ],
 )
 def test_sizes_that_cannot_run(tmp_path, old, new, words):
@@ -351,7 +351,8 @@ def test_unknown_key_without_a_close_match_lists_the_allowed(capsys, tmp_path):
     p = tmp_path / "zzz.toml"
     p.write_text(tomli_w.dumps(d))
     rc, _, err = run_cli(capsys, "check", str(p))
-    assert_refused(rc, err, p, "behaviour.zzz: unknown key (allowed: logit_mu_per_min, logit_mu_per_s, compliance, travel_time)")
+    allowed = "logit_mu_per_min, logit_mu_per_s, compliance, travel_time"
+    assert_refused(rc, err, p, f"behaviour.zzz: unknown key (allowed: {allowed})")
 
 
 def test_broken_pipe_is_quiet(tmp_path):
@@ -448,8 +449,8 @@ def test_mutated_scenarios_are_refused_cleanly_or_run_cleanly(tmp_path_factory, 
         assert all(x.startswith("mixflow: warning: ") and "Warning)" not in x for x in lines), e
         s = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(c))
         assert math.isfinite(s["tts_veh_h"])
-        # round-off grows with the vehicles counted: a relative bound (1e-9 veh per million vehicles)
-        assert abs(s["conservation_error_veh"]) <= 1e-6 + 1e-15 * s["vehicles_total"]
+        # round-off grows with the vehicles counted: a relative bound (a thousand steps of double rounding)
+        assert abs(s["conservation_error_veh"]) <= 1e-6 + 1e-13 * s["vehicles_total"]
 
 
 def test_record_columns_are_unique(paper_spec, corridor_spec):

@@ -120,8 +120,10 @@ def test_feedback_baselines_stay_in_bounds(paper_spec):
 
 @pytest.fixture(scope="module")
 def shortened_paper():
-    """The paper's case study shortened to its first two hours, with the quick MPC settings."""
-    data = scenario_to_dict(load_scenario(PAPER))
+    """The case study in the instantaneous reading (where guidance is strong), shortened to its first
+    two hours, with the quick MPC settings (a short horizon: in the queue-aware reading of
+    scenarios/paper.toml the gains need N_p = 30, README "MPC settings")."""
+    data = scenario_to_dict(load_scenario(PAPER.parent / "readings" / "instantaneous-mu-per-min.toml"))
     data["simulation"]["horizon_s"] = 7200.0
     data["control"]["mpc"].update(QUICK_MPC)
     return compile_spec(parse_scenario(copy.deepcopy(data)))

@@ -186,7 +186,7 @@ ONE = (RUNS[0],)  # NGNC alone: a resumable case study in a second
 
 def test_reproduce_recomputes_a_damaged_run_and_cleans_up(tmp_path, capsys):
     out = tmp_path / "rep"
-    reproduce(str(PAPER), str(out), quick=True, runs=ONE, progress=False)
+    reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=False)
     assert not (out / "INCOMPLETE").exists()
     assert manifest_files(out) <= listing(out)
     rec = out / "runs" / "ngnc" / "records.npz"
@@ -195,11 +195,11 @@ def test_reproduce_recomputes_a_damaged_run_and_cleans_up(tmp_path, capsys):
     stale = out / "runs" / "ngnc" / ".summary.json.abc123.tmp"
     stale.write_text("half")
     capsys.readouterr()
-    reproduce(str(PAPER), str(out), quick=True, runs=ONE, progress=True)
+    reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=True)
     assert "already finished" not in capsys.readouterr().out  # recomputed, not skipped
     np.testing.assert_array_equal(np.load(rec)["records"], good)
     assert not stale.exists()
-    reproduce(str(PAPER), str(out), quick=True, runs=ONE, progress=True)
+    reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=True)
     assert "1 run(s) already finished" in capsys.readouterr().out
 
 
@@ -213,11 +213,11 @@ def test_reproduce_marks_an_unfinished_folder(tmp_path, monkeypatch):
 
     monkeypatch.setattr(cs, "write_outputs", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        reproduce(str(PAPER), str(out), quick=True, runs=ONE, progress=False)
+        reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=False)
     assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
     assert "run the same command again" in (out / "INCOMPLETE").read_text()
     monkeypatch.undo()
-    reproduce(str(PAPER), str(out), quick=True, runs=ONE, progress=False)
+    reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=False)
     assert not (out / "INCOMPLETE").exists() and (out / "manifest.json").exists()
 
 

@@ -191,7 +191,16 @@ def test_ngnc_overview_has_no_control_and_no_empty_panel(ngnc):
     fig = _drawn(plot_run(ngnc, "overview"))
     keys = [ax.get_gid() for ax in fig.axes]
     queued = ngnc.group("queue").max() > 1e-6
-    assert keys == ["overview:accumulation", "overview:flow"] + (["overview:queue"] if queued else [])
+    held = ngnc.group("held").max() > 0.5
+    assert keys == ["overview:accumulation", "overview:flow"] + (["overview:queue"] if queued else []) + (
+        ["overview:held"] if held else []
+    )
+    if held:  # the vehicles each exit holds back, one line per exit that holds any
+        panel = _panel(fig, "held")
+        exits = list(ngnc.spec.onramp_labels) + list(ngnc.spec.boundary_labels)
+        for ln in panel.lines:
+            j = [lab.replace(":", " → ") for lab in exits].index(ln.get_label())
+            np.testing.assert_array_equal(ln.get_ydata(), ngnc.group("held")[:, j])
     for ax in fig.axes:
         assert _has_content(ax), ax.get_title(loc="left")
     assert ngnc.guided is not None and not ngnc.guided.any()

@@ -24,8 +24,18 @@ FIGURES = (
 
 
 def _check_outputs(out):
-    for f in ("tables.md", "tables.csv", "summaries.json", *FIGURES):
+    for f in ("tables.md", "tables.csv", "summaries.json", "readings.md", "readings.json", *FIGURES):
         assert (out / f).stat().st_size > 0, f
+    r = json.loads((out / "readings.json").read_text())
+    assert set(r["readings"]) == {"paper", "instantaneous-mu-per-min", "instantaneous-mu-per-s", "queue-aware-mu-per-s"}
+    for x in r["readings"].values():
+        for key in ("ngnc", "ncgc", "cgc", "cgc_eps0"):
+            assert x[key] > 0
+        assert set(x["mu_sweep"]) == {"0.05", "0.5", "2"}
+        assert x["ncgc_vs_ngnc_pct"] == pytest.approx(100 * (x["ncgc"] / x["ngnc"] - 1))
+    assert r["paper"]["ncgc_vs_ngnc_pct"] == pytest.approx(-10.2, abs=0.05)
+    md = (out / "readings.md").read_text()
+    assert md.count("| travel times ") == 2 * 4  # one row per reading in each of its two tables
     s = json.loads((out / "summaries.json").read_text())
     assert set(s) == {r.name for r in RUNS}
     assert max(abs(v["conservation_error_veh"]) for v in s.values()) < 1e-6
@@ -45,7 +55,7 @@ def test_reproduce_quick_and_resume(tmp_path, capsys):
     capsys.readouterr()
     t0 = time.perf_counter()
     assert main(["reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)]) == 0
-    assert "9 run(s) already finished" in capsys.readouterr().out
+    assert "27 run(s) already finished" in capsys.readouterr().out  # 9 + 3 other readings x 6
     assert time.perf_counter() - t0 < 60  # only the figures are redrawn
     # a run whose inputs changed is not reused: its fingerprint differs
     meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())

@@ -563,19 +563,23 @@ def _cmd(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
     t0 = time.perf_counter()
+    readings = default_readings(args.scenario)
     s = reproduce(
         args.scenario,
         args.out,
         quick=args.quick,
         jobs=args.jobs,
         progress=not args.no_progress,
+        readings=readings,
         limits=limits_from(args),
     )
     md, _, rel = _tables(s, _flow_key(_scenario_data(args.scenario, args.quick, limits_from(args))))
     print(md)
     print(rel)
+    n = len(s) + len(readings) * len(READING_RUNS)
+    also = f", readings.md and readings.json ({len(readings) + 1} readings)" if readings else ""
     print(
-        f"reproduce: {len(s)} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/tables.md, "
-        f"tables.csv, summaries.json, figures and manifest.json"
+        f"reproduce: {n} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/tables.md, "
+        f"tables.csv, summaries.json, figures{also} and manifest.json"
     )
     return 0

@@ -37,12 +37,12 @@ def _policy_figure(res, title):
     for i in range(nE):
         ax = axs[i, 0]
         ax.set_title(f"({letter[i, 0]}) {ax.get_title()}")
-    G = res.completion_flow()
+    G, which = res.table2_flow()
     for i, r in enumerate(spec.region_names):
         a = res.group("region_acc")[:, i]
         for j, y, what, unit, fmt in (
             (1, a, "accumulation", "veh", "{:.0f}"),
-            (2, G[:, i], "trip completion flow M + F", "veh/s", "{:.3f}"),
+            (2, G[:, i], f"trip completion flow {which}", "veh/s", "{:.3f}"),
         ):
             ax = axs[i, j]
             ax.plot(t, y, color="C0", lw=1.4)

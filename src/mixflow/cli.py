@@ -157,16 +157,16 @@ def cmd_run(args) -> int:
 
 
 def _print_summary(s: dict, out: Path, files: list[str]) -> None:
-    acc, flw = s["avg_accumulation"], s["avg_completion_flow"]
+    acc, flw, mflw = s["avg_accumulation"], s["avg_completion_flow"], s["avg_internal_completion_flow"]
     names = [k for k in acc if k != "total"] + ["total"]
     w = max(len(n) for n in names) + 2
     print(
         f"{s['scenario']} / {s['policy']}   (mu = {s['mu']:g} /{s['mu_unit']}, epsilon = {s['compliance']:g}, "
         f"travel times {s['travel_time']})"
     )
-    print(f"{'':{w}}{'avg accumulation (veh)':>24}{'avg completion flow (veh/s)':>30}")
+    print(f"{'':{w}}{'avg accumulation (veh)':>24}{'avg completion flow (veh/s): M + F':>38}{'M':>8}")
     for n in names:
-        print(f"{n:{w}}{acc[n]:>24.1f}{flw[n]:>30.3f}")
+        print(f"{n:{w}}{acc[n]:>24.1f}{flw[n]:>38.3f}{mflw[n]:>8.3f}")
     print(
         f"TTS {s['tts_veh_h']:.1f} veh h   max origin queue {s['max_origin_queue_veh']:.1f} veh   "
         f"conservation error {s['conservation_error_veh']:.2e} veh"

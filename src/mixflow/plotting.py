@@ -289,6 +289,18 @@ def _overview_panels(res) -> list[dict]:
     queues = [(o, q[:, j]) for j, o in enumerate(spec.origin_nodes) if q[:, j].max() > 1e-6]
     if queues:
         panels.append(dict(key="queue", title="Origin queues", ylabel="queue (veh)", series=queues))
+    h = res.group("held")
+    exits = list(spec.onramp_labels) + list(spec.boundary_labels)
+    held = [(_arrows(lab), h[:, j]) for j, lab in enumerate(exits) if h[:, j].max() > 0.5]
+    if held:
+        panels.append(
+            dict(
+                key="held",
+                title="Held back inside the regions at their exits (on-ramps, boundaries)",
+                ylabel="vehicles (veh)",
+                series=held,
+            )
+        )
     for kind, title, labels, sym in (
         ("perimeter", "Perimeter control rates", spec.boundary_labels, "u"),
         ("metering", "Ramp metering rates", spec.onramp_labels, "η"),

@@ -49,6 +49,13 @@ class RunResult:
         """[n_steps, n_regions] G = M + F: all flow leaving each region's arterial network."""
         return self.group("region_M") + self.group("region_F")
 
+    def table2_flow(self) -> tuple[np.ndarray, str]:
+        """[n_steps, n_regions] the regions' trip completion flow as the scenario reads Table II
+        (``meta.paper_table2_flows``: M + F or M), and its name."""
+        if self.spec.scenario.meta.paper_table2_flows == "M":
+            return self.group("region_M"), "M"
+        return self.completion_flow(), "M + F"
+
     def vehicles_total(self) -> float:
         """Vehicles the run handled: the initial load plus all demand generated (what conservation counts)."""
         sp = self.spec
