@@ -28,7 +28,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from mixflow import compile_spec, initial_state, load_scenario
-from mixflow.policies import run_policy
+from mixflow.loop import run_policy
 from mixflow.scenario import parse_scenario, scenario_to_dict
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def one(args):
     np_, nc, particles, scenario, policy, seed, search, eps = args
     from mixflow import compile_spec, load_scenario, parse_scenario
-    from mixflow.policies import make_policy, run_policy
+    from mixflow.control.policy import make_policy
+    from mixflow.loop import run_policy
     from mixflow.scenario import scenario_to_dict
 
     data = scenario_to_dict(load_scenario(scenario))

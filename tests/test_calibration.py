@@ -195,7 +195,7 @@ def test_calibrated_scenario_replaces_only_existing_keys():
 
 
 def test_write_calibrated_scenario_validates_and_loads(tmp_path):
-    from mixflow.calibration.cli import write_calibrated_scenario
+    from mixflow.calibration.pipeline import write_calibrated_scenario
 
     out = tmp_path / "calibrated.toml"
     changed = write_calibrated_scenario(PAPER, out, CAL)

@@ -198,7 +198,7 @@ def test_first_decision_time_leaves_out_the_compilation(monkeypatch, small_spec)
     import time
 
     from mixflow.control.mpc import MPCPolicy
-    from mixflow.policies import run_policy
+    from mixflow.loop import run_policy
 
     real = MPCPolicy._warm_up
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from mixflow import equations as eq
-from mixflow.reference import route_travel_times
+from mixflow.model import equations as eq
+from mixflow.model.reference import route_travel_times
 
 
 def test_sending_eq1_2():

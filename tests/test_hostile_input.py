@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from mixflow import compile_spec, initial_state, parse_scenario, simulate
 from mixflow.cli import main
 from mixflow.limits import Limits
-from mixflow.records import record_layout
+from mixflow.model.records import record_layout
 from mixflow.scenario import ScenarioError, load_scenario, scenario_to_dict
 
 from .conftest import PAPER, SUBPROCESS_ENV, corridor_one_region, two_regions
@@ -88,8 +88,8 @@ def test_a_demand_floating_point_cannot_count_is_refused(capsys, tmp_path):
 
 def test_a_nan_in_the_run_stops_it_naming_the_column(small_spec):
     """Whatever gets through validation and turns non-finite stops the run, naming column and time."""
-    from mixflow.policies import run_policy
-    from mixflow.records import NonFiniteError
+    from mixflow.loop import run_policy
+    from mixflow.model.records import NonFiniteError
 
     st0 = initial_state(small_spec)
     st0.n[0, 0] = np.inf
@@ -233,7 +233,7 @@ def test_memory_limit_and_its_override():
 def test_estimated_columns_match_the_real_csv(paper_spec, corridor_spec):
     """The size estimate counts the columns the run will write."""
     from mixflow.limits import estimate
-    from mixflow.policies import run_policy
+    from mixflow.loop import run_policy
 
     for spec in (paper_spec, corridor_spec):
         res = run_policy(spec, "ngnc", progress=False)
@@ -242,7 +242,7 @@ def test_estimated_columns_match_the_real_csv(paper_spec, corridor_spec):
 
 def test_demand_integration_is_linear_in_profile_points():
     """3 million points and 1080 steps: the exact step means, without a scan per step."""
-    from mixflow.spec import _antiderivative
+    from mixflow.model.spec import _antiderivative
 
     t = np.linspace(0.0, 10800.0, 3_000_001)
     v = 1.0 + np.sin(t / 1000.0)
@@ -285,7 +285,7 @@ def test_reserved_names(name):
 
 def test_names_cannot_collide_with_result_columns(tmp_path):
     """A region called ramps_E12 (once the ramp column's name) or acc_x gets its own columns."""
-    from mixflow.policies import run_policy
+    from mixflow.loop import run_policy
 
     d = two_regions(horizon=300.0)
     ren = {"A": "ramps_EAB", "B": "acc_EAB"}

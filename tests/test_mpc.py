@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mixflow import compile_spec, initial_state, load_scenario, parse_scenario, simulate
-from mixflow.casestudy import QUICK_MPC
 from mixflow.control import MPCPolicy
-from mixflow.policies import run_policy
+from mixflow.experiments.casestudy import QUICK_MPC
+from mixflow.loop import run_policy
 from mixflow.scenario import scenario_to_dict
 
 from .conftest import PAPER, build, two_regions
@@ -147,7 +147,7 @@ def test_policy_ordering_on_shortened_paper(shortened_paper):
 def test_cost_to_go_by_hand():
     """One vehicle in a region leg: ATL / v(n); vehicles on an empty expressway: cells x L_s / V_f."""
     from mixflow.control.mpc import cost_to_go
-    from mixflow.state import empty_state
+    from mixflow.model.state import empty_state
 
     from .conftest import corridor_one_region
 

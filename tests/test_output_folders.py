@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixflow.casestudy import RUNS, reproduce
 from mixflow.cli import main
+from mixflow.experiments.casestudy import RUNS, reproduce
 from mixflow.outdir import RunFolder, locked
 
 from .conftest import CORRIDOR, PAPER, SUBPROCESS_ENV
@@ -100,12 +100,12 @@ def test_simultaneous_runs_never_mix_their_files(tmp_path):
 
 
 def test_an_unwritable_out_fails_before_any_work(capsys, tmp_path, monkeypatch):
-    import mixflow.policies
+    import mixflow.loop
 
     def no_simulation(*a, **k):
         raise AssertionError("simulated before checking the output folder")
 
-    monkeypatch.setattr(mixflow.policies, "run_policy", no_simulation)
+    monkeypatch.setattr(mixflow.loop, "run_policy", no_simulation)
     f = tmp_path / "file"
     f.write_text("x")
     for out in (f, f / "sub", Path("/proc/mixflow-no-such/out")):
@@ -204,7 +204,7 @@ def test_reproduce_recomputes_a_damaged_run_and_cleans_up(tmp_path, capsys):
 
 
 def test_reproduce_marks_an_unfinished_folder(tmp_path, monkeypatch):
-    import mixflow.casestudy as cs
+    import mixflow.experiments.casestudy as cs
 
     out = tmp_path / "rep"
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from mixflow import compile_spec, load_scenario
-from mixflow.casestudy import PAPER_TABLE2, PAPER_TABLE3, READING_RUNS, _flow_key, reading_of
-from mixflow.policies import run_policy
+from mixflow.experiments.casestudy import PAPER_TABLE2, PAPER_TABLE3, READING_RUNS, flow_key, reading_of
+from mixflow.loop import run_policy
 from mixflow.scenario import scenario_to_dict
 
 from .conftest import PAPER, ROOT
@@ -32,7 +32,7 @@ def reading(request):
 def test_ngnc_within_tolerance_of_tables_ii_and_iii(reading):
     path, data, s = reading
     tol = 0.10 if path == PAPER else 0.15
-    flows = s[_flow_key(data)]
+    flows = s[flow_key(data)]
     for c in COLUMNS:
         assert s["avg_accumulation"][c] == pytest.approx(PAPER_TABLE3["ngnc"][c], rel=tol), c
         assert flows[c] == pytest.approx(PAPER_TABLE2["ngnc"][c], rel=tol), c

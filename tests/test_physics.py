@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from mixflow import initial_state, simulate
-from mixflow.policies import run_policy
-from mixflow.records import record_layout
-from mixflow.state import empty_state
+from mixflow.loop import run_policy
+from mixflow.model.records import record_layout
+from mixflow.model.state import empty_state
 
 from .conftest import base, build, const, corridor_one_region, expressway, region
 

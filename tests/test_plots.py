@@ -11,9 +11,10 @@ from matplotlib.collections import QuadMesh
 from matplotlib.colors import to_rgba
 from matplotlib.image import AxesImage
 
-from mixflow import casestudy_plots, compile_spec, run_policy
+from mixflow import compile_spec, run_policy
+from mixflow.control.policy import FixedControlPolicy, NoControl
+from mixflow.experiments import casestudy_plots
 from mixflow.plotting import cell_ticks, guided_ods, line_styles, plot_density, plot_run
-from mixflow.policies import FixedControlPolicy, NoControl
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
 from .conftest import PAPER

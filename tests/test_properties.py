@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mixflow import initial_state, simulate
-from mixflow.records import record_layout
-from mixflow.state import State
+from mixflow.model.records import record_layout
+from mixflow.model.state import State
 
 from .conftest import build, two_regions
 

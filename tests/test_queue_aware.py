@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from mixflow import compile_spec, initial_state, parse_scenario, simulate
-from mixflow.reference import route_times
-from mixflow.state import empty_state
+from mixflow.model.reference import route_times
+from mixflow.model.state import empty_state
 
 from .conftest import base, const, expressway, region
 
@@ -92,7 +92,7 @@ def test_the_plant_chooses_with_the_same_times():
     st = state_with(qa, leg, 3000.0)
     T = route_times(qa, st)[0]
     ro = simulate(qa, st, n_steps=1, compliance=0.0)
-    from mixflow.records import record_layout
+    from mixflow.model.records import record_layout
 
     _, cols, _ = record_layout(qa)
     share_exp = ro.records[0, 0, cols.index("share_A->EAB->B")]
@@ -106,7 +106,7 @@ def test_held_back_is_what_the_exit_refuses():
     qa, _, _, leg = spec_and_legs("queue_aware")
     n = 2000.0
     ro = simulate(qa, state_with(qa, leg, n), n_steps=1)
-    from mixflow.records import record_layout
+    from mixflow.model.records import record_layout
 
     _, cols, _ = record_layout(qa)
     v = 10.0 * np.exp(-n / 1000.0)

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from mixflow.casestudy import RUNS
 from mixflow.cli import main
+from mixflow.experiments.casestudy import RUNS
 
 from .conftest import PAPER
 

@@ -8,14 +8,15 @@ arterial region, logit route choice and partial compliance with guidance.
 
 __version__ = "0.1.0"
 
-from .controls import Controls, controls, no_control  # noqa: E402
-from .policies import make_policy, run_policy
-from .results import RunResult
-from .scenario import Scenario, ScenarioError, load_scenario, parse_scenario
-from .simulate import Rollout, simulate
-from .spec import NetworkSpec, compile_spec
-from .state import State, initial_state
-from .topology import Route, enumerate_routes
+from mixflow.control.policy import make_policy
+from mixflow.loop import run_policy
+from mixflow.model.controls import Controls, controls, no_control  # noqa: E402
+from mixflow.model.simulate import Rollout, simulate
+from mixflow.model.spec import NetworkSpec, compile_spec
+from mixflow.model.state import State, initial_state
+from mixflow.model.topology import Route, enumerate_routes
+from mixflow.results import RunResult
+from mixflow.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
 
 __all__ = [
     "__version__",

@@ -15,9 +15,19 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass
 
-__all__ = ["Limits", "Size", "estimate", "scenario_problems", "policy_problems", "physical_memory_bytes"]
+__all__ = [
+    "Limits",
+    "Size",
+    "estimate",
+    "scenario_problems",
+    "policy_problems",
+    "check_policy",
+    "PolicyWarning",
+    "physical_memory_bytes",
+]
 
 GIB = 2.0**30
 
@@ -110,7 +120,7 @@ def _hours(s: float) -> str:
 
 def estimate(sc, routes) -> Size:
     """The size of scenario ``sc`` given its routes with demand (``topology`` Route objects)."""
-    from .topology import ExpresswayLeg, RegionLeg
+    from mixflow.model.topology import ExpresswayLeg, RegionLeg
 
     ts = sc.simulation.time_step_s
     steps = sc.simulation.horizon_s / ts
@@ -228,3 +238,40 @@ def policy_problems(sc, routes, policy: str, limits: Limits | None = None) -> li
             )
         )
     return out
+
+
+class PolicyWarning(UserWarning):
+    """A policy with nothing to act on in this scenario."""
+
+
+def check_policy(spec, policy_name: str, source: str, limits) -> None:
+    """Refuse an MPC run that would not fit the limits; warn when a policy has nothing to act on."""
+    problems = policy_problems(spec.scenario, list(spec.routes), policy_name, limits)
+    if problems:
+        from mixflow.scenario import ScenarioError
+
+        raise ScenarioError(source, problems=problems)
+    sl = spec.control_slices()
+    n_u = sl["perimeter"].stop - sl["perimeter"].start
+    n_eta = sl["metering"].stop - sl["metering"].start
+    n_g = sl["guidance"].stop - sl["guidance"].start
+    eps = spec.compliance
+    nothing = {
+        "perimeter": (n_u == 0, "has no boundaries"),
+        "alinea": (n_eta == 0, "has no on-ramps"),
+        "alinea+perimeter": (n_u + n_eta == 0, "has neither boundaries nor on-ramps"),
+        "ncgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
+        "cgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
+    }
+    if policy_name in nothing and nothing[policy_name][0]:
+        warnings.warn(
+            PolicyWarning(
+                f"{source}: policy {policy_name}: the scenario {nothing[policy_name][1]}: nothing to control"
+            ),
+            stacklevel=2,
+        )
+    if policy_name in ("ncgc", "cgc") and n_g and eps == 0:
+        warnings.warn(
+            PolicyWarning(f"{source}: behaviour.compliance: is 0, so {policy_name}'s route guidance has no effect"),
+            stacklevel=2,
+        )

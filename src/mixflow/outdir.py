@@ -21,16 +21,17 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shlex
 import shutil
 import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from . import __version__
-from .io import write_json
+from mixflow import __version__
+from mixflow.io import write_json
 
-__all__ = ["OutputError", "locked", "RunFolder", "prepare_resumable", "write_manifest", "MANIFEST"]
+__all__ = ["OutputError", "locked", "RunFolder", "prepare_resumable", "write_manifest", "command_line", "MANIFEST"]
 
 MANIFEST = "manifest.json"
 STAGING = ".staging-"
@@ -229,3 +230,8 @@ def prepare_resumable(out: Path) -> None:
     except OSError as exc:
         raise OutputError(f"{out}: --out: is not writable ({exc.strerror})") from None
     _remove_tmp_files(out)
+
+
+def command_line() -> str:
+    """The command this process runs, as typed (for manifests)."""
+    return "mixflow " + " ".join(shlex.quote(a) for a in sys.argv[1:])

@@ -41,7 +41,7 @@ def _plt():
 
 def save_figure(fig, path) -> None:
     """Write a figure atomically (temp file, then rename)."""
-    from .io import atomic_path
+    from mixflow.io import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120, bbox_inches="tight", format=str(path).rsplit(".", 1)[-1])
@@ -136,7 +136,7 @@ def guided_ods(res) -> list[int]:
 
 def route_shares(res, d: int) -> np.ndarray:
     """[n_steps, m] route shares theta-hat recommended to OD ``d`` (stick breaking of its g)."""
-    from .equations import stick_breaking
+    from mixflow.model.equations import stick_breaking
 
     spec = res.spec
     m = len(spec.od_route_index[d])

@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .records import record_layout
-from .spec import NetworkSpec
+from mixflow.model.records import record_layout
+from mixflow.model.spec import NetworkSpec
 
 __all__ = ["RunResult"]
 
@@ -157,6 +157,6 @@ class RunResult:
     # ----------------------------------------------------------------- plots
     def plot(self, kind: str = "overview", ax=None):
         """Draw the run; returns the matplotlib Figure. ``kind``: overview | density | mfd."""
-        from . import plotting
+        from mixflow import plotting
 
         return plotting.plot_run(self, kind=kind, ax=ax)

@@ -424,7 +424,7 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", limits=None) -> Sc
     names, ramps, routes, controls, size -- when it is). Warnings (:class:`ScenarioWarning`)
     go through :mod:`warnings`. ``limits`` (:class:`mixflow.limits.Limits`) bounds the size.
     """
-    from .limits import Limits
+    from mixflow.limits import Limits
 
     limits = limits or Limits()
     if not isinstance(data, dict):
@@ -442,13 +442,13 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", limits=None) -> Sc
         raise ScenarioError(source, problems=_capped([_pydantic_problem(e) for e in exc.errors()])) from None
     except RecursionError:
         raise ScenarioError(source, "(top level)", "nested too deeply") from None
-    from .limits import scenario_problems
+    from mixflow.limits import scenario_problems
 
     problems = _semantic_problems(sc)
     if problems:  # what the size is without the routes (a lower bound) is worth saying too
         problems += [p for p in scenario_problems(sc, [], limits) if p not in problems]
     else:
-        from .topology import od_routes, routes_with_demand
+        from mixflow.model.topology import od_routes, routes_with_demand
 
         routes = routes_with_demand(sc)
         problems = _route_problems(sc, od_routes(routes), source) + scenario_problems(sc, routes, limits)
@@ -516,7 +516,7 @@ def _prescan(text: str, max_parts: int) -> tuple[int, int] | None:
 
 def load_scenario(path: str | Path, *, limits=None) -> Scenario:
     """Read and validate a scenario TOML file (a UTF-8 byte-order mark is allowed)."""
-    from .limits import Limits
+    from mixflow.limits import Limits
 
     limits = limits or Limits()
     path = Path(path)
@@ -752,7 +752,7 @@ def _route_problems(sc: Scenario, by_od: dict, source: str) -> list[tuple[str, s
     """The checks that need the routes: every OD has one, every leg its trip length; fixed controls."""
     import warnings
 
-    from .topology import RegionLeg
+    from mixflow.model.topology import RegionLeg
 
     out: list[tuple[str, str]] = []
     ridx = {r.name: i for i, r in enumerate(sc.regions)}

@@ -6,7 +6,7 @@ The SUMO-specific parts (network, demand files, running, parsing) sit at the edg
 functions that need neither SUMO nor its output files.  docs/calibration.md describes the method.
 """
 
-from .stats import (
+from mixflow.calibration.stats import (
     FlagLimits,
     MFDFit,
     average_trip_lengths,

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .network import is_arterial_edge, is_onramp_edge
-from .stats import event_rate
+from mixflow.calibration.network import is_arterial_edge, is_onramp_edge
+from mixflow.calibration.stats import event_rate
 
 __all__ = ["parse_run"]
 

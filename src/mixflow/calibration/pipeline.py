@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import write_json, write_text
-from .demand import LOADING_SCENARIOS, QUICK_SCALE, LoadingScenario, expected_count
-from .network import NetworkLayout, build_network, layout
-from .runner import NETWORK_VERSION, RunSpec, run_batch, run_id
-from .stats import (
+from mixflow.calibration.demand import LOADING_SCENARIOS, QUICK_SCALE, LoadingScenario, expected_count
+from mixflow.calibration.network import NetworkLayout, build_network, layout
+from mixflow.calibration.runner import NETWORK_VERSION, RunSpec, run_batch, run_id
+from mixflow.calibration.stats import (
     FlagLimits,
     average_trip_lengths,
     fit_mfd,
@@ -28,9 +27,18 @@ from .stats import (
     mfd_points,
     run_first_trips,
 )
-from .sumo import SumoTools
+from mixflow.calibration.sumo import SumoTools
+from mixflow.io import write_json, write_text
 
-__all__ = ["Options", "calibrate", "make_specs", "summarise", "PAPER_VALUES", "NOT_CALIBRATED"]
+__all__ = [
+    "Options",
+    "calibrate",
+    "make_specs",
+    "summarise",
+    "write_calibrated_scenario",
+    "PAPER_VALUES",
+    "NOT_CALIBRATED",
+]
 
 DEFAULT_SHARES = (0.0, 0.125, 0.25, 0.375, 0.5)
 PAPER_VALUES = {
@@ -273,7 +281,7 @@ def calibrate(
     cal["sumo_version"] = tools.version
     cal["run_dirs"] = {r["run_id"]: f"runs/{run_id(s)}" for r, s in zip(results, specs, strict=True)}
     if used:
-        from .plots import write_figures
+        from mixflow.calibration.plots import write_figures
 
         note = f"{opts.sim_mode}{', quick' if opts.quick else ''}; {len(used)} runs"
         cal["figures"] = write_figures(out, used, opts.n_first, cal["mfd"], note)
@@ -287,3 +295,37 @@ def load_calibration(path: Path) -> dict:
 
 def scenario_for(name: str) -> LoadingScenario:
     return {s.name: s for s in LOADING_SCENARIOS}[name]
+
+
+def write_calibrated_scenario(in_path: str | Path, out_path: str | Path, calibration: dict) -> list[str]:
+    """Write a copy of scenario ``in_path`` with the calibrated values to ``out_path`` (validated first).
+
+    Returns the list of changes.  Raises ``ScenarioError`` for an unreadable input or a result that
+    does not validate (e.g. a calibrated n_cr above the region's max_accumulation_veh).
+    """
+    import tomli_w
+
+    from mixflow.calibration.stats import calibrated_scenario
+    from mixflow.io import write_text
+    from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+
+    sc = load_scenario(in_path)
+    data, changes = calibrated_scenario(scenario_to_dict(sc), calibration)
+    desc = data["meta"].get("description", "")
+    data["meta"]["description"] = (desc + " -- " if desc else "") + "trip lengths and MFD from mixflow calibrate"
+    checked = parse_scenario(data, source=f"{out_path} (calibrated copy of {in_path})")
+    mfd = calibration["mfd"]
+    tl = calibration["trip_lengths_m"]
+    header = [
+        f"# {in_path} with the trip lengths and MFD parameters calibrated in SUMO by mixflow calibrate",
+        f"# ({calibration.get('mode', '?')}{', quick' if calibration.get('quick') else ''}; "
+        f"{calibration.get('runs_used', '?')} runs; command: {calibration.get('command') or 'mixflow calibrate'}).",
+        f"# interior_interior {tl['interior_interior']:.0f} m, interior_onramp {tl['interior_onramp']:.0f} m; "
+        f"v_f {mfd['free_flow_speed_m_s']:.3f} m/s, xi {mfd['xi']:.4f}, gamma {mfd['gamma']:.4f}, "
+        f"n_cr {mfd['critical_accumulation_veh']:.0f} veh.",
+        "# Trip-length keys without a calibrated value keep the values of the input: "
+        + (", ".join(sorted({c.split(".")[-1] for c in changes.kept})) or "none"),
+        "",
+    ]
+    write_text(out_path, "\n".join(header) + tomli_w.dumps(scenario_to_dict(checked)))
+    return changes.changed

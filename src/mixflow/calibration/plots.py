@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..plotting import save_figure
-from .stats import mfd_points, mfd_speed, run_first_trips
+from mixflow.calibration.stats import mfd_points, mfd_speed, run_first_trips
+from mixflow.plotting import save_figure
 
 __all__ = ["fig6", "fig7", "fig_mfd", "write_figures"]
 

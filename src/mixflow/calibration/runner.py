@@ -23,12 +23,12 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from .. import procs
-from ..io import write_json, write_text
-from .demand import LoadingScenario, draw_trips, expected_count, trips_xml
-from .network import detectors_xml, layout
-from .parse import parse_run
-from .sumo import SumoTools, log_tail, run_with_limit
+from mixflow import procs
+from mixflow.calibration.demand import LoadingScenario, draw_trips, expected_count, trips_xml
+from mixflow.calibration.network import detectors_xml, layout
+from mixflow.calibration.parse import parse_run
+from mixflow.calibration.sumo import SumoTools, log_tail, run_with_limit
+from mixflow.io import write_json, write_text
 
 __all__ = ["RunSpec", "run_id", "run_one", "run_batch", "NETWORK_VERSION", "load_result", "network_lengths"]
 

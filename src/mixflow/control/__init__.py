@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from .feedback import FeedbackPolicy
-from .mpc import MPCPolicy
-from .pso import PSO, Optimiser, OptimResult, PSOOptions, minimise
+from mixflow.control.feedback import FeedbackPolicy
+from mixflow.control.mpc import MPCPolicy
+from mixflow.control.pso import PSO, Optimiser, OptimResult, PSOOptions, minimise
 
 __all__ = [
     "CONTROLLERS",

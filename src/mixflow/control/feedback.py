@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import equations as eq
-from ..spec import NetworkSpec
-from ..state import State
+from mixflow.model import equations as eq
+from mixflow.model.spec import NetworkSpec
+from mixflow.model.state import State
 
 __all__ = ["FeedbackPolicy"]
 

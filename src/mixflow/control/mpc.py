@@ -20,14 +20,14 @@ import time
 
 import numpy as np
 
-from .. import equations as eq
-from ..records import NonFiniteError
-from ..reference import route_times
-from ..scenario import MPCConfig
-from ..simulate import simulate
-from ..spec import NetworkSpec
-from ..state import State
-from .pso import PSO, PSOOptions
+from mixflow.control.pso import PSO, PSOOptions
+from mixflow.model import equations as eq
+from mixflow.model.records import NonFiniteError
+from mixflow.model.reference import route_times
+from mixflow.model.simulate import simulate
+from mixflow.model.spec import NetworkSpec
+from mixflow.model.state import State
+from mixflow.scenario import MPCConfig
 
 __all__ = ["MPCPolicy", "cost_to_go"]
 
@@ -127,7 +127,7 @@ class MPCPolicy:
 
     def _warm_up(self, spec: NetworkSpec) -> float:
         """Compile the model (or load it from numba's cache) before any decision is timed."""
-        from ..state import initial_state
+        from mixflow.model.state import initial_state
 
         t0 = time.perf_counter()
         st = initial_state(spec, P=self.config.particles)
@@ -268,7 +268,7 @@ class MPCPolicy:
 
     def _no_guidance(self, spec: NetworkSpec, state: State) -> np.ndarray:
         """Guidance variables that reproduce the current logit split (guidance that changes nothing)."""
-        from ..controls import shares_to_guidance
+        from mixflow.model.controls import shares_to_guidance
 
         st = state.row(0)
         T = route_times(spec, st)[0]  # as route choice sees them from this state (the scenario's reading)

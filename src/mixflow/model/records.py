@@ -6,7 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .spec import NetworkSpec
+from mixflow.model.spec import NetworkSpec
 
 __all__ = ["record_layout", "NonFiniteError", "check_finite"]
 

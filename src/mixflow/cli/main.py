@@ -11,16 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 import time
 import warnings
 from pathlib import Path
 
-from . import __version__
-from .scenario import ScenarioError
+from mixflow import __version__
+from mixflow.errors import UsageError
+from mixflow.scenario import ScenarioError
 
-__all__ = ["main", "UsageError", "build_parser"]
+__all__ = ["main", "build_parser", "load", "limits_from"]
 
 POLICIES_BASE = ("ngnc", "fixed")
 
@@ -30,30 +30,22 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-class UsageError(Exception):
-    """A bad command-line value: reported in one line, exit status 2."""
-
-
-class PolicyWarning(UserWarning):
-    """A policy with nothing to act on in this scenario."""
-
-
 def _policies() -> tuple[str, ...]:
-    from .control import CONTROLLERS
+    from mixflow.control import CONTROLLERS
 
     return POLICIES_BASE + tuple(CONTROLLERS)
 
 
 def limits_from(args):
-    from .limits import Limits
+    from mixflow.limits import Limits
 
     return Limits(allow_large=bool(getattr(args, "allow_large", False)))
 
 
 def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
     """Load, apply command-line overrides, validate again; return (scenario, spec)."""
-    from .scenario import load_scenario, parse_scenario, scenario_to_dict
-    from .spec import compile_spec
+    from mixflow.model.spec import compile_spec
+    from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
     sc = load_scenario(path, limits=limits)
     if mu is not None or compliance is not None or seed is not None:
@@ -70,43 +62,10 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
     return sc, compile_spec(sc, source=path)
 
 
-def check_policy(spec, policy_name: str, source: str, limits) -> None:
-    """Refuse an MPC run that would not fit the limits; warn when a policy has nothing to act on."""
-    from .limits import policy_problems
-
-    problems = policy_problems(spec.scenario, list(spec.routes), policy_name, limits)
-    if problems:
-        raise ScenarioError(source, problems=problems)
-    sl = spec.control_slices()
-    n_u = sl["perimeter"].stop - sl["perimeter"].start
-    n_eta = sl["metering"].stop - sl["metering"].start
-    n_g = sl["guidance"].stop - sl["guidance"].start
-    eps = spec.compliance
-    nothing = {
-        "perimeter": (n_u == 0, "has no boundaries"),
-        "alinea": (n_eta == 0, "has no on-ramps"),
-        "alinea+perimeter": (n_u + n_eta == 0, "has neither boundaries nor on-ramps"),
-        "ncgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
-        "cgc": (n_u + n_eta + (n_g if eps > 0 else 0) == 0, "has no boundary, on-ramp or guided route choice"),
-    }
-    if policy_name in nothing and nothing[policy_name][0]:
-        warnings.warn(
-            PolicyWarning(
-                f"{source}: policy {policy_name}: the scenario {nothing[policy_name][1]}: nothing to control"
-            ),
-            stacklevel=2,
-        )
-    if policy_name in ("ncgc", "cgc") and n_g and eps == 0:
-        warnings.warn(
-            PolicyWarning(f"{source}: behaviour.compliance: is 0, so {policy_name}'s route guidance has no effect"),
-            stacklevel=2,
-        )
-
-
 def _resolved_toml(spec, policy, fixed_ov) -> str:
     import tomli_w
 
-    from .scenario import scenario_to_dict
+    from mixflow.scenario import scenario_to_dict
 
     data = scenario_to_dict(spec.scenario)
     if getattr(policy, "name", "") == "fixed":
@@ -120,15 +79,13 @@ def _resolved_toml(spec, policy, fixed_ov) -> str:
     return header + tomli_w.dumps(data)
 
 
-def command_line() -> str:
-    return "mixflow " + " ".join(shlex.quote(a) for a in sys.argv[1:])
-
-
 def cmd_run(args) -> int:
-    from .io import write_json, write_text
-    from .outdir import RunFolder, write_manifest
-    from .plotting import save_figure
-    from .policies import make_policy, parse_assignments, run_policy
+    from mixflow.control.policy import make_policy, parse_assignments
+    from mixflow.io import write_json, write_text
+    from mixflow.limits import check_policy
+    from mixflow.loop import run_policy
+    from mixflow.outdir import RunFolder, command_line, write_manifest
+    from mixflow.plotting import save_figure
 
     t0 = time.perf_counter()
     limits = limits_from(args)
@@ -182,8 +139,8 @@ def _print_summary(s: dict, out: Path, files: list[str]) -> None:
 
 
 def cmd_routes(args) -> int:
-    from .scenario import load_scenario
-    from .topology import enumerate_routes, od_routes
+    from mixflow.model.topology import enumerate_routes, od_routes
+    from mixflow.scenario import load_scenario
 
     sc = load_scenario(args.scenario, limits=limits_from(args))
     routes = enumerate_routes(sc)
@@ -279,11 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_allow_large(c)
     c.set_defaults(func=cmd_check)
 
-    from .casestudy import add_reproduce_parser
+    from mixflow.cli.reproduce import add_reproduce_parser
 
     add_reproduce_parser(sub)
     _add_allow_large(sub.choices["reproduce"])
-    from .calibration.cli import add_calibrate_parser
+    from mixflow.cli.calibrate import add_calibrate_parser
 
     add_calibrate_parser(sub)
     return ap
@@ -309,8 +266,8 @@ def _quiet_stdout() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .outdir import OutputError
-    from .records import NonFiniteError
+    from mixflow.model.records import NonFiniteError
+    from mixflow.outdir import OutputError
 
     ap = build_parser()
     args = ap.parse_args(argv)

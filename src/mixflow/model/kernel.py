@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from . import equations as _eq
+from mixflow.model import equations as _eq
 
 __all__ = ["rollout_serial", "rollout_parallel"]
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import equations as eq
-from .spec import NetworkSpec
+from mixflow.model import equations as eq
+from mixflow.model.spec import NetworkSpec
 
 __all__ = ["State", "initial_state"]
 
@@ -92,7 +92,7 @@ def initial_state(spec: NetworkSpec, P: int = 1) -> State:
     nothing is held back before the first step); where no route present
     has demand at t = 0 the split is equal. The initial vehicles count as entered.
     """
-    from .reference import route_travel_times
+    from mixflow.model.reference import route_travel_times
 
     A = spec.arrays
     st = empty_state(spec, 1)

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scenario import Scenario, ScenarioError
-from .topology import ExpresswayLeg, RegionLeg, Route, enumerate_routes, od_routes
+from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route, enumerate_routes, od_routes
+from mixflow.scenario import Scenario, ScenarioError
 
 __all__ = ["NetworkSpec", "SpecArrays", "compile_spec"]
 

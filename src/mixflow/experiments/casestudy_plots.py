@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .plotting import _horizon_h, _plt, legend_below, legend_outside, line_styles, plot_density
+from mixflow.plotting import _horizon_h, _plt, legend_below, legend_outside, line_styles, plot_density
 
 __all__ = ["all_figures"]
 
@@ -110,7 +110,7 @@ def _mfd(res_by_policy):
 
 def _totals(res_by_policy):
     """Fig. 15: total trip completion flow and total accumulation per policy."""
-    from .plotting import plot_compare
+    from mixflow.plotting import plot_compare
 
     fig = plot_compare({k.upper(): v for k, v in res_by_policy.items()})
     fig.suptitle("Fig. 15: the policies compared")

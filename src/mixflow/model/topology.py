@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .scenario import Scenario
+    from mixflow.scenario import Scenario
 
 __all__ = ["RegionLeg", "ExpresswayLeg", "Route", "enumerate_routes", "od_routes", "routes_with_demand"]
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scenario import ScenarioError, fixed_control_problems
+from mixflow.scenario import ScenarioError, fixed_control_problems
 
 __all__ = ["Controls", "controls", "no_control", "shares_to_guidance"]
 

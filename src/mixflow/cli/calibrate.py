@@ -11,9 +11,10 @@ import shlex
 import sys
 from pathlib import Path
 
-from . import sumo as _sumo
+from mixflow.calibration import sumo as _sumo
+from mixflow.calibration.pipeline import write_calibrated_scenario
 
-__all__ = ["add_calibrate_parser", "cmd_calibrate", "write_calibrated_scenario"]
+__all__ = ["add_calibrate_parser", "cmd_calibrate"]
 
 DESCRIPTION = (
     "Build the calibration network of Section III-C in SUMO (a 5x5 signalised arterial grid and two closed, "
@@ -92,7 +93,7 @@ def add_calibrate_parser(sub) -> None:
 
 
 def _floats(text: str, option: str) -> tuple[float, ...]:
-    from ..cli import UsageError
+    from mixflow.errors import UsageError
 
     vals = []
     for part in text.split(","):
@@ -109,10 +110,10 @@ def _floats(text: str, option: str) -> tuple[float, ...]:
 
 
 def _options(args):
-    from ..cli import UsageError
-    from .demand import LOADING_SCENARIOS
-    from .pipeline import DEFAULT_SHARES, Options
-    from .stats import FlagLimits
+    from mixflow.calibration.demand import LOADING_SCENARIOS
+    from mixflow.calibration.pipeline import DEFAULT_SHARES, Options
+    from mixflow.calibration.stats import FlagLimits
+    from mixflow.errors import UsageError
 
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
@@ -160,40 +161,6 @@ def _options(args):
     )
 
 
-def write_calibrated_scenario(in_path: str | Path, out_path: str | Path, calibration: dict) -> list[str]:
-    """Write a copy of scenario ``in_path`` with the calibrated values to ``out_path`` (validated first).
-
-    Returns the list of changes.  Raises ``ScenarioError`` for an unreadable input or a result that
-    does not validate (e.g. a calibrated n_cr above the region's max_accumulation_veh).
-    """
-    import tomli_w
-
-    from ..io import write_text
-    from ..scenario import load_scenario, parse_scenario, scenario_to_dict
-    from .stats import calibrated_scenario
-
-    sc = load_scenario(in_path)
-    data, changes = calibrated_scenario(scenario_to_dict(sc), calibration)
-    desc = data["meta"].get("description", "")
-    data["meta"]["description"] = (desc + " -- " if desc else "") + "trip lengths and MFD from mixflow calibrate"
-    checked = parse_scenario(data, source=f"{out_path} (calibrated copy of {in_path})")
-    mfd = calibration["mfd"]
-    tl = calibration["trip_lengths_m"]
-    header = [
-        f"# {in_path} with the trip lengths and MFD parameters calibrated in SUMO by mixflow calibrate",
-        f"# ({calibration.get('mode', '?')}{', quick' if calibration.get('quick') else ''}; "
-        f"{calibration.get('runs_used', '?')} runs; command: {calibration.get('command') or 'mixflow calibrate'}).",
-        f"# interior_interior {tl['interior_interior']:.0f} m, interior_onramp {tl['interior_onramp']:.0f} m; "
-        f"v_f {mfd['free_flow_speed_m_s']:.3f} m/s, xi {mfd['xi']:.4f}, gamma {mfd['gamma']:.4f}, "
-        f"n_cr {mfd['critical_accumulation_veh']:.0f} veh.",
-        "# Trip-length keys without a calibrated value keep the values of the input: "
-        + (", ".join(sorted({c.split(".")[-1] for c in changes.kept})) or "none"),
-        "",
-    ]
-    write_text(out_path, "\n".join(header) + tomli_w.dumps(scenario_to_dict(checked)))
-    return changes.changed
-
-
 def _table(cal: dict) -> str:
     rows = [
         f"{'run':<8}{'s':>7}{'veh':>8}{'trips':>7}{'ATV m':>8}{'ETV m':>8}{'max n':>7}{'peak G':>8}{'telep.':>7}"
@@ -215,7 +182,7 @@ def _table(cal: dict) -> str:
 
 def cmd_calibrate(args) -> int:
     """Run ``mixflow calibrate`` (see :data:`DESCRIPTION`); 0 done, 1 incomplete, 2 bad input / no SUMO."""
-    from ..cli import UsageError
+    from mixflow.errors import UsageError
 
     try:
         tools = _sumo.find_sumo()
@@ -223,15 +190,15 @@ def cmd_calibrate(args) -> int:
         raise UsageError(str(exc)) from None
     opts = _options(args)
     if args.write_scenario is not None:
-        from ..scenario import load_scenario
+        from mixflow.scenario import load_scenario
 
         load_scenario(args.write_scenario)  # a bad input file fails now, not after the runs
         if Path(args.write_as).is_dir():
             raise UsageError(f"{args.write_as}: --as: is a directory, not a file name")
         if Path(args.write_as).resolve() == Path(args.write_scenario).resolve():
             raise UsageError(f"{args.write_as}: --as: is the input scenario itself; write the copy elsewhere")
-    from ..outdir import OutputError, locked, prepare_resumable
-    from .pipeline import calibrate
+    from mixflow.calibration.pipeline import calibrate
+    from mixflow.outdir import OutputError, locked, prepare_resumable
 
     try:
         with locked(opts.out):

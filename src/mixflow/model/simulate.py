@@ -7,9 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .records import record_layout
-from .spec import NetworkSpec
-from .state import State
+from mixflow.model.records import record_layout
+from mixflow.model.spec import NetworkSpec
+from mixflow.model.state import State
 
 __all__ = ["Rollout", "simulate", "ENGINES"]
 
@@ -71,7 +71,7 @@ def simulate(
     and on *every* OD pair of a raw array. ``demand`` defaults to the scenario's, from
     ``start_step``; ``mu_per_s`` to the scenario's. The input state is not modified.
     """
-    from .controls import Controls, no_control
+    from mixflow.model.controls import Controls, no_control
 
     if controls is None:
         controls = no_control(spec)
@@ -94,7 +94,7 @@ def simulate(
     eps = spec.compliance if compliance is None else np.asarray(compliance, float)
     eps = np.array(np.broadcast_to(eps, (len(spec.od_pairs),)), dtype=np.float64, order="C")
     if engine == "numpy":
-        from . import reference
+        from mixflow.model import reference
 
         st, rec = reference.rollout(spec, state.copy(), ctrl, demand, mu, eps, steps_per_control=spc)
         g, _, _ = record_layout(spec)
@@ -102,7 +102,7 @@ def simulate(
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
         return Rollout(st, tts, err, rec if record else None)
 
-    from . import kernel
+    from mixflow.model import kernel
 
     st = state.copy()
     groups, cols, roff = record_layout(spec)

@@ -23,10 +23,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import equations as eq
-from .records import record_layout
-from .spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP, NetworkSpec
-from .state import State
+from mixflow.model import equations as eq
+from mixflow.model.records import record_layout
+from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP, NetworkSpec
+from mixflow.model.state import State
 
 __all__ = ["step", "rollout", "route_travel_times", "route_times"]
 

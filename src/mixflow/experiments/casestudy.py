@@ -28,13 +28,14 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from . import procs
+from mixflow import procs
 
-__all__ = ["RUNS", "reproduce", "add_reproduce_parser", "PAPER_TABLE2", "PAPER_TABLE3"]
+__all__ = ["RUNS", "READING_RUNS", "reproduce", "default_readings", "tables", "PAPER_TABLE2", "PAPER_TABLE3"]
 
 PAPER_TABLE2 = {  # average trip completion flows (veh/s)
     "ngnc": {"SR1": 3.676, "SR2": 3.656, "E12": 1.213, "E21": 1.216, "total": 9.761},
@@ -73,19 +74,19 @@ QUICK_MPC = {"particles": 6, "iterations": 6, "patience": 3, "prediction_steps":
 
 #: the runs each reading of the paper is compared by (all of them part of RUNS)
 READING_RUNS = tuple(r for r in RUNS if r.name in ("ngnc", "ncgc", "cgc", "cgc_eps0", "ngnc_mu0.05", "ngnc_mu2"))
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = Path(str(resources.files("mixflow.scenarios")))  # the packaged scenarios (scenarios/ in a checkout)
 
 
 def _scenario_data(path: str, quick: bool, limits=None) -> dict:
-    from .scenario import load_scenario, parse_scenario, scenario_to_dict
+    from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
     data = scenario_to_dict(load_scenario(path, limits=limits))
     if quick:
         data["control"]["mpc"].update(QUICK_MPC)
     import warnings
 
-    from .cli import check_policy
-    from .spec import compile_spec
+    from mixflow.limits import check_policy
+    from mixflow.model.spec import compile_spec
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the file's warnings were given once already
@@ -117,7 +118,7 @@ def default_readings(scenario: str) -> list[str]:
 
 
 def _fingerprint(data: dict, run: RunSpec) -> str:
-    from . import __version__
+    from mixflow import __version__
 
     blob = json.dumps({"scenario": data, "run": run.__dict__, "version": __version__}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -135,10 +136,11 @@ def _worker_init(queue) -> None:
 
 def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
     """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
-    from .io import atomic_path, write_json
-    from .policies import make_policy, run_policy
-    from .scenario import parse_scenario
-    from .spec import compile_spec
+    from mixflow.control.policy import make_policy
+    from mixflow.io import atomic_path, write_json
+    from mixflow.loop import run_policy
+    from mixflow.model.spec import compile_spec
+    from mixflow.scenario import parse_scenario
 
     d = json.loads(json.dumps(data))
     mu_key = "logit_mu_per_s" if "logit_mu_per_s" in d["behaviour"] else "logit_mu_per_min"
@@ -166,7 +168,7 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> 
 
 
 def _load_result(spec, rdir: Path, summary: dict):
-    from .results import RunResult
+    from mixflow.results import RunResult
 
     with np.load(rdir / "records.npz") as z:
         records, controls = z["records"], z["controls"]
@@ -218,8 +220,8 @@ def reproduce(
     ``INCOMPLETE`` marks it until the tables, figures and ``manifest.json`` (written last) are
     all there.
     """
-    from .io import write_text
-    from .outdir import locked, prepare_resumable
+    from mixflow.io import write_text
+    from mixflow.outdir import locked, prepare_resumable
 
     out_p = Path(out)
     data = _scenario_data(scenario, quick, limits)
@@ -336,7 +338,7 @@ def _line(text: str, end: str = "") -> None:
 # ------------------------------------------------------------------------------ outputs
 
 
-def _tables(summaries: dict, flow_key: str = "avg_completion_flow") -> tuple[str, str, str]:
+def tables(summaries: dict, flow_key: str = "avg_completion_flow") -> tuple[str, str, str]:
     cols = ["SR1", "SR2", "E12", "E21", "total"]
     md, csv = [], ["table,policy,column,ours,paper,difference_pct"]
     which = "M + F, every vehicle leaving the arterial network" if flow_key == "avg_completion_flow" else "M alone"
@@ -380,7 +382,7 @@ def _tables(summaries: dict, flow_key: str = "avg_completion_flow") -> tuple[str
     return "\n".join(md), "\n".join(csv) + "\n", "\n".join(rel)
 
 
-def _flow_key(data: dict) -> str:
+def flow_key(data: dict) -> str:
     return "avg_internal_completion_flow" if reading_of(data)["table2"] == "M" else "avg_completion_flow"
 
 
@@ -388,7 +390,7 @@ def reading_summary(path: str, data: dict, s: dict) -> dict:
     """What readings.json says of one reading (``s``: summaries of READING_RUNS by run name)."""
     cols = ["SR1", "SR2", "E12", "E21"]
     acc = {p: s[p]["avg_accumulation"]["total"] for p in ("ngnc", "ncgc", "cgc", "cgc_eps0")}
-    fkey = _flow_key(data)
+    fkey = flow_key(data)
     ngnc_acc = {c: s["ngnc"]["avg_accumulation"][c] for c in cols}
     ngnc_flow = {c: s["ngnc"][fkey][c] for c in cols}
     diff = {f"accumulation {c}": 100 * (ngnc_acc[c] / PAPER_TABLE3["ngnc"][c] - 1) for c in cols}
@@ -434,7 +436,7 @@ PAPER_READING = {
 
 def write_readings(out: Path, by_reading: dict) -> None:
     """readings.json and readings.md: the case study under each reading, beside the paper."""
-    from .io import write_json, write_text
+    from mixflow.io import write_json, write_text
 
     rs = {name: reading_summary(path, d, s) for name, (path, d, s) in by_reading.items()}
     write_json(out / "readings.json", {"paper": PAPER_READING, "readings": rs})
@@ -475,12 +477,12 @@ def write_readings(out: Path, by_reading: dict) -> None:
 
 
 def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -> None:
-    from .io import write_json, write_text
-    from .plotting import save_figure
-    from .scenario import parse_scenario
-    from .spec import compile_spec
+    from mixflow.io import write_json, write_text
+    from mixflow.model.spec import compile_spec
+    from mixflow.plotting import save_figure
+    from mixflow.scenario import parse_scenario
 
-    md, csv, rel = _tables(summaries, _flow_key(data))
+    md, csv, rel = tables(summaries, flow_key(data))
     sweep = [
         "### NGNC: mean total accumulation against mu (Fig. 11)\n",
         "| mu (1/min) | ours (veh) | paper (veh) |",
@@ -529,57 +531,14 @@ def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -
         warnings.simplefilter("ignore")  # the scenario's warnings were given when it was loaded
         spec = compile_spec(parse_scenario(json.loads(json.dumps(data))))
     res = {name: _load_result(spec, out / "runs" / name, s) for name, s in summaries.items()}
-    from . import casestudy_plots as cp
-    from .outdir import write_manifest
+    from mixflow.experiments import casestudy_plots as cp
+    from mixflow.outdir import write_manifest
 
     files = ["tables.md", "tables.csv", "summaries.json"]
     for fname, fig in cp.all_figures(res):
         save_figure(fig, out / fname)
         files.append(fname)
     files += [f"runs/{name}/{f}" for name in summaries for f in ("summary.json", "records.npz")]
-    from .cli import command_line
+    from mixflow.outdir import command_line
 
     write_manifest(out, command=command_line(), files=files, extra={"scenario": scenario, "runs": list(summaries)})
-
-
-def add_reproduce_parser(sub) -> None:
-    p = sub.add_parser(
-        "reproduce",
-        help="run the paper's case study (Section VI): tables and figures",
-        description=__doc__.split("\n\n")[1],
-    )
-    default = str(Path(__file__).resolve().parents[2] / "scenarios" / "paper.toml")
-    p.add_argument("--scenario", default=default, help="scenario (default: scenarios/paper.toml)")
-    p.add_argument("--out", default="out/reproduce", help="output directory (default: out/reproduce)")
-    p.add_argument("--quick", action="store_true", help="small swarm and short horizons (for tests)")
-    p.add_argument("--jobs", type=int, default=None, help="parallel runs (default: 2, or 1 on one core)")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_cmd)
-
-
-def _cmd(args) -> int:
-    from .cli import UsageError, limits_from
-
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
-    t0 = time.perf_counter()
-    readings = default_readings(args.scenario)
-    s = reproduce(
-        args.scenario,
-        args.out,
-        quick=args.quick,
-        jobs=args.jobs,
-        progress=not args.no_progress,
-        readings=readings,
-        limits=limits_from(args),
-    )
-    md, _, rel = _tables(s, _flow_key(_scenario_data(args.scenario, args.quick, limits_from(args))))
-    print(md)
-    print(rel)
-    n = len(s) + len(readings) * len(READING_RUNS)
-    also = f", readings.md and readings.json ({len(readings) + 1} readings)" if readings else ""
-    print(
-        f"reproduce: {n} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/tables.md, "
-        f"tables.csv, summaries.json, figures{also} and manifest.json"
-    )
-    return 0
