@@ -9,8 +9,9 @@
 
 Each creates ./.venv on first use (and again when pyproject.toml changes) and installs
 mixflow into it with what that job needs: the case study and the benchmark need mixflow
-alone; the tests need the test tools and Eclipse SUMO (the extras ``dev`` and ``sumo``: the
-suite runs the SUMO calibration); ``calibrate`` needs SUMO. Extras installed once are kept.
+alone; the tests need the test tools, gymnasium and Eclipse SUMO (the extras ``dev``, ``rl`` and
+``sumo``: the suite runs the SUMO calibration and checks the environment); ``calibrate`` needs
+SUMO. Extras installed once are kept.
 """
 
 from __future__ import annotations
@@ -31,7 +32,13 @@ STAMP = VENV / ".mixflow-installed"
 
 
 #: the optional extras (pyproject.toml) each job needs
-EXTRAS = {"case-study": (), "bench": (), "calibrate": ("sumo",), "test": ("dev", "sumo"), "venv": ("dev", "sumo")}
+EXTRAS = {
+    "case-study": (),
+    "bench": (),
+    "calibrate": ("sumo",),
+    "test": ("dev", "rl", "sumo"),
+    "venv": ("dev", "rl", "sumo"),
+}
 
 
 def plan(stamp: dict | None, pyproject_key: str, needed) -> tuple[str, ...] | None:

@@ -14,7 +14,7 @@ import statistics
 from pathlib import Path
 
 from mixflow import compile_spec, load_scenario
-from mixflow.control.policy import make_policy
+from mixflow.control.factory import make_policy
 from mixflow.loop import run_policy
 
 ROOT = Path(__file__).resolve().parents[1]

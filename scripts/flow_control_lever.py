@@ -60,7 +60,7 @@ POLICIES = (("ngnc", "ngnc", None), ("cgc_eps0", "cgc", 0.0), ("ncgc", "ncgc", N
 def _run(args):
     name, data, label, policy, eps = args
     from mixflow import compile_spec
-    from mixflow.control.policy import make_policy
+    from mixflow.control.factory import make_policy
     from mixflow.loop import run_policy
     from mixflow.scenario import parse_scenario
 

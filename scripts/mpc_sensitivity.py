@@ -7,6 +7,8 @@ scenarios/paper.toml were chosen.
     python scripts/mpc_sensitivity.py [--np 5,10,20] [--nc 1,2] [--particles 20,40] [--jobs 2]
     python scripts/mpc_sensitivity.py --np 20 --nc 1 --particles 20 --policy cgc,ncgc --seeds 2024,1,2
     python scripts/mpc_sensitivity.py --np 30 --nc 1 --particles 20 --policy cgc --compliance 0 --seeds 1,2
+    python scripts/mpc_sensitivity.py --np 30 --nc 1 --particles 20 --policy cgc,ncgc --seeds 2024,1,2 \
+        --optimiser pso,cmaes,de
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(args):
-    np_, nc, particles, scenario, policy, seed, search, eps = args
+    np_, nc, particles, scenario, policy, seed, search, eps, optimiser = args
     from mixflow import compile_spec, load_scenario, parse_scenario
-    from mixflow.control.policy import make_policy
+    from mixflow.control.factory import make_policy
     from mixflow.loop import run_policy
     from mixflow.scenario import scenario_to_dict
 
@@ -35,13 +37,16 @@ def one(args):
         data["control"]["mpc"]["search"] = search
     if eps is not None:
         data["behaviour"]["compliance"] = eps
+    if optimiser is not None:
+        data["control"]["mpc"]["optimiser"] = optimiser
     spec = compile_spec(parse_scenario(data))
     pol = make_policy(spec, policy)
     pol.parallel = False
     s = run_policy(spec, pol, progress=False).summary()
     return (
         (f"{policy}/{data['control']['mpc']['search']}" if policy == "cgc" else policy)
-        + (f" eps={eps:g}" if eps is not None else ""),
+        + (f" eps={eps:g}" if eps is not None else "")
+        + (f" {optimiser}" if optimiser is not None else ""),
         seed if seed is not None else s["mpc"]["seed"],
         np_,
         nc,
@@ -63,14 +68,17 @@ def main() -> None:
     ap.add_argument("--seeds", default=None, help="comma-separated MPC seeds (default: the scenario's)")
     ap.add_argument("--search", default=None, help="comma-separated CGC searches: joint,blocks,alternate")
     ap.add_argument("--compliance", default=None, help="comma-separated compliances epsilon (default: the scenario's)")
+    ap.add_argument("--optimiser", default=None, help="comma-separated: pso,cmaes,de (default: the scenario's)")
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
     seeds = [int(x) for x in a.seeds.split(",")] if a.seeds else [None]
     searches = a.search.split(",") if a.search else [None]
     comps = [float(x) for x in a.compliance.split(",")] if a.compliance else [None]
+    opts = a.optimiser.split(",") if a.optimiser else [None]
     grid = [
-        (p, c, n, a.scenario, pol, sd, se, ep)
-        for pol, p, c, n, sd, se, ep in itertools.product(
+        (p, c, n, a.scenario, pol, sd, se, ep, op)
+        for op, pol, p, c, n, sd, se, ep in itertools.product(
+            opts,
             a.policy.split(","),
             [int(x) for x in a.np.split(",")],
             [int(x) for x in a.nc.split(",")],
@@ -87,7 +95,7 @@ def main() -> None:
     with ProcessPoolExecutor(a.jobs, mp_context=get_context("spawn")) as pool:
         for r in pool.map(one, grid):
             print(
-                f"{r[0]:>20} {r[1]:>5} {r[2]:>3} {r[3]:>3} {r[4]:>9} | {r[5]:>10.0f} | {r[6]:>9.0f} | {r[7]:>6.3f} | "
+                f"{r[0]:>26} {r[1]:>5} {r[2]:>3} {r[3]:>3} {r[4]:>9} | {r[5]:>10.0f} | {r[6]:>9.0f} | {r[7]:>6.3f} | "
                 f"{r[8]:>6.1f}",
                 flush=True,
             )

@@ -202,9 +202,9 @@ def test_first_decision_time_leaves_out_the_compilation(monkeypatch, small_spec)
 
     real = MPCPolicy._warm_up
 
-    def slow_warm_up(self, spec):
+    def slow_warm_up(self):
         time.sleep(1.0)  # as a cold numba cache would
-        return real(self, spec) + 1.0
+        return real(self) + 1.0
 
     monkeypatch.setattr(MPCPolicy, "_warm_up", slow_warm_up)
     s = run_policy(small_spec, "ncgc", progress=False).summary()["mpc"]

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from mixflow import compile_spec, initial_state, load_scenario, parse_scenario, simulate
-from mixflow.control import MPCPolicy
+from mixflow.control import MPCPolicy, MPCProblem
 from mixflow.experiments.casestudy import QUICK_MPC
 from mixflow.loop import run_policy
+from mixflow.plants.model import ModelPlant
 from mixflow.scenario import scenario_to_dict
 
 from .conftest import PAPER, build, two_regions
@@ -60,18 +61,25 @@ def test_ncgc_is_hierarchical():
     optimum under the logit-only assignment (41); neither sees the other's decision."""
     spec = small()
     st = simulate(spec, initial_state(spec), n_steps=60, compliance=0.0).state
-    pol = MPCPolicy(spec, "ncgc")
-    ctrl = pol.decide(spec, st, 10)
+    config = spec.scenario.control.mpc
+    pol = MPCPolicy(spec, "ncgc", config)
+    ctrl = pol.decide(spec, ModelPlant(spec, state=st).observe(), 10)
 
-    ref = MPCPolicy(spec, "ncgc")
-    dem = ref._forecast(spec, 10)
-    ref._prepare(spec, st)
+    # the same two problems posed and solved by hand, with the same random streams
+    ref = MPCPolicy(spec, "ncgc", config)
+    dem = ref._forecast(10)
+    ref._do_nothing = ref._no_control(st)
     n_od = len(spec.od_pairs)
     ones = np.ones(spec.n_controls)
-    xg = ref._solve(
-        "guidance", spec, st, dem, ref.idx_guidance, ones, np.full(n_od, spec.compliance), ref.rng_guidance, 10
-    )
-    xc = ref._solve("control", spec, st, dem, ref.idx_control, ones, np.zeros(n_od), ref.rng_control, 10)
+
+    def problem(variables, compliance):
+        return MPCProblem(
+            model=spec, state=st, demand=dem, mu_per_s=spec.mu_per_s, compliance=compliance,
+            variables=variables, base=ones, moves=config.control_steps,
+        )  # fmt: skip
+
+    xg = ref._search("guidance", problem(ref.idx_guidance, np.full(n_od, spec.compliance)), ref.rng_guidance)[0]
+    xc = ref._search("control", problem(ref.idx_control, np.zeros(n_od)), ref.rng_control)[0]
     np.testing.assert_array_equal(ctrl[ref.idx_guidance], xg)
     np.testing.assert_array_equal(ctrl[ref.idx_control], xc)
 

@@ -18,6 +18,8 @@ import os
 import warnings
 from dataclasses import dataclass
 
+from mixflow.errors import ScenarioError
+
 __all__ = [
     "Limits",
     "Size",
@@ -248,8 +250,6 @@ def check_policy(spec, policy_name: str, source: str, limits) -> None:
     """Refuse an MPC run that would not fit the limits; warn when a policy has nothing to act on."""
     problems = policy_problems(spec.scenario, list(spec.routes), policy_name, limits)
     if problems:
-        from mixflow.scenario import ScenarioError
-
         raise ScenarioError(source, problems=problems)
     sl = spec.control_slices()
     n_u = sl["perimeter"].stop - sl["perimeter"].start

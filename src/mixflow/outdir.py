@@ -28,7 +28,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from mixflow import __version__
+from mixflow._version import __version__
 from mixflow.io import write_json
 
 __all__ = ["OutputError", "locked", "RunFolder", "prepare_resumable", "write_manifest", "command_line", "MANIFEST"]

@@ -10,7 +10,7 @@ Pool workers (``concurrent.futures`` or ``multiprocessing``, start method ``fork
 
     from concurrent.futures import ProcessPoolExecutor
 
-    from mixflow import procs
+    import mixflow.procs as procs
 
     with ProcessPoolExecutor(max_workers=2, initializer=procs.worker_init) as pool:
         ...
@@ -61,6 +61,7 @@ __all__ = [
     "interrupts_deferred",
     "no_interrupts",
     "term_as_interrupt",
+    "worker_pool",
 ]
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
@@ -242,3 +243,34 @@ def end_pool(pool) -> None:
     pool.shutdown(wait=True, cancel_futures=True)
     for p in workers:
         p.join(timeout=30)
+
+
+@contextmanager
+def worker_pool(jobs: int, submit, *, mp_context=None, initializer=None, initargs=()):
+    """A ``ProcessPoolExecutor`` whose workers end with this process and leave Ctrl-C to it.
+
+    ``submit(pool)`` submits the work and returns the futures; it runs while SIGINT and SIGTERM are
+    held back (starting a pool is not interrupt-safe), in this thread (see the module's caveat).
+    The block gets ``(pool, futures)``; SIGTERM to this process unwinds like Ctrl-C; on any exit
+    with an exception the workers are terminated and waited for, without being interrupted again.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    with term_as_interrupt():
+        pool = None
+        try:
+            with interrupts_deferred():
+                pool = ProcessPoolExecutor(
+                    max_workers=jobs,
+                    mp_context=mp_context or pool_context(),
+                    initializer=initializer,
+                    initargs=initargs,
+                )
+                futures = submit(pool)
+            yield pool, futures
+            pool.shutdown(wait=True)
+        except BaseException:
+            if pool is not None:
+                with no_interrupts():
+                    end_pool(pool)
+            raise

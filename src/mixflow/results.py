@@ -31,6 +31,7 @@ class RunResult:
     compliance: float
     extra: dict = field(default_factory=dict)
     guided: np.ndarray | None = None
+    plant: str = "model"  # what the run was simulated on (mixflow.plants)
 
     # ----------------------------------------------------------------- access
     @property
@@ -125,6 +126,7 @@ class RunResult:
         out = {
             "scenario": self.spec.scenario.meta.name,
             "policy": self.policy,
+            "plant": self.plant,
             "mu_per_min": self.mu_per_min,
             "mu": self.mu_per_min / 60.0 if b.mu_unit == "s" else self.mu_per_min,
             "mu_unit": b.mu_unit,
@@ -157,6 +159,6 @@ class RunResult:
     # ----------------------------------------------------------------- plots
     def plot(self, kind: str = "overview", ax=None):
         """Draw the run; returns the matplotlib Figure. ``kind``: overview | density | mfd."""
-        from mixflow import plotting
+        from mixflow.plotting import plot_run
 
-        return plotting.plot_run(self, kind=kind, ax=ax)
+        return plot_run(self, kind=kind, ax=ax)

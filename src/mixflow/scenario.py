@@ -21,6 +21,8 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from mixflow.errors import ScenarioError, ScenarioWarning
+
 __all__ = [
     "ScenarioError",
     "ScenarioWarning",
@@ -51,26 +53,6 @@ TRIP_LENGTH_KEYS = (
 RESERVED_NAMES = ("total",)
 #: the most problems one error lists (a hostile file can have millions)
 MAX_PROBLEMS = 25
-
-
-class ScenarioError(ValueError):
-    """Problems with a scenario: ``str(err)`` has one line ``file: field: problem`` per problem.
-
-    ``problems`` lists ``(field, problem)`` pairs; ``field`` and ``problem`` are the first.
-    """
-
-    def __init__(self, source: str, field: str | None = None, problem: str | None = None, *, problems=None):
-        self.source = source
-        self.problems = list(problems) if problems else [(field, problem)]
-        self.field, self.problem = self.problems[0]
-        super().__init__("\n".join(self.lines()))
-
-    def lines(self) -> list[str]:
-        return [f"{self.source}: {f}: {p}" for f, p in self.problems]
-
-
-class ScenarioWarning(UserWarning):
-    """Something in a scenario that is allowed but probably not meant (``str`` is ``file: field: problem``)."""
 
 
 class _Model(BaseModel):
@@ -262,6 +244,7 @@ class MPCConfig(_Model):
     social: NonNeg = 1.5
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 2024
     search: Annotated[str, Field(pattern=r"^(joint|blocks|alternate)$")] = "blocks"  # CGC: see control/mpc.py
+    optimiser: Annotated[str, Field(pattern=r"^(pso|cmaes|de)$")] = "pso"  # control/optimisers.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
     forecast: Forecast = Forecast()
 
@@ -269,6 +252,8 @@ class MPCConfig(_Model):
     def _horizons(self) -> MPCConfig:
         if self.control_steps > self.prediction_steps:
             raise ValueError("control_steps (N_c) must not exceed prediction_steps (N_p)")
+        if self.optimiser == "de" and self.particles < 5:
+            raise ValueError("optimiser = 'de' needs particles >= 5 (scipy's differential evolution)")
         return self
 
 

@@ -19,11 +19,11 @@ import signal
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from mixflow import procs
+import mixflow.procs as procs
 from mixflow.calibration.demand import LoadingScenario, draw_trips, expected_count, trips_xml
 from mixflow.calibration.network import detectors_xml, layout
 from mixflow.calibration.parse import parse_run
@@ -248,49 +248,37 @@ def run_batch(
             todo.append(i)
     if todo:
         lengths, arterial, ramps = network_lengths(net_path)
-        with procs.term_as_interrupt():
-            pool = None
-            futs: dict = {}
-            try:
-                # the pool is created and its workers started (at the first submit) in this thread, as
-                # mixflow.procs requires; starting it is not interrupt-safe, so a Ctrl-C waits until it is done
-                with procs.interrupts_deferred():
-                    pool = ProcessPoolExecutor(
-                        max_workers=max(1, min(jobs, len(todo))),
-                        mp_context=procs.pool_context(),
-                        initializer=_worker_init,
-                    )
-                    for i in todo:
-                        rd = runs_dir / run_id(specs[i])
-                        args = (specs[i], rd, tools, net_path, lengths, arterial, ramps, keep_xml)
-                        futs[pool.submit(_work, args)] = i
-                pending = set(futs)
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in finished:
-                        i = futs[f]
-                        try:
-                            res = f.result()
-                        except Exception as exc:  # noqa: BLE001 - e.g. a worker killed from outside
-                            res = {
-                                "run_id": run_id(specs[i]),
-                                "status": "failed",
-                                "scenario": specs[i].scenario.name,
-                                "share_etv": specs[i].share,
-                                "mode": specs[i].mode,
-                                "error": f"{type(exc).__name__}: {exc}",
-                                "log_tail": log_tail(runs_dir / run_id(specs[i]) / "sumo.log"),
-                            }
-                        results[i] = res
-                        done += 1
-                        if report:
-                            report(done, len(specs), res, False)
-                pool.shutdown(wait=True)
-            except BaseException:
-                if pool is not None:
-                    with procs.no_interrupts():
-                        procs.end_pool(pool)
-                raise
+
+        def submit(pool):
+            return {
+                pool.submit(
+                    _work, (specs[i], runs_dir / run_id(specs[i]), tools, net_path, lengths, arterial, ramps, keep_xml)
+                ): i
+                for i in todo
+            }
+
+        with procs.worker_pool(max(1, min(jobs, len(todo))), submit, initializer=_worker_init) as (_, futs):
+            pending = set(futs)
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    i = futs[f]
+                    try:
+                        res = f.result()
+                    except Exception as exc:  # noqa: BLE001 - e.g. a worker killed from outside
+                        res = {
+                            "run_id": run_id(specs[i]),
+                            "status": "failed",
+                            "scenario": specs[i].scenario.name,
+                            "share_etv": specs[i].share,
+                            "mode": specs[i].mode,
+                            "error": f"{type(exc).__name__}: {exc}",
+                            "log_tail": log_tail(runs_dir / run_id(specs[i]) / "sumo.log"),
+                        }
+                    results[i] = res
+                    done += 1
+                    if report:
+                        report(done, len(specs), res, False)
     return [results[i] for i in range(len(specs))]
 
 

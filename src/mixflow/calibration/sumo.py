@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from mixflow import procs
+import mixflow.procs as procs
 
 __all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "run_with_limit", "RunTimeout"]
 

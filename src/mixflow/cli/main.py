@@ -16,13 +16,12 @@ import time
 import warnings
 from pathlib import Path
 
-from mixflow import __version__
+from mixflow._version import __version__
+from mixflow.cli.common import limits_from, load
 from mixflow.errors import UsageError
 from mixflow.scenario import ScenarioError
 
-__all__ = ["main", "build_parser", "load", "limits_from"]
-
-POLICIES_BASE = ("ngnc", "fixed")
+__all__ = ["main", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -31,35 +30,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _policies() -> tuple[str, ...]:
-    from mixflow.control import CONTROLLERS
+    from mixflow.control.policy import POLICIES
 
-    return POLICIES_BASE + tuple(CONTROLLERS)
-
-
-def limits_from(args):
-    from mixflow.limits import Limits
-
-    return Limits(allow_large=bool(getattr(args, "allow_large", False)))
+    return POLICIES
 
 
-def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
-    """Load, apply command-line overrides, validate again; return (scenario, spec)."""
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
-
-    sc = load_scenario(path, limits=limits)
-    if mu is not None or compliance is not None or seed is not None:
-        data = scenario_to_dict(sc)
-        if mu is not None:
-            data["behaviour"][sc.behaviour.mu_key()] = mu  # in the scenario's own unit
-        if compliance is not None:
-            data["behaviour"]["compliance"] = compliance
-        if seed is not None:
-            data["control"]["mpc"]["seed"] = seed
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the file's warnings were given once already
-            sc = parse_scenario(data, source=f"{path} (with command-line values)", limits=limits)
-    return sc, compile_spec(sc, source=path)
+PLANTS = ("model",)  # mixflow.plants
 
 
 def _resolved_toml(spec, policy, fixed_ov) -> str:
@@ -80,7 +56,7 @@ def _resolved_toml(spec, policy, fixed_ov) -> str:
 
 
 def cmd_run(args) -> int:
-    from mixflow.control.policy import make_policy, parse_assignments
+    from mixflow.control.factory import make_policy, parse_assignments
     from mixflow.io import write_json, write_text
     from mixflow.limits import check_policy
     from mixflow.loop import run_policy
@@ -198,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--policy", default="ngnc", choices=_policies(), help="control policy (default: ngnc)")
+    r.add_argument(
+        "--plant", default="model", choices=PLANTS, help="what the policy controls (default: model, mixflow's own)"
+    )
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument(
         "--set",

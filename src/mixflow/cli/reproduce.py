@@ -34,7 +34,7 @@ def add_reproduce_parser(sub) -> None:
 
 
 def _cmd(args) -> int:
-    from mixflow.cli.main import limits_from
+    from mixflow.cli.common import limits_from
     from mixflow.errors import UsageError
 
     if args.jobs is not None and args.jobs < 1:

@@ -1,29 +1,33 @@
-"""Controllers: MPC (CGC, NCGC) solved by PSO, and feedback baselines (ALINEA, perimeter PI)."""
+"""Controllers: MPC (CGC, NCGC) over an optimal-control problem, optimisers, feedback baselines."""
 
 from __future__ import annotations
 
+from mixflow.control.factory import make_policy
 from mixflow.control.feedback import FeedbackPolicy
-from mixflow.control.mpc import MPCPolicy
+from mixflow.control.mpc import ModelStateEstimator, MPCPolicy, StateEstimator
+from mixflow.control.optimisers import CMAES, DifferentialEvolution, make_optimiser
+from mixflow.control.policy import POLICIES, BasePolicy, FixedControlPolicy, NoControl, Policy
+from mixflow.control.problem import MPCProblem
 from mixflow.control.pso import PSO, Optimiser, OptimResult, PSOOptions, minimise
 
 __all__ = [
-    "CONTROLLERS",
-    "make_controller",
+    "POLICIES",
+    "Policy",
+    "BasePolicy",
+    "NoControl",
+    "FixedControlPolicy",
+    "make_policy",
     "MPCPolicy",
+    "MPCProblem",
+    "StateEstimator",
+    "ModelStateEstimator",
     "FeedbackPolicy",
     "PSO",
     "PSOOptions",
     "Optimiser",
     "OptimResult",
     "minimise",
+    "CMAES",
+    "DifferentialEvolution",
+    "make_optimiser",
 ]
-
-CONTROLLERS = ("ncgc", "cgc", "alinea", "perimeter", "alinea+perimeter")
-
-
-def make_controller(spec, name: str, **kw):
-    if name in ("cgc", "ncgc"):
-        return MPCPolicy(spec, name, **kw)
-    if name in ("alinea", "perimeter", "alinea+perimeter"):
-        return FeedbackPolicy(spec, alinea="alinea" in name, perimeter="perimeter" in name)
-    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")

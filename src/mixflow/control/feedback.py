@@ -16,24 +16,29 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixflow.control.policy import BasePolicy
 from mixflow.model import equations as eq
 from mixflow.model.spec import NetworkSpec
-from mixflow.model.state import State
+from mixflow.plants.base import Observation
+from mixflow.scenario import AlineaConfig, PerimeterConfig
 
 __all__ = ["FeedbackPolicy"]
 
 
-class FeedbackPolicy:
+class FeedbackPolicy(BasePolicy):
+    """ALINEA (``alinea`` settings given), PI perimeter control (``perimeter`` given), or both."""
+
     open_loop = False
 
-    def __init__(self, spec: NetworkSpec, *, alinea: bool, perimeter: bool):
-        if not (alinea or perimeter):
+    def __init__(
+        self, spec: NetworkSpec, *, alinea: AlineaConfig | None = None, perimeter: PerimeterConfig | None = None
+    ):
+        if alinea is None and perimeter is None:
             raise ValueError("choose ALINEA, perimeter control or both")
-        self.use_alinea = alinea
-        self.use_perimeter = perimeter
-        self.name = "+".join(n for n, on in (("alinea", alinea), ("perimeter", perimeter)) if on)
-        cfg = spec.scenario.control
-        self.acfg, self.pcfg = cfg.alinea, cfg.perimeter
+        self.acfg, self.pcfg = alinea, perimeter
+        self.use_alinea = alinea is not None
+        self.use_perimeter = perimeter is not None
+        self.name = "+".join(n for n, on in (("alinea", self.use_alinea), ("perimeter", self.use_perimeter)) if on)
         self.reset(spec, mu_per_s=spec.mu_per_s, compliance=spec.compliance)
 
     def reset(self, spec, *, mu_per_s, compliance):
@@ -42,41 +47,36 @@ class FeedbackPolicy:
         self.u = np.ones(len(A.b_from))
         self.n_prev = None
 
-    def guided(self, spec):
-        return np.zeros(len(spec.od_pairs), bool)
-
     def targets(self, spec: NetworkSpec) -> tuple[np.ndarray, np.ndarray]:
         A = spec.arrays
         e = A.o_exp
-        if self.acfg.target_density_veh_km is not None:
+        if self.acfg is not None and self.acfg.target_density_veh_km is not None:
             kstar = np.full(len(e), self.acfg.target_density_veh_km / 1000.0)
         else:
             kstar = np.where(A.e_bn[e] == 1, A.e_kcb[e], A.e_c1[e] / A.e_vf1[e])
-        if self.pcfg.setpoint == "critical":
+        if self.pcfg is not None and self.pcfg.setpoint == "critical":
             nstar = A.r_ncr.copy()
         else:
             nstar = A.r_ncr * (A.r_xi * A.r_gamma) ** (-1.0 / A.r_gamma)
         return kstar, nstar
 
-    def decide(self, spec: NetworkSpec, state: State, k_ctrl: int) -> np.ndarray:
+    def decide(self, spec: NetworkSpec, obs: Observation, k_ctrl: int) -> np.ndarray:
         A = spec.arrays
         ctrl = np.ones(spec.n_controls)
         sl = spec.control_slices()
         kstar, nstar = self.targets(spec)
-        st = state.row(0)
         if self.use_alinea and len(A.o_exp):
-            Ktot = st.K[0].sum(1)
-            kmerge = Ktot[A.o_cell]
+            kmerge = obs.cell_density[A.o_cell]  # a detector on each merge cell
             self.r = np.clip(self.r + self.acfg.gain_m_s * (kstar - kmerge), 0.0, A.e_c2[A.o_exp])
-            kon = st.Kon[0].sum(1)
             e = A.o_exp
             send = np.minimum(
-                eq.ctm_sending(kon, A.e_vf2[e], A.e_c2[e]), eq.ctm_receiving(kmerge, A.e_w1[e], A.e_kj1[e], A.e_c1[e])
+                eq.ctm_sending(obs.onramp_density, A.e_vf2[e], A.e_c2[e]),
+                eq.ctm_receiving(kmerge, A.e_w1[e], A.e_kj1[e], A.e_c1[e]),
             )
             eta = np.where(send > 1e-9, self.r / np.maximum(send, 1e-9), 1.0)
             ctrl[sl["metering"]] = np.clip(eta, 0.0, 1.0)
         if self.use_perimeter and len(A.b_from):
-            nr = st.region_accumulation(spec)[0]
+            nr = obs.region_accumulation
             if self.n_prev is None:
                 self.n_prev = nr.copy()
             j = A.b_to
@@ -87,6 +87,6 @@ class FeedbackPolicy:
                 self.pcfg.u_min,
                 1.0,
             )
-            self.n_prev = nr
+            self.n_prev = nr.copy()
             ctrl[sl["perimeter"]] = self.u
         return ctrl

@@ -26,14 +26,13 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from mixflow import procs
+import mixflow.procs as procs
 
 __all__ = ["RUNS", "READING_RUNS", "reproduce", "default_readings", "tables", "PAPER_TABLE2", "PAPER_TABLE3"]
 
@@ -118,7 +117,7 @@ def default_readings(scenario: str) -> list[str]:
 
 
 def _fingerprint(data: dict, run: RunSpec) -> str:
-    from mixflow import __version__
+    from mixflow._version import __version__
 
     blob = json.dumps({"scenario": data, "run": run.__dict__, "version": __version__}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -136,7 +135,7 @@ def _worker_init(queue) -> None:
 
 def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
     """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
-    from mixflow.control.policy import make_policy
+    from mixflow.control.factory import make_policy
     from mixflow.io import atomic_path, write_json
     from mixflow.loop import run_policy
     from mixflow.model.spec import compile_spec
@@ -280,14 +279,14 @@ def _run_all(items, out_p: Path, jobs, progress) -> dict:
     state: dict[str, tuple[int, int]] = {}
     last_line = 0.0
     tty = sys.stdout.isatty()
-    with procs.term_as_interrupt():
-        pool = None
-        try:
-            with procs.interrupts_deferred():  # starting a pool is not interrupt-safe
-                pool = ProcessPoolExecutor(
-                    max_workers=min(jobs, len(todo)), mp_context=ctx, initializer=_worker_init, initargs=(queue,)
-                )
-                futs = {pool.submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
+
+    def submit(pool):
+        return {pool.submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
+
+    try:
+        with procs.worker_pool(
+            min(jobs, len(todo)), submit, mp_context=ctx, initializer=_worker_init, initargs=(queue,)
+        ) as (_, futs):
             pending = set(futs)
             while pending:
                 done = {f for f in pending if f.done()}
@@ -317,14 +316,8 @@ def _run_all(items, out_p: Path, jobs, progress) -> dict:
                     _line(f"[{len(summaries)}/{len(items)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
                 if pending:
                     time.sleep(0.2)
-            pool.shutdown(wait=True)
-        except BaseException:
-            if pool is not None:
-                with procs.no_interrupts():
-                    procs.end_pool(pool)
-            raise
-        finally:
-            queue.close()
+    finally:
+        queue.close()
     return summaries
 
 

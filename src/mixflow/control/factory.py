@@ -1,0 +1,55 @@
+"""Policies by name: what ``--policy`` and ``run_policy(spec, "cgc")`` build, with the scenario's settings."""
+
+from __future__ import annotations
+
+from mixflow.control.feedback import FeedbackPolicy
+from mixflow.control.mpc import MPCPolicy
+from mixflow.control.policy import POLICIES, FixedControlPolicy, NoControl, Policy
+from mixflow.errors import ScenarioError
+from mixflow.model.spec import NetworkSpec
+
+__all__ = ["make_policy", "parse_assignments"]
+
+
+def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict]:
+    """``["perimeter.SR1:SR2=0.5", "guidance.SR1:SR2=0.7,0.3"]`` -> {kind: {label: value}}."""
+    out: dict[str, dict] = {"perimeter": {}, "metering": {}, "guidance": {}}
+    for item in items:
+        key, sep, val = item.partition("=")
+        kind, dot, label = key.partition(".")
+        if not sep or not dot or not label:
+            raise ScenarioError(source, item, "expected KIND.LABEL=VALUE, e.g. perimeter.SR1:SR2=0.5")
+        if kind not in out:
+            raise ScenarioError(source, item, f"unknown control kind {kind!r} (perimeter, metering, guidance)")
+        if kind == "guidance":
+            out[kind][label] = [v for v in val.split(",")]
+        else:
+            out[kind][label] = val
+    return out
+
+
+def make_policy(spec: NetworkSpec, name: str, *, overrides: list[str] | None = None, source: str = "") -> Policy:
+    if name == "ngnc":
+        if overrides:
+            raise ScenarioError("--set", overrides[0], "control values apply to the fixed policy only")
+        return NoControl()
+    if name == "fixed":
+        fc = spec.scenario.fixed_control
+        per, met, gui = dict(fc.perimeter), dict(fc.metering), dict(fc.guidance)
+        if overrides:  # the scenario's own values were checked on load: problems are the overrides'
+            ov = parse_assignments(overrides)
+            per.update(ov["perimeter"])
+            met.update(ov["metering"])
+            gui.update(ov["guidance"])
+        src = "--set" if overrides else (source or "fixed_control")
+        return FixedControlPolicy(spec, perimeter=per, metering=met, guidance=gui, source=src)
+    control = spec.scenario.control
+    if name in ("cgc", "ncgc"):
+        return MPCPolicy(spec, name, control.mpc)
+    if name in ("alinea", "perimeter", "alinea+perimeter"):
+        return FeedbackPolicy(
+            spec,
+            alinea=control.alinea if "alinea" in name else None,
+            perimeter=control.perimeter if "perimeter" in name else None,
+        )
+    raise ValueError(f"unknown policy {name!r} (known: {', '.join(POLICIES)})")
