@@ -5,12 +5,17 @@ P = 1, 40 and 1000 particles, with the compiled kernel (one thread and all threa
 and with the numpy reference, and prints the medians of several repeats and the
 ratios measured in the same run.
 
-    python benchmarks/bench_model.py [--repeats 7] [--steps 60] [--scenario scenarios/paper.toml]
+    python benchmarks/bench_model.py [--repeats 7] [--steps 60] [--sizes 1,40,1000] [--json]
+
+``--json`` prints the rows as one JSON list instead of the table (keys ``P``,
+``numba_1_thread_us``, ``numba_threads_us``, ``numpy_us``; add ``--no-numpy`` to skip the
+slow reference, whose key is then absent).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from pathlib import Path
@@ -38,17 +43,21 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--sizes", default="1,40,1000")
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the numpy reference")
     args = ap.parse_args()
     spec = compile_spec(load_scenario(args.scenario))
     rng = np.random.default_rng(0)
-    print(
-        f"scenario {args.scenario}: {len(spec.routes)} routes, {spec.n_controls} controls, "
-        f"{args.steps} steps per rollout, median of {args.repeats}"
-    )
-    print(
-        f"{'P':>6} {'numba 1 thread':>15} {'numba threads':>14} {'numpy':>10} {'numpy/numba1':>13} "
-        f"{'numpy/threads':>14}"
-    )
+    rows = []
+    if not args.json:
+        print(
+            f"scenario {args.scenario}: {len(spec.routes)} routes, {spec.n_controls} controls, "
+            f"{args.steps} steps per rollout, median of {args.repeats}"
+        )
+        print(
+            f"{'P':>6} {'numba 1 thread':>15} {'numba threads':>14} {'numpy':>10} "
+            f"{'numpy/numba1':>13} {'numpy/threads':>14}"
+        )
     for P in (int(s) for s in args.sizes.split(",")):
         st = initial_state(spec, P)
         ctrl = rng.uniform(0, 1, (P, -(-args.steps // spec.steps_per_control), spec.n_controls))
@@ -59,9 +68,23 @@ def main() -> None:
 
         t1 = bench(lambda: run(parallel=False), args.repeats) / ps * 1e6
         tp = bench(lambda: run(parallel=True), args.repeats) / ps * 1e6
-        reps = max(2, min(args.repeats, 3)) if P >= 1000 else args.repeats
-        tn = bench(lambda: run(engine="numpy"), reps) / ps * 1e6
-        print(f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us {tn:>7.2f} us {tn / t1:>12.1f}x {tn / tp:>13.1f}x")
+        row = {"P": P, "numba_1_thread_us": round(t1, 4), "numba_threads_us": round(tp, 4)}
+        if not args.no_numpy:
+            reps = max(2, min(args.repeats, 3)) if P >= 1000 else args.repeats
+            row["numpy_us"] = round(bench(lambda: run(engine="numpy"), reps) / ps * 1e6, 3)
+        rows.append(row)
+        if args.json:
+            continue
+        if args.no_numpy:
+            print(f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us")
+        else:
+            tn = row["numpy_us"]
+            print(
+                f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us {tn:>7.2f} us {tn / t1:>12.1f}x "
+                f"{tn / tp:>13.1f}x"
+            )
+    if args.json:
+        print(json.dumps(rows))
 
 
 if __name__ == "__main__":

@@ -173,16 +173,7 @@ def _carriageway(lay: NetworkLayout, cw: str, axis: str, sign: int, lat: float, 
         if ra.startswith("merge"):
             k = int(ra[5:])
             ramp = f"ON-{cw}-{k}"
-            lay.edges.append(
-                dict(
-                    id=ramp,
-                    **{"from": landing[(cw, k)], "to": a},
-                    numLanes=1,
-                    speed=RAMP_SPEED_M_S,
-                    priority=5,
-                    disallow="custom1",
-                )
-            )
+            lay.edges.append(_ramp_edge(ramp, landing[(cw, k)], a, "custom1"))
             lay.onramps.append(ramp)
             prev = [e["id"] for e in lay.edges if e.get("to") == a and e["id"].startswith("X-")][0]
             for ln in range(EXPRESSWAY_LANES):
@@ -196,18 +187,15 @@ def _carriageway(lay: NetworkLayout, cw: str, axis: str, sign: int, lat: float, 
             k = int(ra[3:])
             ramp = f"OFF-{cw}-{k}"
             # off-ramps exist but carry no calibration traffic (no expressway-origin demand in III-C)
-            lay.edges.append(
-                dict(
-                    id=ramp,
-                    **{"from": a, "to": landing[(cw, k)]},
-                    numLanes=1,
-                    speed=RAMP_SPEED_M_S,
-                    priority=5,
-                    disallow="custom1 custom2",
-                )
-            )
+            lay.edges.append(_ramp_edge(ramp, a, landing[(cw, k)], "custom1 custom2"))
             lay.offramps.append(ramp)
     lay.exits[cw] = f"X-{cw}-exit"
+
+
+def _ramp_edge(eid: str, frm: str, to: str, disallow: str) -> dict:
+    """A one-lane ramp edge from node ``frm`` to node ``to``."""
+    edge = {"id": eid, "from": frm, "to": to, "numLanes": 1, "speed": RAMP_SPEED_M_S, "priority": 5}
+    return edge | {"disallow": disallow}
 
 
 def _attrs(d: dict) -> str:
