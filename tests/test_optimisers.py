@@ -289,3 +289,14 @@ def test_tiny_mpc_problem_matches_brute_force(kind, tiny_mpc):
     assert res.fun <= vals.min() + one_step
     assert abs(res.x[0] - best) < 0.01
     assert res.fun < vals[-1] and res.fun < vals[0]
+
+
+def test_the_optimiser_defaults_are_the_scenarios():
+    """One set of defaults: PSOOptions() is what a scenario without [control.mpc] settings gets."""
+    import dataclasses
+
+    from mixflow.scenario import MPCConfig
+
+    cfg = MPCConfig()
+    for f in dataclasses.fields(PSOOptions):
+        assert getattr(PSOOptions(), f.name) == getattr(cfg, f.name), f.name

@@ -25,9 +25,12 @@ __all__ = ["PSOOptions", "OptimResult", "minimise", "Optimiser"]
 
 @dataclass(frozen=True)
 class PSOOptions:
-    particles: int = 40
-    iterations: int = 100
-    patience: int = 15
+    """The search budget and the swarm's coefficients; the defaults are those of a scenario's
+    ``[control.mpc]`` table (:class:`mixflow.scenario.MPCConfig`, tested to agree)."""
+
+    particles: int = 20
+    iterations: int = 40
+    patience: int = 10
     tolerance: float = 1e-6
     inertia_start: float = 0.9
     inertia_end: float = 0.4
