@@ -19,6 +19,7 @@ The package, by layer:
   ``mixflow.env`` -- a gymnasium environment; ``mixflow.cli`` -- the command line.
 """
 
+from mixflow import scenarios  # the scenarios that come with mixflow
 from mixflow._version import __version__
 from mixflow.control.factory import make_policy  # noqa: E402
 from mixflow.control.policy import POLICIES, Policy
@@ -39,6 +40,7 @@ __all__ = [
     "ScenarioError",
     "load_scenario",
     "parse_scenario",
+    "scenarios",
     "NetworkSpec",
     "compile_spec",
     "State",
