@@ -34,6 +34,9 @@ __all__ = [
     "fixed_control_problems",
     "TRIP_LENGTH_KEYS",
     "RESERVED_NAMES",
+    "SumoConfig",
+    "sumo_config",
+    "sumo_problems",
 ]
 
 #: the path types (alpha, beta) of Section III-B, as keys of ``trip_lengths_m``
@@ -279,6 +282,38 @@ class ControlConfig(_Model):
     perimeter: PerimeterConfig = PerimeterConfig()
 
 
+#: the largest grid (intersections per side) a region of the SUMO network may have
+MAX_SUMO_GRID = 40
+
+
+class SumoRegionConfig(_Model):
+    """One region's grid in the SUMO network, where it differs from ``[plant.sumo]``."""
+
+    name: Name
+    grid: Annotated[int, Field(ge=2, le=MAX_SUMO_GRID)] | None = None  # intersections per side
+    spacing_m: Annotated[float, Field(ge=100, le=10_000)] | None = None  # between adjacent intersections
+
+
+class SumoConfig(_Model):
+    """The SUMO network built from the scenario (mixflow.plants.sumo_network); defaults: Section III-C."""
+
+    grid: Annotated[int, Field(ge=2, le=MAX_SUMO_GRID)] = 5  # intersections per side of each region's grid
+    spacing_m: Annotated[float, Field(ge=100, le=10_000)] = 500.0  # between adjacent intersections
+    arterial_lanes: Annotated[int, Field(ge=1, le=6)] = 3  # each way (paper, III-C)
+    arterial_speed_kmh: Annotated[float, Field(gt=0, le=130)] = 50.0
+    signal_cycle_s: Annotated[float, Field(ge=10, le=600)] = 90.0  # the arterial intersections' fixed-time cycle
+    boundary_length_m: Annotated[float, Field(ge=50, le=10_000)] | None = None  # default: spacing_m
+    gate_cycle_s: Annotated[float, Field(ge=10, le=600)] = 60.0  # the perimeter gates' cycle
+    meter_cycle_s: Annotated[float, Field(ge=2, le=600)] = 60.0  # the ramp meters' cycle
+    metered_length_m: Annotated[float, Field(ge=10, le=10_000)] = 100.0  # on-ramp stretch after the meter
+    lane_capacity_veh_h: Annotated[float, Field(ge=500, le=4000)] = 2000.0  # lanes = round(capacity / this)
+    regions: list[SumoRegionConfig] = []
+
+
+class PlantConfig(_Model):
+    sumo: SumoConfig | None = None
+
+
 class Scenario(_Model):
     meta: Meta
     simulation: Simulation
@@ -290,6 +325,7 @@ class Scenario(_Model):
     demand: Annotated[list[Demand], Field(min_length=1)]
     fixed_control: FixedControl = FixedControl()
     control: ControlConfig = ControlConfig()
+    plant: PlantConfig | None = None
 
 
 # --------------------------------------------------------------------------- loading
@@ -665,6 +701,9 @@ def _semantic_problems(sc: Scenario) -> list[tuple[str, str]]:  # noqa: C901 - a
                     f"(cell {on_cell[rp.region]})",
                 )
 
+    if sc.plant is not None and sc.plant.sumo is not None:
+        out += sumo_problems(sc)
+
     horizon = sc.simulation.horizon_s
     for name, p in sc.profiles.items():
         f = f"profiles.{name}"
@@ -709,6 +748,50 @@ def _semantic_problems(sc: Scenario) -> list[tuple[str, str]]:  # noqa: C901 - a
                 f,
                 f"{peak:.3g} veh/s over {horizon:g} s is {peak * horizon:.3g} vehicles: more than {MAX_VEHICLES:.0e} "
                 "is not a road network",
+            )
+    return out
+
+
+def sumo_config(sc: Scenario) -> SumoConfig:
+    """The scenario's ``[plant.sumo]`` table, or its defaults (Section III-C) where it has none."""
+    if sc.plant is not None and sc.plant.sumo is not None:
+        return sc.plant.sumo
+    return SumoConfig()
+
+
+def sumo_problems(sc: Scenario) -> list[tuple[str, str]]:
+    """``[plant.sumo]`` against the rest: region overrides name regions, once each; room for the ramps."""
+    out: list[tuple[str, str]] = []
+    cfg = sumo_config(sc)
+    region_names = {r.name for r in sc.regions}
+    grid = {r.name: cfg.grid for r in sc.regions}
+    seen: dict[str, int] = {}
+    for i, rc in enumerate(cfg.regions):
+        f = f"plant.sumo.regions[{i}]"
+        if rc.name not in region_names:
+            known = ", ".join(r.name for r in sc.regions)
+            out.append((f"{f}.name", f"unknown region {rc.name!r} (regions: {known})"))
+        elif rc.name in seen:
+            out.append((f"{f}.name", f"region {rc.name!r} already given in plant.sumo.regions[{seen[rc.name]}]"))
+        else:
+            seen[rc.name] = i
+            if rc.grid is not None:
+                grid[rc.name] = rc.grid
+    ramps = {r.name: 0 for r in sc.regions}
+    for e in sc.expressways:
+        for rp in [*e.on_ramps, *e.off_ramps]:
+            if rp.region in ramps:
+                ramps[rp.region] += 1
+    for ri, r in enumerate(sc.regions):
+        n = grid[r.name]
+        if ramps[r.name] > n * (n - 1):
+            where = f"plant.sumo.regions[{seen[r.name]}].grid" if r.name in seen else "plant.sumo.grid"
+            out.append(
+                (
+                    where,
+                    f"region {r.name!r} (regions[{ri}]) has {ramps[r.name]} ramps but a {n}x{n} grid has only "
+                    f"{n * (n - 1)} east-west blocks to land them on; use a larger grid",
+                )
             )
     return out
 

@@ -1,4 +1,4 @@
-"""Command line: ``mixflow run | routes | check | reproduce | calibrate``.
+"""Command line: ``mixflow run | routes | check | sumo-net | reproduce | calibrate``.
 
 Every problem with the input -- a malformed scenario, an impossible parameter, a busy or
 unwritable output folder, a missing optional dependency -- ends with one line per problem on
@@ -148,6 +148,28 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_sumo_net(args) -> int:
+    from mixflow.calibration.sumo import SumoMissing
+    from mixflow.plants.sumo_network import build_network, layout
+    from mixflow.scenario import load_scenario
+
+    sc = load_scenario(args.scenario, limits=limits_from(args))
+    lay = layout(sc, source=args.scenario)  # a network that cannot be built fails before SUMO is looked for
+    try:
+        net = build_network(sc, args.out, source=args.scenario)
+    except SumoMissing as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"{args.out}: --out: {exc.strerror or exc}") from None
+    n_cells = sum(len(cw.edges) for cw in lay.carriageways.values())
+    print(
+        f"wrote {net}: {len(lay.regions)} signalised grids, {len(lay.gates)} gated boundary directions, "
+        f"{len(lay.carriageways)} carriageways ({n_cells} cells), {len(lay.onramps)} metered on-ramps, "
+        f"{len(lay.offramps)} off-ramps"
+    )
+    return 0
+
+
 def _add_allow_large(p) -> None:
     p.add_argument(
         "--allow-large",
@@ -214,6 +236,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("scenario")
     _add_allow_large(c)
     c.set_defaults(func=cmd_check)
+
+    n = sub.add_parser(
+        "sumo-net",
+        help="build the scenario's network for SUMO",
+        description="Write SCENARIO's network as SUMO plain XML to --out and build NAME.net.xml with netconvert "
+        "(one signalised grid per region, gated boundaries, expressway carriageways with metered on-ramps; "
+        "[plant.sumo] in the scenario sets the grids). Needs the optional extra sumo.",
+    )
+    n.add_argument("scenario")
+    n.add_argument("--out", required=True, help="output directory")
+    _add_allow_large(n)
+    n.set_defaults(func=cmd_sumo_net)
 
     from mixflow.cli.reproduce import add_reproduce_parser
 
