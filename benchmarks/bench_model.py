@@ -79,10 +79,7 @@ def main() -> None:
             print(f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us")
         else:
             tn = row["numpy_us"]
-            print(
-                f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us {tn:>7.2f} us {tn / t1:>12.1f}x "
-                f"{tn / tp:>13.1f}x"
-            )
+            print(f"{P:>6} {t1:>12.3f} us {tp:>11.3f} us {tn:>7.2f} us {tn / t1:>12.1f}x {tn / tp:>13.1f}x")
     if args.json:
         print(json.dumps(rows))
 

@@ -1,20 +1,32 @@
-"""The compiled model: the step of :mod:`mixflow.reference`, as loops, in numba.
+"""The compiled model: the step of :mod:`mixflow.model.reference`, as loops, in numba.
 
 ``rollout_serial`` and ``rollout_parallel`` advance P independent copies of the model
 (one per row of the state and control arrays) over the demand window; the parallel one
 spreads the particles over threads with ``prange``. Both write the final state in
 place, the total time spent per particle and, if asked, a per-step record with the
-layout of :func:`mixflow.records.record_layout`.
+layout of :mod:`mixflow.model.records` (written at the named offsets of ``RecordOffsets``).
 
-The equations are the functions of :mod:`mixflow.equations`, compiled here.
+One step is a sequence of *stages*, in the order of the paper's sections (see :func:`_step`);
+each stage reads the spec ``S`` (:class:`~mixflow.model.spec.SpecArrays`), the particle's state
+and the work arrays of earlier stages, and fills its own. The work arrays are grouped by
+what they index (regions, legs, cells, ...) in the namedtuples below, allocated once per
+particle. Stages are inlined into one compiled ``_one`` per particle, so a batch is still
+one compiled call; ``_one`` is compiled with :class:`~mixflow.model.pipeline.KernelCompiler`,
+which removes the parameter copies that inlining makes (each would cost a reference count per
+array of ``S`` and of the work tuples, every step: see :mod:`mixflow.model.pipeline`).
+The equations are those of :mod:`mixflow.model.equations`, compiled here.
 """
 
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 from numba import njit, prange
 
 from mixflow.model import equations as _eq
+from mixflow.model.pipeline import KernelCompiler
+from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
 
 __all__ = ["rollout_serial", "rollout_parallel"]
 
@@ -23,16 +35,107 @@ _PHI_MIN = _eq.MIN_ADMITTED
 _send = njit(inline="always")(_eq.ctm_sending)
 _recv = njit(inline="always")(_eq.ctm_receiving)
 _mcap = njit(inline="always")(_eq.merge_capacity)
+_rrecv = njit(inline="always")(_eq.region_receiving)
+
+# ---- work arrays of one particle, by index space (filled stage by stage within a step)
+RegionWork = namedtuple(
+    "RegionWork",
+    (
+        "acc",  # [r] n_i, the sum of its legs' n_i^y
+        "speed",  # [r] v(n_i), eq. (13)
+        "inv_speed",  # [r] 1 / v
+        "receiving",  # [r] c_max (1 - n / n_max), eq. (19)
+        "entering",  # [r] what wants to enter: u M over its boundaries and its off-ramps' sending flow
+        "psi",  # [r] the share of that it admits
+        "inflow",  # [r] what it admits (veh/s)
+        "origin_want",  # [r] the origin queues of the routes starting in it (veh/s)
+        "alpha",  # [r] the share of those admitted, keeping n <= n_max (36)
+    ),
+)
+LegWork = namedtuple(
+    "LegWork",
+    (
+        "demand",  # [l] n^y v / ATL, eqs. (14)-(17)
+        "phi",  # [l] the share of it the leg's exit admits (1: trips that end)
+        "dn",  # [l] dn^y / dt, eq. (18)
+    ),
+)
+BoundaryWork = namedtuple(
+    "BoundaryWork",
+    (
+        "demand",  # [b] u M: the perimeter-controlled demand of the legs leaving over it, eq. (19)
+        "admitted",  # [b] u psi: the share of M that crosses
+    ),
+)
+CellWork = namedtuple(
+    "CellWork",
+    (
+        "total",  # [g] K, the sum over classes
+        "sending",  # [g] sigma, eqs. (1), (12)
+        "receiving",  # [g] delta, eq. (3)
+        "room",  # [g] delta less what its on-ramp merges, eq. (8)
+        "tt",  # [g] L_s / V, eqs. (11), (24)
+        "tt_cum",  # [g + 1] cumulative tt: a stretch's time is a difference
+    ),
+)
+SlotWork = namedtuple(
+    "SlotWork",
+    (
+        "density",  # [s] K^y of the slot's class in its cell
+        "flow",  # [s] Q^y leaving the cell
+    ),
+)
+OnrampWork = namedtuple(
+    "OnrampWork",
+    (
+        "total",  # [o] K
+        "sending",  # [o] sigma, eq. (2)
+        "receiving",  # [o] delta, eq. (4)
+        "tt",  # [o] TT^r, eq. (22)
+        "demand",  # [o] F: what the region's legs send to it, eqs. (16)-(17)
+        "admitted",  # [o] the share of F it takes, eq. (20)
+        "flow",  # [o] eta Q, eqs. (5)-(6)
+        "cls_flow",  # [o, j] eta Q^y
+    ),
+)
+OfframpWork = namedtuple(
+    "OfframpWork",
+    (
+        "total",  # [f] K
+        "sending",  # [f] sigma
+        "receiving",  # [f] delta
+        "tt",  # [f] TT^r, eq. (23)
+        "cls_flow",  # [f, j] Q^y discharged into the region, eq. (7)
+    ),
+)
+RouteWork = namedtuple(
+    "RouteWork",
+    (
+        "time",  # [y] T_y, eqs. (21)-(31)
+        "share",  # [y] the actual choice theta-bar, eq. (33)
+        "q",  # [y] q^y, eq. (34)
+        "entry",  # [y] S^y into the first cell, eq. (9) (routes starting upstream)
+        "admit",  # [y] what leaves its origin queue this step (veh/s)
+        "weight",  # [alternatives] logit weights of one OD, eq. (32)
+    ),
+)
+ExpresswayWork = namedtuple(
+    "ExpresswayWork",
+    (
+        "entry_share",  # [e] the share of its origin queues the first cell takes, eq. (9)
+        "outflow",  # [e] what leaves its downstream end
+    ),
+)
 
 
 @njit(inline="always")
-def _ctt(length, K, vf, w, kj):
+def _ctt(length, K, inv_vf, w, kj):
     """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division.
 
-    As :func:`mixflow.equations.cell_travel_time`, the speed of a jammed cell is floored at
+    As :func:`mixflow.model.equations.cell_travel_time`, the speed of a jammed cell is floored at
     ``MIN_SPEED`` so that its time stays finite.
     """
-    return length * min(max(1.0 / vf, K / max(w * (kj - K), 1e-300)), 1.0 / _MIN_SPEED)
+    return length * min(max(inv_vf, K / max(w * (kj - K), 1e-300)), 1.0 / _MIN_SPEED)
 
 
 @njit(inline="always")
@@ -44,451 +147,575 @@ def _v(n, vf, ncr, xi, gamma):
     return vf * np.exp(-xi * x)
 
 
-_rrecv = njit(inline="always")(_eq.region_receiving)
-
-
 @njit(inline="always")
 def _fifo(demand, supply):
+    """The share of ``demand`` that ``supply`` admits: min(1, supply / demand)."""
     return supply / demand if demand > supply else 1.0
 
 
-@njit(cache=True, error_model="numpy")
-def _one(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff):  # noqa: C901
-    """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
-    ts = A.ts
-    nR = A.r_vf.shape[0]
-    nLeg = A.leg_region.shape[0]
-    nB = A.b_from.shape[0]
-    nE = A.e_first.shape[0]
-    nC = A.g_exp.shape[0]
-    nOn = A.o_exp.shape[0]
-    nOff = A.f_exp.shape[0]
-    nY = A.y_first_leg.shape[0]
-    nD = A.d_nroutes.shape[0]
-    Con = Kon.shape[1]
-    Coff = Koff.shape[1]
-    nsteps = dem.shape[0]
-    nctrl_steps = ctrl.shape[0]
+@njit(inline="always")
+def _work(S, n_onramp_cls, n_offramp_cls):
+    """Allocate one particle's work arrays (once: nothing is allocated inside the step loop)."""
+    nR, nLeg, nB = S.r_vf.shape[0], S.leg_region.shape[0], S.b_from.shape[0]
+    nE, nC, nS = S.e_first.shape[0], S.g_exp.shape[0], S.s_cell.shape[0]
+    nOn, nOff, nY = S.o_exp.shape[0], S.f_exp.shape[0], S.y_first_leg.shape[0]
+    e = np.empty
+    reg = RegionWork(e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR))
+    leg = LegWork(e(nLeg), e(nLeg), e(nLeg))
+    bnd = BoundaryWork(e(nB), e(nB))
+    cell = CellWork(e(nC), e(nC), e(nC), e(nC), e(nC), e(nC + 1))
+    slot = SlotWork(e(nS), e(nS))
+    onr = OnrampWork(e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e((nOn, n_onramp_cls)))
+    offr = OfframpWork(e(nOff), e(nOff), e(nOff), e(nOff), e((nOff, n_offramp_cls)))
+    route = RouteWork(e(nY), e(nY), e(nY), e(nY), e(nY), e(S.d_routes.shape[1]))
+    exw = ExpresswayWork(e(nE), e(nE))
+    return reg, leg, bnd, cell, slot, onr, offr, route, exw
 
-    nr = np.empty(nR)
-    v = np.empty(nR)
-    vinv = np.empty(nR)
-    R = np.empty(nR)
-    Din = np.empty(nR)
-    psi = np.empty(nR)
-    inflow = np.empty(nR)
-    want_r = np.empty(nR)
-    alpha = np.empty(nR)
-    Ktot = np.empty(nC)
-    sigma = np.empty(nC)
-    delta = np.empty(nC)
-    room = np.empty(nC)
-    tt = np.empty(nC)
-    ttc = np.empty(nC + 1)
-    tt_on = np.empty(nOn)
-    tt_off = np.empty(nOff)
-    Kon_tot = np.empty(nOn)
-    sig_on = np.empty(nOn)
-    del_on = np.empty(nOn)
-    Q_on = np.empty(nOn)
-    Fo = np.empty(nOn)
-    acc_on = np.empty(nOn)
-    Koff_tot = np.empty(nOff)
-    sig_off = np.empty(nOff)
-    del_off = np.empty(nOff)
-    T = np.empty(nY)
-    q = np.empty(nY)
-    shares = np.empty(nY)
-    entry = np.empty(nY)
-    admit = np.empty(nY)
-    Mleg = np.empty(nLeg)
-    ent_fac = np.zeros(nE)
-    Db = np.empty(nB)
-    bfac = np.empty(nB)
-    dn = np.empty(nLeg)
-    lphi = np.empty(nLeg)
-    queue_aware = A.tt_queue_aware == 1
-    nS = A.s_cell.shape[0]
-    Ks = np.empty(nS)
-    flow = np.empty(nS)
-    for sl in range(nS):  # gather the dense state into slots
-        Ks[sl] = K[A.s_cell[sl], A.s_cls[sl]]
-    off_out = np.empty((nOff, Coff))
-    on_out = np.empty((nOn, Con))
-    expw = np.empty(A.d_routes.shape[1])
-    tts = 0.0
-    maxerr = 0.0
 
-    for k in range(nsteps):
-        kc = k // spc
-        if kc >= nctrl_steps:
-            kc = nctrl_steps - 1
-        u0 = A.u_off
-        e0 = A.eta_off
-        g0 = A.g_off_
+# ---------------------------------------------------------------- III-B, III-A: the state at k
+@njit(inline="always")
+def _region_speeds(S, n, reg):
+    """Eq. (13): each region's accumulation n_i = sum of its legs' n_i^y, and its speed v(n_i)."""
+    for r in range(reg.acc.shape[0]):
+        reg.acc[r] = 0.0
+    for lg in range(n.shape[0]):
+        reg.acc[S.leg_region[lg]] += n[lg]
+    for r in range(reg.acc.shape[0]):
+        v = _v(reg.acc[r], S.r_vf[r], S.r_ncr[r], S.r_xi[r], S.r_gamma[r])
+        reg.speed[r] = v
+        reg.inv_speed[r] = 1.0 / v
 
-        # ---- 1. totals, speeds (13), sending/receiving (1)-(4), (12)
-        for r in range(nR):
-            nr[r] = 0.0
-        for lg in range(nLeg):
-            nr[A.leg_region[lg]] += n[lg]
-        for r in range(nR):
-            v[r] = _v(nr[r], A.r_vf[r], A.r_ncr[r], A.r_xi[r], A.r_gamma[r])
-            vinv[r] = 1.0 / v[r]
-        for g in range(nC):
-            s = 0.0
-            for sl in range(A.g_s0[g], A.g_s1[g]):
-                s += Ks[sl]
-            Ktot[g] = s
-            e = A.g_exp[g]
-            cap = A.e_c1[e]
-            if A.g_on[g] >= 0 and A.e_bn[e] == 1:
-                cap = _mcap(s, A.e_cb[e], A.e_kcb[e], A.e_kj1[e], A.e_lam[e])
-            sigma[g] = _send(s, A.e_vf1[e], cap)
-            delta[g] = _recv(s, A.e_w1[e], A.e_kj1[e], A.e_c1[e])
-            room[g] = delta[g]
-            tt[g] = _ctt(A.e_ls[e], s, A.e_vf1[e], A.e_w1[e], A.e_kj1[e])
-        for o in range(nOn):
-            s = 0.0
-            for j in range(Con):
-                s += Kon[o, j]
-            Kon_tot[o] = s
-            e = A.o_exp[o]
-            sig_on[o] = _send(s, A.e_vf2[e], A.e_c2[e])
-            del_on[o] = _recv(s, A.e_w2[e], A.e_kj2[e], A.e_c2[e])
-            tt_on[o] = _ctt(A.e_lr[e], s, A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
-        for f in range(nOff):
-            s = 0.0
-            for j in range(Coff):
-                s += Koff[f, j]
-            Koff_tot[f] = s
-            e = A.f_exp[f]
-            sig_off[f] = _send(s, A.e_vf2[e], A.e_c2[e])
-            del_off[f] = _recv(s, A.e_w2[e], A.e_kj2[e], A.e_c2[e])
-            tt_off[f] = _ctt(A.e_lr[e], s, A.e_vf2[e], A.e_w2[e], A.e_kj2[e])
-        ttc[0] = 0.0
-        for g in range(nC):
-            ttc[g + 1] = ttc[g] + tt[g]  # cumulative cell times: a route's mainline time is a difference
 
-        # ---- 1b. region exits (14)-(20), off-ramp discharge: what each exit admits of its demand
-        for b in range(nB):
-            Db[b] = 0.0
-        for o in range(nOn):
-            Fo[o] = 0.0
-        for lg in range(nLeg):
-            Mleg[lg] = n[lg] * v[A.leg_region[lg]] * A.leg_inv_atl[lg]
-            if A.leg_end[lg] == 1:
-                Db[A.leg_end_ref[lg]] += Mleg[lg]
-            elif A.leg_end[lg] == 2:
-                Fo[A.leg_end_ref[lg]] += Mleg[lg]
-        for o in range(nOn):
-            acc_on[o] = _fifo(Fo[o], del_on[o])
-        for r in range(nR):
-            R[r] = _rrecv(nr[r], A.r_cmax[r], A.r_nmax[r])
-            Din[r] = 0.0
-            inflow[r] = 0.0
-            want_r[r] = 0.0
-        for b in range(nB):
-            Db[b] *= ctrl[kc, u0 + b]
-            Din[A.b_to[b]] += Db[b]
-        for f in range(nOff):
-            Din[A.f_region[f]] += sig_off[f]
-        for r in range(nR):
-            psi[r] = _fifo(Din[r], R[r])
-        for b in range(nB):
-            bfac[b] = ctrl[kc, u0 + b] * psi[A.b_to[b]]
-            inflow[A.b_to[b]] += Db[b] * psi[A.b_to[b]]
-        for f in range(nOff):
-            r = A.f_region[f]
-            if Koff_tot[f] > 0.0:
-                ratio = sig_off[f] * psi[r] / Koff_tot[f]
-                for j in range(Coff):
-                    off_out[f, j] = ratio * Koff[f, j]
-                inflow[r] += sig_off[f] * psi[r]
+@njit(inline="always")
+def _mainline_cells(S, slot, cell):
+    """Eqs. (1), (3), (12): each mainline cell's density, sending flow (the merge bottleneck's
+    capacity drop at on-ramp cells) and receiving flow; eqs. (11), (24): its travel time."""
+    for e in range(S.e_first.shape[0]):
+        vf, w, kj, c1, ls = S.e_vf1[e], S.e_w1[e], S.e_kj1[e], S.e_c1[e], S.e_ls[e]
+        inv_vf = 1.0 / vf
+        bottleneck = S.e_bn[e] == 1
+        for g in range(S.e_first[e], S.e_last[e] + 1):
+            K = 0.0
+            for sl in range(S.g_slot0[g], S.g_slot1[g]):
+                K += slot.density[sl]
+            cell.total[g] = K
+            cap = c1
+            if bottleneck and S.g_onramp[g] >= 0:
+                cap = _mcap(K, S.e_cb[e], S.e_kcb[e], kj, S.e_lam[e])
+            cell.sending[g] = _send(K, vf, cap)
+            delta = _recv(K, w, kj, c1)
+            cell.receiving[g] = delta
+            cell.room[g] = delta
+            cell.tt[g] = _ctt(ls, K, inv_vf, w, kj)
+    cell.tt_cum[0] = 0.0
+    for g in range(cell.tt.shape[0]):
+        cell.tt_cum[g + 1] = cell.tt_cum[g] + cell.tt[g]
+
+
+@njit(inline="always")
+def _ramp_cells(S, Kon, Koff, onr, offr):
+    """Eqs. (2), (4) and their off-ramp counterparts: each ramp cell's density, sending and
+    receiving flow; eqs. (22), (23): its travel time."""
+    for o in range(onr.total.shape[0]):
+        K = 0.0
+        for j in range(Kon.shape[1]):
+            K += Kon[o, j]
+        onr.total[o] = K
+        e = S.o_exp[o]
+        onr.sending[o] = _send(K, S.e_vf2[e], S.e_c2[e])
+        onr.receiving[o] = _recv(K, S.e_w2[e], S.e_kj2[e], S.e_c2[e])
+        onr.tt[o] = _ctt(S.e_lr[e], K, 1.0 / S.e_vf2[e], S.e_w2[e], S.e_kj2[e])
+    for f in range(offr.total.shape[0]):
+        K = 0.0
+        for j in range(Koff.shape[1]):
+            K += Koff[f, j]
+        offr.total[f] = K
+        e = S.f_exp[f]
+        offr.sending[f] = _send(K, S.e_vf2[e], S.e_c2[e])
+        offr.receiving[f] = _recv(K, S.e_w2[e], S.e_kj2[e], S.e_c2[e])
+        offr.tt[f] = _ctt(S.e_lr[e], K, 1.0 / S.e_vf2[e], S.e_w2[e], S.e_kj2[e])
+
+
+# ---------------------------------------------------------------- III-B: what the region exits admit
+@njit(inline="always")
+def _leg_exit_demand(S, n, reg, leg, bnd, onr):
+    """Eqs. (14)-(17): each leg's exit demand (n^y / n) P(n) / ATL = n^y v / ATL, summed per
+    boundary direction (M, before perimeter control) and per on-ramp (F)."""
+    for b in range(bnd.demand.shape[0]):
+        bnd.demand[b] = 0.0
+    for o in range(onr.demand.shape[0]):
+        onr.demand[o] = 0.0
+    for lg in range(n.shape[0]):
+        m = n[lg] * reg.speed[S.leg_region[lg]] * S.leg_inv_atl[lg]
+        leg.demand[lg] = m
+        end = S.leg_end[lg]
+        if end == LEG_END_BOUNDARY:
+            bnd.demand[S.leg_exit[lg]] += m
+        elif end == LEG_END_ONRAMP:
+            onr.demand[S.leg_exit[lg]] += m
+
+
+@njit(inline="always")
+def _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr):
+    """Eqs. (19)-(20): what each region exit admits. An on-ramp takes F up to its receiving flow
+    (20); a region takes the perimeter-controlled u M over its boundaries and its off-ramps'
+    discharge up to c_max (1 - n / n_max) (19), the same share psi of each. Sets the share
+    phi of its exit demand each leg's exit admits."""
+    u0 = S.ctrl_u_start
+    for o in range(onr.demand.shape[0]):
+        onr.admitted[o] = _fifo(onr.demand[o], onr.receiving[o])
+    for r in range(reg.acc.shape[0]):
+        reg.receiving[r] = _rrecv(reg.acc[r], S.r_cmax[r], S.r_nmax[r])
+        reg.entering[r] = 0.0
+        reg.inflow[r] = 0.0
+    for b in range(bnd.demand.shape[0]):
+        bnd.demand[b] *= ctrl[u0 + b]
+        reg.entering[S.b_to[b]] += bnd.demand[b]
+    for f in range(offr.sending.shape[0]):
+        reg.entering[S.f_region[f]] += offr.sending[f]
+    for r in range(reg.acc.shape[0]):
+        reg.psi[r] = _fifo(reg.entering[r], reg.receiving[r])
+    for b in range(bnd.demand.shape[0]):
+        psi = reg.psi[S.b_to[b]]
+        bnd.admitted[b] = ctrl[u0 + b] * psi
+        reg.inflow[S.b_to[b]] += bnd.demand[b] * psi
+    for f in range(offr.sending.shape[0]):  # eq. (7): the off-ramp's outflow, by class
+        r = S.f_region[f]
+        if offr.total[f] > 0.0:
+            ratio = offr.sending[f] * reg.psi[r] / offr.total[f]
+            for j in range(Koff.shape[1]):
+                offr.cls_flow[f, j] = ratio * Koff[f, j]
+            reg.inflow[r] += offr.sending[f] * reg.psi[r]
+        else:
+            for j in range(Koff.shape[1]):
+                offr.cls_flow[f, j] = 0.0
+    for lg in range(leg.phi.shape[0]):
+        end = S.leg_end[lg]
+        if end == LEG_END_BOUNDARY:
+            leg.phi[lg] = bnd.admitted[S.leg_exit[lg]]
+        elif end == LEG_END_ONRAMP:
+            leg.phi[lg] = onr.admitted[S.leg_exit[lg]]
+        else:
+            leg.phi[lg] = 1.0
+
+
+# ---------------------------------------------------------------- IV: route choice
+@njit(inline="always")
+def _route_times(S, reg, leg, cell, onr, offr, route):
+    """Eqs. (21)-(31): the travel time of every route of an OD pair with a choice. A region leg
+    takes ATL / v (21), or ATL / (v phi) in the queue-aware reading (docs/model.md); an expressway
+    leg its on-ramp (22), its mainline cells (24, a sum over cells) and its off-ramp (23)."""
+    queue_aware = S.tt_queue_aware == 1
+    for d in range(S.d_nroutes.shape[0]):
+        if S.d_nroutes[d] == 1:
+            continue
+        y0 = S.d_route0[d]
+        for y in range(y0, y0 + S.d_nroutes[d]):
+            t = 0.0
+            l0 = S.y_leg0[y]
+            for lg in range(l0, l0 + S.y_nlegs[y]):
+                if queue_aware:  # the leg's vehicles leave at phi of the MFD rate: ATL / (v phi)
+                    t += S.leg_atl[lg] * reg.inv_speed[S.leg_region[lg]] / max(leg.phi[lg], _PHI_MIN)
+                else:  # (21)
+                    t += S.leg_atl[lg] * reg.inv_speed[S.leg_region[lg]]
+            if S.y_exp[y] >= 0:
+                t += cell.tt_cum[S.y_exp_b[y] + 1] - cell.tt_cum[S.y_exp_a[y]]
+                if S.y_onramp[y] >= 0:
+                    t += onr.tt[S.y_onramp[y]]
+                if S.y_offramp[y] >= 0:
+                    t += offr.tt[S.y_offramp[y]]
+            route.time[y] = t
+
+
+@njit(inline="always")
+def _route_choice(S, ctrl, dem_k, mu, eps, route):
+    """Eqs. (32)-(34): the logit shares theta (32), the guidance theta-hat by stick breaking of the
+    guidance variables, the actual choice theta + eps (theta-hat - theta) (33), the split q (34)."""
+    g0 = S.ctrl_g_start
+    w = route.weight
+    for d in range(S.d_nroutes.shape[0]):
+        m = S.d_nroutes[d]
+        y0 = S.d_route0[d]
+        if m == 1:
+            route.share[y0] = 1.0
+            route.q[y0] = dem_k[d]
+            continue
+        tmin = np.inf
+        for y in range(y0, y0 + m):
+            if route.time[y] < tmin:
+                tmin = route.time[y]
+        zs = 0.0
+        for jj in range(m):
+            dt = route.time[y0 + jj] - tmin
+            z = np.exp(-mu * dt) if dt > 0.0 else 1.0  # the fastest route's weight is 1
+            w[jj] = z
+            zs += z
+        rest = 1.0
+        goff = g0 + S.d_goff[d]
+        for jj in range(m):
+            if jj < m - 1:
+                hat = rest * ctrl[goff + jj]
+                rest -= hat
             else:
-                for j in range(Coff):
-                    off_out[f, j] = 0.0
-        for lg in range(nLeg):  # the share phi of its exit demand a leg's exit admits (1: trips that end)
-            end = A.leg_end[lg]
-            if end == 1:
-                lphi[lg] = bfac[A.leg_end_ref[lg]]
-            elif end == 2:
-                lphi[lg] = acc_on[A.leg_end_ref[lg]]
-            else:
-                lphi[lg] = 1.0
+                hat = rest
+            th = w[jj] / zs
+            share = th + eps[d] * (hat - th)
+            route.share[y0 + jj] = share
+            route.q[y0 + jj] = share * dem_k[d]
 
-        # ---- 2. travel times (21)-(31), logit (32), compliance (33), split (34)
-        for d in range(nD):
-            m = A.d_nroutes[d]
-            if m == 1:
-                y = A.d_routes[d, 0]
-                shares[y] = 1.0
-                q[y] = dem[k, d]
-                continue
-            tmin = np.inf
-            for jj in range(m):
-                y = A.d_routes[d, jj]
-                t = 0.0
-                for j in range(A.y_nlegs[y]):
-                    lg = A.y_legs[y, j]
-                    if queue_aware:  # the leg's vehicles leave at phi of the MFD rate: ATL / (v phi)
-                        t += A.leg_atl[lg] * vinv[A.leg_region[lg]] / max(lphi[lg], _PHI_MIN)
-                    else:  # (21)
-                        t += A.leg_atl[lg] * vinv[A.leg_region[lg]]
-                if A.y_exp[y] >= 0:
-                    t += ttc[A.y_exp_b[y] + 1] - ttc[A.y_exp_a[y]]
-                    if A.y_on[y] >= 0:
-                        t += tt_on[A.y_on[y]]
-                    if A.y_off[y] >= 0:
-                        t += tt_off[A.y_off[y]]
-                T[y] = t
-                if t < tmin:
-                    tmin = t
-            zs = 0.0
-            for jj in range(m):
-                y = A.d_routes[d, jj]
-                dt = T[y] - tmin
-                z = np.exp(-mu * dt) if dt > 0.0 else 1.0  # the fastest route's weight is 1
-                expw[jj] = z
-                zs += z
-            rest = 1.0
-            goff = g0 + A.d_goff[d]
-            for jj in range(m):
-                y = A.d_routes[d, jj]
-                if jj < m - 1:
-                    hat = rest * ctrl[kc, goff + jj]
-                    rest -= hat
-                else:
-                    hat = rest
-                th = expw[jj] / zs
-                shares[y] = th + eps[d] * (hat - th)
-                q[y] = shares[y] * dem[k, d]
 
-        # ---- 3. arrivals join the origin queues (TTS and record use the state at k first)
-        inside = 0.0
-        for lg in range(nLeg):
-            inside += n[lg]
-        for g in range(nC):
-            inside += Ktot[g] * A.e_ls[A.g_exp[g]]
-        for o in range(nOn):
-            inside += Kon_tot[o] * A.e_lr[A.o_exp[o]]
-        for f in range(nOff):
-            inside += Koff_tot[f] * A.e_lr[A.f_exp[f]]
-        queued = 0.0
-        for y in range(nY):
-            queued += queue[y]
-        tts += ts * (inside + queued)
-        rk = rec[k] if record else rec[0]
-        if record:
-            for i in range(rk.shape[0]):
-                rk[i] = 0.0
-            for r in range(nR):
-                rk[roff[0] + r] = nr[r]
-            for g in range(nC):
-                e = A.g_exp[g]
-                rk[roff[1] + e] += Ktot[g] * A.e_ls[e]
-                rk[roff[11] + g] = Ktot[g] * 1000.0
-            for o in range(nOn):
-                rk[roff[2] + A.o_exp[o]] += Kon_tot[o] * A.e_lr[A.o_exp[o]]
-            for f in range(nOff):
-                rk[roff[2] + A.f_exp[f]] += Koff_tot[f] * A.e_lr[A.f_exp[f]]
-            for y in range(nY):
-                rk[roff[9] + A.y_origin_node[y]] += queue[y]
-            i = 0
-            for d in range(nD):
-                m = A.d_nroutes[d]
-                if m > 1:
-                    for jj in range(m):
-                        rk[roff[10] + i] = shares[A.d_routes[d, jj]]
-                        i += 1
-            rk[roff[12]] = ts * (inside + queued)
-            for lg in range(nLeg):  # vehicles held back at each exit: n (1 - phi) on the legs to it
-                end = A.leg_end[lg]
-                if end == 2:
-                    rk[roff[14] + A.leg_end_ref[lg]] += n[lg] * (1.0 - lphi[lg])
-                elif end == 1:
-                    rk[roff[14] + nOn + A.leg_end_ref[lg]] += n[lg] * (1.0 - lphi[lg])
-        gen = 0.0
-        for y in range(nY):
-            queue[y] += q[y] * ts
-            gen += q[y] * ts
+@njit(inline="always")
+def _time_spent(S, n, queue, cell, onr, offr):
+    """Eq. (35)'s term of this step: T_s times the vehicles inside and queued at their origins."""
+    inside = 0.0
+    for lg in range(n.shape[0]):
+        inside += n[lg]
+    for g in range(cell.total.shape[0]):
+        inside += cell.total[g] * S.e_ls[S.g_exp[g]]
+    for o in range(onr.total.shape[0]):
+        inside += onr.total[o] * S.e_lr[S.o_exp[o]]
+    for f in range(offr.total.shape[0]):
+        inside += offr.total[f] * S.e_lr[S.f_exp[f]]
+    queued = 0.0
+    for y in range(queue.shape[0]):
+        queued += queue[y]
+    return S.ts * (inside + queued)
 
-        # ---- 4. expressway flows: merge (5), (6), (8); FIFO diverge; entry (9)
-        for o in range(nOn):
-            g = A.o_cell[o]
-            Q_on[o] = min(sig_on[o], delta[g]) * ctrl[kc, e0 + o]
-            room[g] -= Q_on[o]
-            ratio = Q_on[o] / Kon_tot[o] if Kon_tot[o] > 0.0 else 0.0
-            for j in range(Con):
-                on_out[o, j] = ratio * Kon[o, j]
-        for g in range(nC):
-            e = A.g_exp[g]
-            s0 = A.g_s0[g]
-            s1 = A.g_s1[g]
-            if Ktot[g] <= 0.0:
+
+@njit(inline="always")
+def _join_queues(S, queue, route):
+    """The demand q^y of the step joins its route's origin queue; returns what was generated."""
+    gen = 0.0
+    for y in range(queue.shape[0]):
+        queue[y] += route.q[y] * S.ts
+        gen += route.q[y] * S.ts
+    return gen
+
+
+# ---------------------------------------------------------------- III-A: expressway flows
+@njit(inline="always")
+def _onramp_merge(S, ctrl, Kon, onr, cell):
+    """Eqs. (5)-(6): each on-ramp sends min(sigma, delta of its cell) times eta, by class; what it
+    sends is taken off the room its cell leaves the upstream cell, eq. (8)."""
+    eta0 = S.ctrl_eta_start
+    for o in range(onr.total.shape[0]):
+        g = S.o_cell[o]
+        Q = min(onr.sending[o], cell.receiving[g]) * ctrl[eta0 + o]
+        onr.flow[o] = Q
+        cell.room[g] -= Q
+        ratio = Q / onr.total[o] if onr.total[o] > 0.0 else 0.0
+        for j in range(Kon.shape[1]):
+            onr.cls_flow[o, j] = ratio * Kon[o, j]
+
+
+@njit(inline="always")
+def _mainline_flows(S, slot, cell, offr):
+    """Eqs. (1), (8) with FIFO diverges: a cell sends sigma, shared by class in proportion to
+    density; if the next cell's room (8) or its off-ramp's receiving flow cannot take its part,
+    every class of the cell is held back by the same factor (first in, first out)."""
+    for e in range(S.e_first.shape[0]):
+        last = S.e_last[e]
+        for g in range(S.e_first[e], last + 1):
+            s0, s1 = S.g_slot0[g], S.g_slot1[g]
+            if cell.total[g] <= 0.0:
                 for sl in range(s0, s1):
-                    flow[sl] = 0.0
+                    slot.flow[sl] = 0.0
                 continue
-            ratio = sigma[g] / Ktot[g]
-            dx = 0.0
-            dc = 0.0
+            ratio = cell.sending[g] / cell.total[g]
+            leaving = 0.0  # to the off-ramp
+            going_on = 0.0  # to the next cell
             for sl in range(s0, s1):
-                dd = ratio * Ks[sl]
-                flow[sl] = dd
-                if A.s_off_cls[sl] >= 0:
-                    dx += dd
+                q = ratio * slot.density[sl]
+                slot.flow[sl] = q
+                if S.s_offramp_cls[sl] >= 0:
+                    leaving += q
                 else:
-                    dc += dd
+                    going_on += q
             p = 1.0
-            if g != A.e_last[e]:
-                p = min(p, _fifo(dc, room[g + 1]))
-            f = A.g_off[g]
+            if g != last:
+                p = min(p, _fifo(going_on, cell.room[g + 1]))
+            f = S.g_offramp[g]
             if f >= 0:
-                p = min(p, _fifo(dx, del_off[f]))
+                p = min(p, _fifo(leaving, offr.receiving[f]))
             if p < 1.0:
                 for sl in range(s0, s1):
-                    flow[sl] *= p
-        for y in range(nY):
-            entry[y] = 0.0
-        for e in range(nE):
-            w = 0.0
-            for y in range(nY):
-                if A.y_origin_exp[y] == e:
-                    w += queue[y] / ts
-            a = _fifo(w, room[A.e_first[e]])
-            ent_fac[e] = a
-            for y in range(nY):
-                if A.y_origin_exp[y] == e:
-                    entry[y] = queue[y] / ts * a
+                    slot.flow[sl] *= p
 
-        # ---- 5. origin admission (n <= n_max, (36)): room left after this step's transfers
-        for y in range(nY):
-            lg = A.y_first_leg[y]
-            if lg >= 0:
-                want_r[A.leg_region[lg]] += queue[y] / ts
-        for r in range(nR):
-            space = max(A.r_nmax[r] - nr[r] - ts * inflow[r], 0.0) / ts
-            alpha[r] = _fifo(want_r[r], space)
-        for y in range(nY):
-            lg = A.y_first_leg[y]
-            admit[y] = queue[y] / ts * alpha[A.leg_region[lg]] if lg >= 0 else entry[y]
 
-        # ---- 6. updates (6), (7), (10), (18)
-        done = 0.0
-        for lg in range(nLeg):
-            dn[lg] = 0.0
-        for lg in range(nLeg):
-            out = Mleg[lg]
-            end = A.leg_end[lg]
-            r = A.leg_region[lg]
-            if end == 0:
-                done += out
-                if record:
-                    rk[roff[5] + r] += out
-                    rk[roff[3] + r] += out
-            elif end == 1:
-                b = A.leg_end_ref[lg]
-                out *= bfac[b]
-                dn[A.leg_next[lg]] += out
-                if record:
-                    rk[roff[3] + r] += out
-                    rk[roff[7] + b] += out
-            else:
-                o = A.leg_end_ref[lg]
-                out *= acc_on[o]
-                Kon[o, A.leg_next[lg]] += out * ts / A.e_lr[A.o_exp[o]]  # (6) inflow
-                if record:
-                    rk[roff[4] + r] += out
-            dn[lg] -= out
-        for y in range(nY):
-            lg = A.y_first_leg[y]
-            if lg >= 0:
-                dn[lg] += admit[y]
-                queue[y] *= 1.0 - alpha[A.leg_region[lg]]  # exactly empty when all is admitted
-            elif A.y_origin_exp[y] >= 0:
-                queue[y] *= 1.0 - ent_fac[A.y_origin_exp[y]]
-        for f in range(nOff):
-            lr = A.e_lr[A.f_exp[f]]
-            for j in range(A.f_ncls[f]):
-                dn[A.f_cls_leg[f, j]] += off_out[f, j]
-                Koff[f, j] -= off_out[f, j] * ts / lr  # (7) outflow
-        for lg in range(nLeg):
-            n[lg] += ts * dn[lg]  # (18)
-        for o in range(nOn):
-            e = A.o_exp[o]
-            g = A.o_cell[o]
-            for j in range(A.o_ncls[o]):
-                fl = on_out[o, j]
-                Kon[o, j] -= fl * ts / A.e_lr[e]  # (6) metered outflow
-                Ks[A.o_cls_slot[o, j]] += fl * ts / A.e_ls[e]  # (10) merge inflow
-            if record:
-                rk[roff[8] + o] = Q_on[o]
-        exited = done
-        for e in range(nE):
-            gl = A.e_last[e]
-            s = 0.0
-            for sl in range(A.g_s0[gl], A.g_s1[gl]):
-                s += flow[sl]
-            exited += s
-            if record:
-                rk[roff[6] + e] = s
-        for g in range(nC):
-            e = A.g_exp[g]
-            fac = ts / A.e_ls[e]
-            f = A.g_off[g]
-            for sl in range(A.g_s0[g], A.g_s1[g]):
-                fl = flow[sl]
-                Ks[sl] -= fl * fac
-                j = A.s_off_cls[sl]
+@njit(inline="always")
+def _upstream_entry(S, queue, cell, route, exw):
+    """Eq. (9): the routes starting at a direction's upstream end enter its first cell from their
+    queues, the same share of each, up to the cell's room."""
+    ts = S.ts
+    for y in range(route.entry.shape[0]):
+        route.entry[y] = 0.0
+    for e in range(S.e_first.shape[0]):
+        y0, y1 = S.e_orig_route0[e], S.e_orig_route1[e]
+        want = 0.0
+        for y in range(y0, y1):
+            want += queue[y] / ts
+        a = _fifo(want, cell.room[S.e_first[e]])
+        exw.entry_share[e] = a
+        for y in range(y0, y1):
+            route.entry[y] = queue[y] / ts * a
+
+
+# ---------------------------------------------------------------- III-B: region flows
+@njit(inline="always")
+def _origin_admission(S, queue, reg, route):
+    """Origin admission: a region takes its routes' origin queues while there is room left after
+    this step's transfers into it, so that n <= n_max (36); the same share alpha of each."""
+    ts = S.ts
+    for r in range(reg.acc.shape[0]):
+        reg.origin_want[r] = 0.0
+    for y in range(queue.shape[0]):
+        lg = S.y_first_leg[y]
+        if lg >= 0:
+            reg.origin_want[S.leg_region[lg]] += queue[y] / ts
+    for r in range(reg.acc.shape[0]):
+        space = max(S.r_nmax[r] - reg.acc[r] - ts * reg.inflow[r], 0.0) / ts
+        reg.alpha[r] = _fifo(reg.origin_want[r], space)
+    for y in range(queue.shape[0]):
+        lg = S.y_first_leg[y]
+        route.admit[y] = queue[y] / ts * reg.alpha[S.leg_region[lg]] if lg >= 0 else route.entry[y]
+
+
+# ---------------------------------------------------------------- the updates
+@njit(inline="always")
+def _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, offr, route, exw):
+    """Eq. (18): n^y += T_s (what enters - what leaves) per leg. A leg loses its trips completed
+    (14), the admitted share of its transfers over a boundary (15), (19) (into the next leg) or
+    onto an on-ramp (16), (17), (20) (into the ramp's class, the inflow of eq. (6)); it gains its
+    origin queue's admission or an off-ramp's discharge (7). Returns the trips completed (veh/s)."""
+    ts = S.ts
+    done = 0.0
+    for lg in range(n.shape[0]):
+        leg.dn[lg] = 0.0
+    for lg in range(n.shape[0]):
+        out = leg.demand[lg]
+        end = S.leg_end[lg]
+        if end == LEG_END_COMPLETE:
+            done += out
+        elif end == LEG_END_BOUNDARY:
+            out *= bnd.admitted[S.leg_exit[lg]]
+            leg.dn[S.leg_next[lg]] += out
+        else:
+            o = S.leg_exit[lg]
+            out *= onr.admitted[o]
+            Kon[o, S.leg_onramp_cls[lg]] += out * ts / S.e_lr[S.o_exp[o]]  # (6) inflow
+        leg.dn[lg] -= out
+    for y in range(queue.shape[0]):
+        lg = S.y_first_leg[y]
+        if lg >= 0:
+            leg.dn[lg] += route.admit[y]
+            queue[y] *= 1.0 - reg.alpha[S.leg_region[lg]]  # exactly empty when all is admitted
+        elif S.y_origin_exp[y] >= 0:
+            queue[y] *= 1.0 - exw.entry_share[S.y_origin_exp[y]]
+    for f in range(S.f_exp.shape[0]):
+        for j in range(S.f_ncls[f]):
+            leg.dn[S.f_cls_leg[f, j]] += offr.cls_flow[f, j]
+    for lg in range(n.shape[0]):
+        n[lg] += ts * leg.dn[lg]  # (18)
+    return done
+
+
+@njit(inline="always")
+def _update_expressway(S, Kon, Koff, slot, onr, offr, route, exw, done):
+    """Eqs. (6), (7), (10): the ramps' and mainline cells' densities, class by class: off-ramp
+    discharge (7), metered on-ramp outflow merging into its cell (6), (10), cell to cell and cell
+    to off-ramp (10), (7), upstream entry (9). Returns what left the network (veh/s)."""
+    ts = S.ts
+    for f in range(S.f_exp.shape[0]):
+        lr = S.e_lr[S.f_exp[f]]
+        for j in range(S.f_ncls[f]):
+            Koff[f, j] -= offr.cls_flow[f, j] * ts / lr  # (7) outflow
+    for o in range(S.o_exp.shape[0]):
+        e = S.o_exp[o]
+        for j in range(S.o_ncls[o]):
+            q = onr.cls_flow[o, j]
+            Kon[o, j] -= q * ts / S.e_lr[e]  # (6) metered outflow
+            slot.density[S.o_cls_slot[o, j]] += q * ts / S.e_ls[e]  # (10) merge inflow
+    exited = done
+    for e in range(S.e_first.shape[0]):
+        gl = S.e_last[e]
+        s = 0.0
+        for sl in range(S.g_slot0[gl], S.g_slot1[gl]):
+            s += slot.flow[sl]
+        exw.outflow[e] = s
+        exited += s
+    for e in range(S.e_first.shape[0]):
+        fac = ts / S.e_ls[e]
+        lr = S.e_lr[e]
+        for g in range(S.e_first[e], S.e_last[e] + 1):
+            f = S.g_offramp[g]
+            for sl in range(S.g_slot0[g], S.g_slot1[g]):
+                q = slot.flow[sl]
+                slot.density[sl] -= q * fac
+                j = S.s_offramp_cls[sl]
                 if j >= 0:
-                    Koff[f, j] += fl * ts / A.e_lr[e]  # (7) inflow
-                elif A.s_next[sl] >= 0:
-                    Ks[A.s_next[sl]] += fl * fac  # (10)
-        for y in range(nY):
-            e = A.y_origin_exp[y]
-            if e >= 0:
-                Ks[A.y_first_slot[y]] += entry[y] * ts / A.e_ls[e]  # (9), (10)
-        cum[0] += gen
-        cum[1] += ts * exited
-        if record:  # conservation check after the update (recorded runs)
-            inside = 0.0
-            for lg in range(nLeg):
-                inside += n[lg]
-            for sl in range(nS):
-                inside += Ks[sl] * A.e_ls[A.g_exp[A.s_cell[sl]]]
-            for o in range(nOn):
-                lr = A.e_lr[A.o_exp[o]]
-                for j in range(Con):
-                    inside += Kon[o, j] * lr
-            for f in range(nOff):
-                lr = A.e_lr[A.f_exp[f]]
-                for j in range(Coff):
-                    inside += Koff[f, j] * lr
-            queued = 0.0
-            for y in range(nY):
-                queued += queue[y]
-            err = cum[0] - cum[1] - inside - queued
-            if not abs(err) <= maxerr and maxerr == maxerr:  # NaN sticks: it must not pass as 0
-                maxerr = abs(err)
-            rk[roff[13]] = err
-    for sl in range(nS):  # scatter the slots back into the dense state
-        K[A.s_cell[sl], A.s_cls[sl]] = Ks[sl]
+                    Koff[f, j] += q * ts / lr  # (7) inflow
+                elif S.s_next[sl] >= 0:
+                    slot.density[S.s_next[sl]] += q * fac  # (10)
+    for e in range(S.e_first.shape[0]):
+        for y in range(S.e_orig_route0[e], S.e_orig_route1[e]):
+            slot.density[S.y_first_slot[y]] += route.entry[y] * ts / S.e_ls[e]  # (9), (10)
+    return exited
+
+
+# ---------------------------------------------------------------- the record
+@njit(inline="always")
+def _record_state(S, ro, rk, n, queue, reg, leg, cell, onr, offr, route, tts_k):
+    """The record's state at k: accumulations, densities, origin queues, the shares chosen, the
+    step's TTS and what each region exit holds back, n (1 - phi) on the legs to it."""
+    for i in range(rk.shape[0]):
+        rk[i] = 0.0
+    for r in range(reg.acc.shape[0]):
+        rk[ro.region_acc + r] = reg.acc[r]
+    for g in range(cell.total.shape[0]):
+        e = S.g_exp[g]
+        rk[ro.exp_acc + e] += cell.total[g] * S.e_ls[e]
+        rk[ro.density + g] = cell.total[g] * 1000.0
+    for o in range(onr.total.shape[0]):
+        rk[ro.ramp_acc + S.o_exp[o]] += onr.total[o] * S.e_lr[S.o_exp[o]]
+    for f in range(offr.total.shape[0]):
+        rk[ro.ramp_acc + S.f_exp[f]] += offr.total[f] * S.e_lr[S.f_exp[f]]
+    for y in range(queue.shape[0]):
+        rk[ro.queue + S.y_origin_node[y]] += queue[y]
+    i = ro.share
+    for d in range(S.d_nroutes.shape[0]):
+        if S.d_nroutes[d] > 1:
+            for y in range(S.d_route0[d], S.d_route0[d] + S.d_nroutes[d]):
+                rk[i] = route.share[y]
+                i += 1
+    rk[ro.tts] = tts_k
+    n_onramps = onr.total.shape[0]
+    for lg in range(n.shape[0]):
+        end = S.leg_end[lg]
+        if end == LEG_END_ONRAMP:
+            rk[ro.held + S.leg_exit[lg]] += n[lg] * (1.0 - leg.phi[lg])
+        elif end == LEG_END_BOUNDARY:
+            rk[ro.held + n_onramps + S.leg_exit[lg]] += n[lg] * (1.0 - leg.phi[lg])
+
+
+@njit(inline="always")
+def _record_flows(S, ro, rk, leg, bnd, onr, exw):
+    """The record's flows during [k, k+1): per region its trips completed and M (14)-(15) and F
+    (16)-(17), per boundary direction and on-ramp what crossed, per direction its outflow."""
+    for lg in range(leg.demand.shape[0]):
+        out = leg.demand[lg]
+        end = S.leg_end[lg]
+        r = S.leg_region[lg]
+        if end == LEG_END_COMPLETE:
+            rk[ro.region_done + r] += out
+            rk[ro.region_M + r] += out
+        elif end == LEG_END_BOUNDARY:
+            b = S.leg_exit[lg]
+            out *= bnd.admitted[b]
+            rk[ro.region_M + r] += out
+            rk[ro.boundary_flow + b] += out
+        else:
+            out *= onr.admitted[S.leg_exit[lg]]
+            rk[ro.region_F + r] += out
+    for o in range(onr.flow.shape[0]):
+        rk[ro.onramp_flow + o] = onr.flow[o]
+    for e in range(exw.outflow.shape[0]):
+        rk[ro.exp_out + e] = exw.outflow[e]
+
+
+@njit(inline="always")
+def _conservation_error(S, n, Kon, Koff, queue, cum, slot):
+    """Entered - exited - inside - queued after the update (recorded runs): 0 up to rounding."""
+    inside = 0.0
+    for lg in range(n.shape[0]):
+        inside += n[lg]
+    for sl in range(slot.density.shape[0]):
+        inside += slot.density[sl] * S.e_ls[S.g_exp[S.s_cell[sl]]]
+    for o in range(Kon.shape[0]):
+        lr = S.e_lr[S.o_exp[o]]
+        for j in range(Kon.shape[1]):
+            inside += Kon[o, j] * lr
+    for f in range(Koff.shape[0]):
+        lr = S.e_lr[S.f_exp[f]]
+        for j in range(Koff.shape[1]):
+            inside += Koff[f, j] * lr
+    queued = 0.0
+    for y in range(queue.shape[0]):
+        queued += queue[y]
+    return cum[0] - cum[1] - inside - queued
+
+
+# ---------------------------------------------------------------- one step, one particle
+@njit(inline="always")
+def _step(
+    S, ro, n, Kon, Koff, queue, cum, ctrl, dem_k, mu, eps, record, rk, reg, leg, bnd, cell, slot, onr, offr, route, exw
+):
+    """Advance one particle by one step T_s in place (all flows from the state at k, then applied);
+    return (its TTS term, the conservation error after the step or 0 when not recording)."""
+    _region_speeds(S, n, reg)  # III-B
+    _mainline_cells(S, slot, cell)  # III-A
+    _ramp_cells(S, Kon, Koff, onr, offr)
+    _leg_exit_demand(S, n, reg, leg, bnd, onr)  # III-B
+    _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr)
+    _route_times(S, reg, leg, cell, onr, offr, route)  # IV
+    _route_choice(S, ctrl, dem_k, mu, eps, route)
+    tts_k = _time_spent(S, n, queue, cell, onr, offr)  # V-A, with the state at k
+    if record:
+        _record_state(S, ro, rk, n, queue, reg, leg, cell, onr, offr, route, tts_k)
+    generated = _join_queues(S, queue, route)
+    _onramp_merge(S, ctrl, Kon, onr, cell)  # III-A
+    _mainline_flows(S, slot, cell, offr)
+    _upstream_entry(S, queue, cell, route, exw)
+    _origin_admission(S, queue, reg, route)  # III-B
+    done = _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, offr, route, exw)
+    exited = _update_expressway(S, Kon, Koff, slot, onr, offr, route, exw, done)
+    cum[0] += generated
+    cum[1] += S.ts * exited
+    err = 0.0
+    if record:
+        _record_flows(S, ro, rk, leg, bnd, onr, exw)
+        err = _conservation_error(S, n, Kon, Koff, queue, cum, slot)
+        rk[ro.cons_err] = err
+    return tts_k, err
+
+
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
+def _one(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec):
+    """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
+    # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
+    reg, leg, bnd, cell, slot, onr, offr, route, exw = _work(S, Kon.shape[1], Koff.shape[1])
+    for sl in range(S.s_cell.shape[0]):  # gather the dense state into slots
+        slot.density[sl] = K[S.s_cell[sl], S.s_cls[sl]]
+    n_ctrl_steps = ctrl.shape[0]
+    tts = 0.0
+    maxerr = 0.0
+    for k in range(dem.shape[0]):
+        kc = min(k // spc, n_ctrl_steps - 1)
+        rk = rec[k] if record else rec[0]
+        tts_k, err = _step(
+            S, ro, n, Kon, Koff, queue, cum, ctrl[kc], dem[k], mu, eps, record, rk,
+            reg, leg, bnd, cell, slot, onr, offr, route, exw,
+        )  # fmt: skip
+        tts += tts_k
+        if not abs(err) <= maxerr and maxerr == maxerr:  # NaN sticks: it must not pass as 0
+            maxerr = abs(err)
+    for sl in range(S.s_cell.shape[0]):  # scatter the slots back into the dense state
+        K[S.s_cell[sl], S.s_cls[sl]] = slot.density[sl]
     return tts, maxerr
 
 
 @njit(cache=True, error_model="numpy")
-def rollout_serial(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
+def rollout_serial(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance every particle (row) in turn. State arrays are updated in place."""
     for p in range(n.shape[0]):
         tts[p], err[p] = _one(
-            A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p], roff
+            S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]
         )
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def rollout_parallel(A, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, roff, tts, err):
+def rollout_parallel(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """As :func:`rollout_serial`, the particles spread over threads."""
     for p in prange(n.shape[0]):
         tts[p], err[p] = _one(
-            A, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p], roff
+            S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]
         )

@@ -1,6 +1,6 @@
 """Readable numpy reference of one model step, vectorised over the batch axis.
 
-This is the specification the compiled kernel (:mod:`mixflow.kernel`) is tested
+This is the specification the compiled kernel (:mod:`mixflow.model.kernel`) is tested
 against. It favours clarity over speed: sums over index sets are written with
 one-hot incidence matrices.
 
@@ -27,6 +27,7 @@ from mixflow.model import equations as eq
 from mixflow.model.records import record_layout
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP, NetworkSpec
 from mixflow.model.state import State
+from mixflow.model.travel_times import _cell_params, route_travel_times
 
 __all__ = ["step", "rollout", "route_travel_times", "route_times"]
 
@@ -46,8 +47,8 @@ def _incidence(spec: NetworkSpec):
     leg_end = A.leg_end
     return {
         "leg_region": _onehot(A.leg_region, nR),  # [nLeg, nR]
-        "leg_b": _onehot(np.where(leg_end == LEG_END_BOUNDARY, A.leg_end_ref, -1), nB),  # [nLeg, nB]
-        "leg_on": _onehot(np.where(leg_end == LEG_END_ONRAMP, A.leg_end_ref, -1), nOn),  # [nLeg, nOn]
+        "leg_b": _onehot(np.where(leg_end == LEG_END_BOUNDARY, A.leg_exit, -1), nB),  # [nLeg, nB]
+        "leg_on": _onehot(np.where(leg_end == LEG_END_ONRAMP, A.leg_exit, -1), nOn),  # [nLeg, nOn]
         "b_to": _onehot(A.b_to, nR),  # [nB, nR]
         "b_from": _onehot(A.b_from, nR),
         "f_region": _onehot(A.f_region, nR),  # [nOff, nR]
@@ -58,59 +59,13 @@ def _incidence(spec: NetworkSpec):
     }
 
 
-def _cell_params(A):
-    e = A.g_exp
-    return A.e_vf1[e], A.e_c1[e], A.e_kj1[e], A.e_w1[e], A.e_ls[e]
-
-
-def route_travel_times(spec: NetworkSpec, nr, Ktot, Kon_tot, Koff_tot, phi_leg=None):
-    """Eqs. (21)-(31): estimated travel time of every route [P, n_routes] from the totals.
-
-    A route's time is the sum over its legs: ATL / v(n) for each region leg (21), and
-    for its expressway leg the on-ramp (22), the mainline cells it drives, each
-    L_s / V (24, read as a sum over cells), and the off-ramp (23). The final arterial
-    leg after an off-ramp is included (the gap in eqs. (27) and (30)). With the
-    queue-aware reading and ``phi_leg`` [P, n_legs] (the share of its demand each leg's
-    exit admits), a region leg takes ATL / (v phi) instead (docs/model.md); without
-    ``phi_leg`` nothing is taken to be held back (phi = 1, eq. (21)).
-    """
-    A = spec.arrays
-    P = nr.shape[0]
-    v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)  # [P, nR]
-    ny = len(A.y_first_leg)
-    T = np.zeros((P, ny))
-    qa = bool(A.tt_queue_aware) and phi_leg is not None
-    for y in range(ny):
-        for j in range(A.y_nlegs[y]):
-            lg = A.y_legs[y, j]
-            if qa:
-                T[:, y] += eq.queue_aware_time(A.leg_atl[lg], v[:, A.leg_region[lg]], phi_leg[:, lg])
-            else:
-                T[:, y] += A.leg_atl[lg] / v[:, A.leg_region[lg]]
-    if len(A.g_exp):
-        vf1, c1, kj1, w1, ls = _cell_params(A)
-        tt = eq.cell_travel_time(ls, Ktot, vf1, w1, kj1)  # [P, nCells]
-        e_on, e_off = A.o_exp, A.f_exp
-        tt_on = eq.cell_travel_time(A.e_lr[e_on], Kon_tot, A.e_vf2[e_on], A.e_w2[e_on], A.e_kj2[e_on])
-        tt_off = eq.cell_travel_time(A.e_lr[e_off], Koff_tot, A.e_vf2[e_off], A.e_w2[e_off], A.e_kj2[e_off])
-        for y in range(ny):
-            if A.y_exp[y] < 0:
-                continue
-            T[:, y] += tt[:, A.y_exp_a[y] : A.y_exp_b[y] + 1].sum(1)
-            if A.y_on[y] >= 0:
-                T[:, y] += tt_on[:, A.y_on[y]]
-            if A.y_off[y] >= 0:
-                T[:, y] += tt_off[:, A.y_off[y]]
-    return T
-
-
 def route_demand(spec: NetworkSpec, T, ctrl, dem_k, mu, eps):
     """Eqs. (32)-(34): split each OD's demand over its routes [P, n_routes] (veh/s)."""
     A = spec.arrays
     P = T.shape[0]
     q = np.zeros((P, len(A.y_first_leg)))
     shares = np.zeros((P, len(A.y_first_leg)))
-    g0 = int(A.g_off_)
+    g0 = int(A.ctrl_g_start)
     for d, routes in enumerate(spec.od_route_index):
         r = np.array(routes)
         if len(r) == 1:
@@ -137,7 +92,7 @@ def _state_flows(spec: NetworkSpec, st: State, u: np.ndarray) -> dict:
     Koff_tot = st.Koff.sum(2)
     vf1, c1, kj1, w1, ls = _cell_params(A)
     cap = np.broadcast_to(c1, Ktot.shape).copy()
-    merge = (A.g_on >= 0) & (A.e_bn[A.g_exp] == 1)
+    merge = (A.g_onramp >= 0) & (A.e_bn[A.g_exp] == 1)
     if merge.any():
         e = A.g_exp[merge]
         cap[:, merge] = eq.merge_capacity(Ktot[:, merge], A.e_cb[e], A.e_kcb[e], kj1[merge], A.e_lam[e])
@@ -177,7 +132,7 @@ def route_times(spec: NetworkSpec, st: State, controls=None) -> np.ndarray:
     (default all open) sets the perimeter rates that the queue-aware reading sees."""
     A = spec.arrays
     ctrl = np.ones((st.batch, spec.n_controls)) if controls is None else np.atleast_2d(controls)
-    f = _state_flows(spec, st, ctrl[:, A.u_off : A.eta_off])
+    f = _state_flows(spec, st, ctrl[:, A.ctrl_u_start : A.ctrl_eta_start])
     return route_travel_times(spec, f["nr"], f["Ktot"], f["Kon_tot"], f["Koff_tot"], f["phi_leg"])
 
 
@@ -187,8 +142,8 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     I = _incidence(spec)
     ts = float(A.ts)
     P = st.n.shape[0]
-    u = ctrl[:, A.u_off : A.eta_off]  # [P, nB]
-    eta = ctrl[:, A.eta_off : A.g_off_]  # [P, nOn]
+    u = ctrl[:, A.ctrl_u_start : A.ctrl_eta_start]  # [P, nB]
+    eta = ctrl[:, A.ctrl_eta_start : A.ctrl_g_start]  # [P, nOn]
     f = _state_flows(spec, st, u)  # ---- 1, 1b
     nr, Ktot, Kon_tot, Koff_tot = f["nr"], f["Ktot"], f["Kon_tot"], f["Koff_tot"]
     sigma, delta, sigma_on, delta_off = f["sigma"], f["delta"], f["sigma_on"], f["delta_off"]
@@ -214,7 +169,7 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     with np.errstate(invalid="ignore", divide="ignore"):
         share_c = np.where(Ktot[..., None] > 0, st.K / np.maximum(Ktot[..., None], 1e-300), 0.0)
     D = sigma[..., None] * share_c  # class demand
-    exits = A.g_exits.astype(float)[None]  # [1, nCells, C]
+    exits = A.g_cls_exits.astype(float)[None]  # [1, nCells, C]
     D_exit = (D * exits).sum(2)
     D_cont = (D * (1 - exits)).sum(2)
     last = np.zeros(nC, bool)
@@ -223,8 +178,8 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     nxt = np.flatnonzero(~last)
     room_next[:, nxt] = room[:, nxt + 1]
     room_off = np.full((P, nC), np.inf)
-    has_off = A.g_off >= 0
-    room_off[:, has_off] = delta_off[:, A.g_off[has_off]]
+    has_off = A.g_offramp >= 0
+    room_off[:, has_off] = delta_off[:, A.g_offramp[has_off]]
     phi = np.minimum(eq.fifo_factor(D_cont, room_next), eq.fifo_factor(D_exit, room_off))  # FIFO diverge
     flow = phi[..., None] * D
     # upstream entry (9), fed by the expressway-origin queues
@@ -264,22 +219,22 @@ def step(spec: NetworkSpec, st: State, ctrl: np.ndarray, dem_k: np.ndarray, mu: 
     dK = -flow
     for g in nxt:
         e = A.g_exp[g]
-        cont = 1 - A.g_exits[g]
+        cont = 1 - A.g_cls_exits[g]
         dK[:, g + 1, :] += flow[:, g, :] * cont
     to_off = np.zeros_like(st.Koff)
     for g in np.flatnonzero(has_off):
-        f = A.g_off[g]
+        f = A.g_offramp[g]
         e = A.g_exp[g]
         for c in range(A.e_ncls[e]):
-            if A.g_exits[g, c]:
-                to_off[:, f, A.c_off_local[e, c]] += flow[:, g, c]
+            if A.g_cls_exits[g, c]:
+                to_off[:, f, A.c_offramp_cls[e, c]] += flow[:, g, c]
     with np.errstate(invalid="ignore", divide="ignore"):
         share_on = np.where(Kon_tot[..., None] > 0, st.Kon / np.maximum(Kon_tot[..., None], 1e-300), 0.0)
     on_out = Q_on[..., None] * share_on  # [P, nOn, Con]
     into_on = np.zeros_like(st.Kon)
     leg_ids_on = leg_ids[A.leg_end == LEG_END_ONRAMP]
     for lg in leg_ids_on:
-        into_on[:, A.leg_end_ref[lg], A.leg_next[lg]] += onleg[:, lg]
+        into_on[:, A.leg_exit[lg], A.leg_onramp_cls[lg]] += onleg[:, lg]
     for o in range(len(A.o_exp)):
         g = A.o_cell[o]
         e = A.o_exp[o]

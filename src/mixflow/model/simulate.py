@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixflow.model.records import record_layout
+from mixflow.model.records import record_layout, record_offsets
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
@@ -105,8 +105,8 @@ def simulate(
     from mixflow.model import kernel
 
     st = state.copy()
-    groups, cols, roff = record_layout(spec)
-    rec = np.zeros((P, n_steps if record else 1, len(cols)))
+    offsets = record_offsets(spec)
+    rec = np.zeros((P, n_steps if record else 1, offsets.width))
     tts = np.zeros(P)
     err = np.zeros(P)
     if parallel is None:
@@ -114,6 +114,7 @@ def simulate(
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
         spec.arrays,
+        offsets,
         st.n,
         st.K,
         st.Kon,
@@ -127,7 +128,6 @@ def simulate(
         eps,
         bool(record),
         rec,
-        roff,
         tts,
         err,
     )

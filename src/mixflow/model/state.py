@@ -8,6 +8,7 @@ import numpy as np
 
 from mixflow.model import equations as eq
 from mixflow.model.spec import NetworkSpec
+from mixflow.model.travel_times import route_travel_times
 
 __all__ = ["State", "initial_state"]
 
@@ -92,8 +93,6 @@ def initial_state(spec: NetworkSpec, P: int = 1) -> State:
     nothing is held back before the first step); where no route present
     has demand at t = 0 the split is equal. The initial vehicles count as entered.
     """
-    from mixflow.model.reference import route_travel_times
-
     A = spec.arrays
     st = empty_state(spec, 1)
     nr0 = spec.initial["region_veh"]
