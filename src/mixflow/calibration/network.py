@@ -27,6 +27,8 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mixflow.sumo_xml import element_list
+
 __all__ = [
     "GRID_N",
     "SPACING_M",
@@ -198,25 +200,14 @@ def _ramp_edge(eid: str, frm: str, to: str, disallow: str) -> dict:
     return edge | {"disallow": disallow}
 
 
-def _attrs(d: dict) -> str:
-    return " ".join(f'{k}="{v}"' for k, v in d.items())
-
-
 def plain_xml(lay: NetworkLayout) -> tuple[str, str, str]:
     """Return the plain-XML node, edge and connection files (as text)."""
-    nod = ["<nodes>"]
-    for nid, (x, y, typ) in lay.nodes.items():
-        nod.append(f'    <node id="{nid}" x="{x:.2f}" y="{y:.2f}" type="{typ}"/>')
-    nod.append("</nodes>\n")
-    edg = ["<edges>"]
-    for e in lay.edges:
-        edg.append(f'    <edge {_attrs(e)} width="{LANE_WIDTH_M}"/>')
-    edg.append("</edges>\n")
-    con = ["<connections>"]
-    for c in lay.connections:
-        con.append(f"    <connection {_attrs(c)}/>")
-    con.append("</connections>\n")
-    return "\n".join(nod), "\n".join(edg), "\n".join(con)
+    nodes = ({"id": nid, "x": f"{x:.2f}", "y": f"{y:.2f}", "type": typ} for nid, (x, y, typ) in lay.nodes.items())
+    return (
+        element_list("nodes", "node", nodes),
+        element_list("edges", "edge", lay.edges, {"width": LANE_WIDTH_M}),
+        element_list("connections", "connection", lay.connections),
+    )
 
 
 def detectors_xml(lay: NetworkLayout, ramp_lengths: dict[str, float], period_s: float, out_file: str) -> str:

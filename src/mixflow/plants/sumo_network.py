@@ -54,6 +54,7 @@ from pathlib import Path
 
 from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route
 from mixflow.scenario import Scenario, ScenarioError, sumo_config, sumo_problems
+from mixflow.sumo_xml import element_list
 
 __all__ = [
     "LANE_WIDTH_M",
@@ -537,35 +538,25 @@ def _f(x: float) -> str:
 # --------------------------------------------------------------------------- XML
 
 
-def _attrs(d: dict) -> str:
-    return " ".join(f'{k}="{v}"' for k, v in d.items())
-
-
 def plain_xml(lay: SumoLayout) -> dict[str, str]:
     """The plain-XML files (``nod``, ``edg``, ``con``, ``tll``) as text, keyed by their suffix."""
-    nod = ["<nodes>"]
-    for nid, attrs in lay.nodes.items():
-        a = {"id": nid, "x": f"{attrs['x']:.2f}", "y": f"{attrs['y']:.2f}", "type": attrs["type"]}
-        for key in ("tl", "rightOfWay"):
-            if key in attrs:
-                a[key] = attrs[key]
-        nod.append(f"    <node {_attrs(a)}/>")
-    nod.append("</nodes>\n")
-    edg = ["<edges>"]
-    for e in lay.edges:
-        edg.append(f'    <edge {_attrs(e)} width="{LANE_WIDTH_M}"/>')
-    edg.append("</edges>\n")
-    con = ["<connections>"]
-    for c in lay.connections:
-        con.append(f"    <connection {_attrs(c)}/>")
-    con.append("</connections>\n")
+    nodes = []
+    for nid, a in lay.nodes.items():
+        row = {"id": nid, "x": f"{a['x']:.2f}", "y": f"{a['y']:.2f}", "type": a["type"]}
+        nodes.append(row | {key: a[key] for key in ("tl", "rightOfWay") if key in a})
+    tll = ["<tlLogics>"]
     tll = ["<tlLogics>"]
     for tls, (cycle, n_links) in lay.programs.items():  # gates and meters: all green until a controller acts
         tll.append(f'    <tlLogic id="{tls}" type="static" programID="0" offset="0">')
         tll.append(f'        <phase duration="{cycle:g}" state="{"G" * n_links}"/>')
         tll.append("    </tlLogic>")
     tll.append("</tlLogics>\n")
-    return {"nod": "\n".join(nod), "edg": "\n".join(edg), "con": "\n".join(con), "tll": "\n".join(tll)}
+    return {
+        "nod": element_list("nodes", "node", nodes),
+        "edg": element_list("edges", "edge", lay.edges, {"width": LANE_WIDTH_M}),
+        "con": element_list("connections", "connection", lay.connections),
+        "tll": "\n".join(tll),
+    }
 
 
 # --------------------------------------------------------------------------- routes
