@@ -1,0 +1,838 @@
+"""SUMO as the plant: the closed loop on a microsimulation (or SUMO's mesoscopic model) of the scenario.
+
+:class:`SumoPlant` implements :class:`mixflow.plants.base.Plant`. It builds the scenario's SUMO
+network (:func:`mixflow.plants.sumo_network.build_network`) and runs the simulation in a child
+process (:class:`mixflow.plants.remote.Remote`: libsumo allows one simulation per process), where a
+:class:`SumoSession` lives. SUMO runs in steps of 1 s (``--step-length 1``, fixed ``--seed``, no
+GUI), in ``meso`` mode with ``--mesosim --meso-junction-control`` (signals act on the queues),
+in ``micro`` mode car-following; a vehicle stuck for ``time_to_teleport_s`` is teleported and
+counted (:meth:`SumoPlant.stats`).
+
+**Initial state.** At t = 0 the scenario's initial state is loaded as vehicles: each region
+leg's share of the region's initial accumulation (:func:`mixflow.model.state.initial_state`:
+the split over routes in proportion to their demand at t = 0), rounded by largest remainder so
+that the region total is ``round(n_i(0))``, each vehicle on a random street of the region
+(spread along the street and over its lanes), routed along the rest of its route from that leg
+on; each mainline cell's ``round(k(0) L_s)`` vehicles, split over the classes present there the
+same way, spread along the cell, routed from the cell to the class's exit and on. On-ramps,
+off-ramps and origin queues start empty, as in the model. So at t = 0 region and cell totals
+match the model's to the rounding (< 1 veh each), the split by route to the rounding of each leg;
+vehicles that SUMO cannot place at once wait for insertion (their region or expressway's origin
+queue) and enter within the first seconds.
+
+**Demand.** :func:`mixflow.plants.departures.poisson_departures` with a generator seeded from the
+plant's seed; each departure is added in its second with a prebuilt route
+(``vehicle.add``). A region origin or destination is a random street of the region (uniform
+over its streets, never the same street for both), an expressway origin its first cell, an
+expressway destination its last. Each traveller's route: :func:`~mixflow.plants.departures.choose_route`
+with the measured route travel times (recomputed every step of T_s), the compliance epsilon (the
+scenario's unless given) and the guided OD pairs of :meth:`SumoPlant.apply`. A mixflow route
+becomes SUMO edges by the shortest paths between its waypoints
+(:func:`~mixflow.plants.sumo_network.route_waypoints`); of a boundary's links the one on the
+shortest path, cached per (origin street, destination street, route).
+
+**Actuators.** Metering rate eta and perimeter rate u are the green fraction of a fixed cycle
+(``meter_cycle_s``, ``gate_cycle_s`` of ``[plant.sumo]``), green first, rounded to whole seconds,
+written as a complete program with ``trafficlight.setProgramLogic`` (1 -> all green, 0 -> all
+red); a program is rewritten only when its value changes, and then starts its cycle anew.
+Guidance is the split of the compliant travellers' routes.
+
+**Records** (:func:`mixflow.model.records.record_layout`), one row per step of T_s, from
+measurements; where a column means something else than in the model, it says here:
+
+* ``acc_R``: vehicles on region R's streets (and junctions, in micro) and on the boundary links'
+  halves counted to R; ``acc_E``: vehicles on E's cells (acceleration lanes of merging cells
+  included); ``ramps_E``: on E's on-ramps (queue and metered stretch) and off-ramps. At the end of
+  the step.
+* ``M_R``: trips ended in R plus boundary crossings out of R (passing the gate), ``F_R``:
+  vehicles entering R's on-ramps, ``arrived_R``: trips ended in R, ``outflow_E``: trips ended at
+  E's last cell (leaving the mainline's downstream end), ``boundary_A:B``: crossings of the gate
+  A -> B, ``onramp_R:E``: vehicles leaving the metered stretch onto the mainline; all counts over
+  the step / T_s (veh/s).
+* ``queue_O``: vehicles due to depart but not yet inserted by SUMO (pending) with origin O.
+  These are not in the model's sense held at an origin by a full region: SUMO inserts a vehicle
+  once its first street has room.
+* ``share_...``: the realised route shares of the step's departures of each OD pair with
+  alternatives; held from the step before where the OD pair had no departure (equal shares at
+  first).
+* ``density_E.c``: vehicles on the cell / its length (veh/m, all lanes).
+* ``tts_veh_s``: the sum over the step's seconds of the vehicles in the network and waiting for
+  insertion (veh s), i.e. T_s times their mean over the step.
+* ``conservation_error_veh``: generated - (arrived + in the network + teleporting + waiting),
+  counted vehicle by vehicle (an integer: 0 unless a vehicle is lost).
+* ``held_*``: 0 (not measured).
+
+Teleports in micro may let a vehicle jump over a counting edge (a gate or a metered stretch), so
+a teleport can miss one boundary or on-ramp count; conservation is not affected.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from mixflow.model.records import check_finite, record_layout
+from mixflow.model.spec import NetworkSpec
+from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route
+from mixflow.plants.base import Observation
+from mixflow.plants.departures import choose_route, poisson_departures
+from mixflow.plants.sumo_network import route_waypoints
+
+__all__ = ["SUMO_MODES", "SumoSession", "SumoPlant", "libsumo_missing"]
+
+SUMO_MODES = ("meso", "micro")
+PROGRAM_ID = "mixflow"
+
+
+def libsumo_missing() -> str | None:
+    """Why the SUMO plant cannot run here (a one-line reason), or None."""
+    from mixflow.calibration.sumo import INSTALL_HINT, SumoMissing, find_sumo
+
+    try:
+        find_sumo()
+    except SumoMissing as exc:
+        return str(exc)
+    if importlib.util.find_spec("libsumo") is None:
+        return f"{INSTALL_HINT} (no libsumo)"
+    return None
+
+
+def _largest_remainder(x: np.ndarray, total: int) -> np.ndarray:
+    """Non-negative integers proportional to ``x`` that sum to ``total``."""
+    x = np.maximum(np.asarray(x, float), 0.0)
+    if total <= 0 or x.sum() <= 0:
+        return np.zeros(len(x), dtype=np.int64)
+    q = x / x.sum() * total
+    n = np.floor(q).astype(np.int64)
+    rest = total - int(n.sum())
+    if rest > 0:
+        n[np.argsort(-(q - n), kind="stable")[:rest]] += 1
+    return n
+
+
+# --------------------------------------------------------------------------- the child's side
+
+
+class SumoSession:
+    """One SUMO simulation (libsumo) of a scenario, measured and actuated step by step.
+
+    Lives in the child process of a :class:`SumoPlant` (see the module docstring); every public
+    method is called through :class:`~mixflow.plants.remote.Remote` and returns picklable values.
+    ``scenario`` is the scenario's dict (:func:`mixflow.scenario.scenario_to_dict`), compiled here.
+    """
+
+    def __init__(
+        self,
+        net_file: str,
+        scenario: dict,
+        *,
+        mode: str = "meso",
+        seed: int = 0,
+        compliance: float | None = None,
+        time_to_teleport_s: float = 300.0,
+        sumo_args: tuple[str, ...] = (),
+    ):
+        import libsumo
+
+        from mixflow.model.spec import compile_spec
+        from mixflow.plants.sumo_network import layout
+        from mixflow.scenario import parse_scenario, sumo_config
+
+        if mode not in SUMO_MODES:
+            raise ValueError(f"mode must be one of {', '.join(SUMO_MODES)}, not {mode!r}")
+        self.tc = libsumo
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the parent has seen the scenario's warnings
+            sc = parse_scenario(scenario)
+        self.spec = spec = compile_spec(sc)
+        self.lay = lay = layout(sc)
+        self.cfg = sumo_config(sc)
+        self.net_file, self.mode = str(net_file), mode
+        self.time_to_teleport_s, self.sumo_args = float(time_to_teleport_s), tuple(sumo_args)
+        self.compliance = spec.compliance if compliance is None else float(compliance)
+        ts = float(spec.arrays.ts)
+        if abs(ts - round(ts)) > 1e-9 or ts < 1:
+            raise ValueError(f"the SUMO plant needs a time step of whole seconds, not {ts:g} s")
+        self.ts, self.spt = ts, round(ts)
+        self._index()
+        self._started = False
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ static indices
+    def _index(self) -> None:
+        spec, lay, A = self.spec, self.lay, self.spec.arrays
+        R, E = spec.region_names, spec.expressway_names
+        self.nR, self.nE = len(R), len(E)
+        self.nG, self.nO, self.nF = len(A.g_exp), len(spec.onramp_labels), len(spec.offramp_labels)
+        self.ridx = {r: i for i, r in enumerate(R)}
+        self.eidx = {e: i for i, e in enumerate(E)}
+        self.oidx = {lab: i for i, lab in enumerate(spec.onramp_labels)}
+        self.fidx = {lab: i for i, lab in enumerate(spec.offramp_labels)}
+        self.bidx = {lab: i for i, lab in enumerate(spec.boundary_labels)}
+        # buckets: regions, cells, on-ramps, off-ramps, anything else
+        self.b_cell0 = self.nR
+        self.b_on0 = self.b_cell0 + self.nG
+        self.b_off0 = self.b_on0 + self.nO
+        self.b_other = self.b_off0 + self.nF
+        self.n_buckets = self.b_other + 1
+        self.groups, self.columns, _ = record_layout(spec)
+        self.alt_routes = [y for routes in spec.od_route_index if len(routes) > 1 for y in routes]
+        self.street_edges = {r: list(lay.regions[r].edges) for r in R}
+        self.origin_of_route = [spec.origin_nodes.index(rt.origin) for rt in spec.routes]
+        self.leg_of = {(int(A.leg_route[lg]), int(A.leg_region[lg])): lg for lg in range(len(A.leg_region))}
+        self.first_leg_of_region = {
+            r: int(np.flatnonzero(A.leg_region == r)[0]) for r in range(self.nR) if (A.leg_region == r).any()
+        }
+
+    def _edge_bucket(self, edge: str) -> int:
+        kind = self.lay.edge_kind.get(edge)
+        if kind is not None:
+            k, what = kind
+            if k == "region":
+                return self.ridx[what]
+            if k == "boundary_in":
+                return self.ridx[what.split(":")[0]]
+            if k == "boundary_out":
+                return self.ridx[what.split(":")[1]]
+            if k in ("onramp_queue", "onramp_metered"):
+                return self.b_on0 + self.oidx[what]
+            if k == "offramp":
+                return self.b_off0 + self.fidx[what]
+            if k == "cell":
+                cw = self.lay.carriageways[what]
+                e = self.eidx[what]
+                return self.b_cell0 + int(self.spec.arrays.e_first[e]) + cw.edges.index(edge)
+            return self.b_other
+        if edge.startswith(":"):  # an internal (junction) edge, ":JUNCTION_k"
+            return self._junction_bucket(edge[1:].rsplit("_", 1)[0])
+        return self.b_other
+
+    def _junction_bucket(self, j: str) -> int:
+        parts = j.split("/")
+        if parts[0] == "B" and len(parts) >= 3 and parts[1] in self.ridx:  # a gate: the region it leaves
+            return self.ridx[parts[1]]
+        if parts[0] == "X" and len(parts) == 3 and parts[1] in self.eidx:  # "X/E/pK": before cell K + 1
+            e = self.eidx[parts[1]]
+            A = self.spec.arrays
+            n_cells = int(A.e_last[e] - A.e_first[e] + 1)
+            try:
+                k = int(parts[2][1:])
+            except ValueError:
+                return self.b_other
+            return self.b_cell0 + int(A.e_first[e]) + min(max(k, 0), n_cells - 1)
+        if parts[0] == "ON" and len(parts) >= 3:
+            o = self.oidx.get(f"{parts[1]}:{parts[2]}")
+            return self.b_other if o is None else self.b_on0 + o
+        if parts[0] in self.ridx:
+            return self.ridx[parts[0]]
+        return self.b_other
+
+    # ------------------------------------------------------------------ SUMO
+    def _args(self, seed: int) -> list[str]:
+        from mixflow.calibration.sumo import find_sumo
+
+        args = [
+            find_sumo().sumo,
+            "-n", self.net_file,
+            "--seed", str(int(seed)),
+            "--step-length", "1",
+            "--begin", "0",
+            "--no-step-log", "true",
+            "--no-warnings", "true",
+            "--time-to-teleport", f"{self.time_to_teleport_s:g}",
+            "--duration-log.disable", "true",
+        ]  # fmt: skip
+        if self.mode == "meso":
+            args += ["--mesosim", "true", "--meso-junction-control", "true"]
+        return args + list(self.sumo_args)
+
+    def reset(self, seed: int | None = None) -> Observation:
+        """(Re)start SUMO with ``seed`` (default: the last one) and load the initial state."""
+        tc = self.tc
+        if seed is not None:
+            self.seed = int(seed)
+        if self._started:
+            tc.close()
+        tc.start(self._args(self.seed))
+        self._started = True
+        self.t0_wall = time.perf_counter()
+        ss = np.random.SeedSequence(self.seed)
+        r_dep, self.rng, r_init = (np.random.default_rng(s) for s in ss.spawn(3))
+        self.dep = poisson_departures(self.spec, r_dep)
+        self.next_dep = 0
+        self._all_edges = list(tc.edge.getIDList())
+        self._edge_buckets = np.array([self._edge_bucket(e) for e in self._all_edges], dtype=np.int64)
+        self._region_edges = [
+            (e, int(b)) for e, b in zip(self._all_edges, self._edge_buckets, strict=True) if b < self.nR
+        ]
+        self._paths: dict[tuple[str, str], tuple[str, ...]] = {}
+        self._routes: dict[tuple, str] = {}
+        self.veh: dict[str, tuple[int, int, int]] = {}  # id -> (route, origin node, destination code)
+        self.generated = 0
+        self.arrived = 0
+        self.teleports = 0
+        self.teleporting: set[str] = set()
+        self.step = 0
+        self.max_error = 0
+        self.controls = np.ones(self.spec.n_controls)
+        self.guided = np.zeros(len(self.spec.od_pairs), bool)
+        self._programs: dict[str, float] = {}
+        for tls in self.lay.programs:  # all green, explicitly (the base program for no control)
+            self._set_green(tls, 1.0)
+        self.share = np.array(
+            [1.0 / len(rs) for rs in self.spec.od_route_index if len(rs) > 1 for _ in rs], dtype=float
+        )
+        self._counters = self._counting_edges()
+        self._prev_ids = {e: set() for e, _, _ in self._counters}
+        self._rep_edges = [self._route_edges(y, 0, None, None) for y in range(len(self.spec.routes))]
+        self._insert_initial(r_init)
+        # one SUMO second inserts the initial vehicles: plant time 0 is SUMO time 1 from here on
+        nb, no = len(self.spec.boundary_labels), self.nO
+        self._second(np.zeros(nb), np.zeros(no), np.zeros(no), np.zeros(self.nR + self.nE))
+        self.route_times = self._measure_route_times()
+        self._last = None
+        return self.observe()
+
+    def close(self) -> None:
+        if self._started:
+            self.tc.close()
+            self._started = False
+
+    # ------------------------------------------------------------------ routes
+    def _path(self, a: str, b: str) -> tuple[str, ...]:
+        key = (a, b)
+        p = self._paths.get(key)
+        if p is None:
+            if a == b:
+                p = (a,)
+            else:
+                p = tuple(self.tc.simulation.findRoute(a, b).edges)
+                if not p:
+                    raise RuntimeError(f"SUMO finds no path from edge {a} to edge {b}")
+            self._paths[key] = p
+        return p
+
+    def _join(self, wps: list[str]) -> list[str]:
+        edges = [wps[0]]
+        for b in wps[1:]:
+            if b == edges[-1]:
+                continue
+            edges.extend(self._path(edges[-1], b)[1:])
+        return edges
+
+    def _route_edges(self, y: int, li: int, origin: str | None, dest: str | None, entry_cell: int | None = None):
+        """SUMO edges of route ``y`` from its leg ``li`` on (that leg started inside its region or at
+        mainline cell ``entry_cell``), from edge ``origin`` (default: the representative) to ``dest``."""
+        rt = self.spec.routes[y]
+        legs = list(rt.legs[li:])
+        first = legs[0]
+        if li > 0 and isinstance(first, RegionLeg):
+            legs[0] = RegionLeg(first.region, "interior", None, first.end, first.end_ref)
+        if entry_cell is not None:
+            assert isinstance(first, ExpresswayLeg)
+            legs[0] = ExpresswayLeg(
+                first.expressway, entry_cell, False, first.exit_cell, first.to_offramp, first.exit_region
+            )
+        wps = route_waypoints(self.lay, Route(rt.nodes, tuple(legs)))
+        picked = [w.edge for w in wps]
+        if origin is not None:
+            picked[0] = origin
+        if dest is not None and wps[-1].kind == "region":
+            picked[-1] = dest
+        for k in range(1, len(wps) - 1):  # of a boundary's links, the one on the shortest way
+            w = wps[k]
+            if len(w.edges) > 1:
+                nxt = picked[k + 1]
+                best = min(
+                    w.edges,
+                    key=lambda e: (len(self._path(picked[k - 1], e)) + len(self._path(e, nxt)), w.edges.index(e)),
+                )
+                picked[k] = best
+        return self._join(picked)
+
+    def _route_id(self, y: int, li: int, origin: str, dest: str | None, entry_cell: int | None = None) -> str:
+        key = (y, li, origin, dest, entry_cell)
+        rid = self._routes.get(key)
+        if rid is None:
+            rid = f"r{len(self._routes)}"
+            self.tc.route.add(rid, self._route_edges(y, li, origin, dest, entry_cell))
+            self._routes[key] = rid
+        return rid
+
+    def _dest_code(self, y: int) -> int:
+        rt = self.spec.routes[y]
+        d = rt.destination
+        return self.ridx[d] if d in self.ridx else self.nR + self.eidx[d]
+
+    def _measure_route_times(self) -> np.ndarray:
+        get = self.tc.edge.getTraveltime
+        return np.array([sum(get(e) for e in edges) for edges in self._rep_edges], dtype=float)
+
+    # ------------------------------------------------------------------ vehicles
+    def _add(self, vid: str, rid: str, y: int, origin_node: int, *, lane="best", pos="base", speed="max") -> None:
+        self.tc.vehicle.add(vid, rid, depart="now", departLane=lane, departPos=pos, departSpeed=speed)
+        self.veh[vid] = (y, origin_node, self._dest_code(y))
+        self.generated += 1
+
+    def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
+        edges = self.street_edges[region]
+        e = edges[int(rng.integers(len(edges)))]
+        if e == avoid and len(edges) > 1:
+            e = edges[(edges.index(e) + 1 + int(rng.integers(len(edges) - 1))) % len(edges)]
+        return e
+
+    def _insert_initial(self, rng) -> None:
+        from mixflow.model.state import initial_state
+
+        spec, A, tc = self.spec, self.spec.arrays, self.tc
+        st = initial_state(spec)
+        nr0 = spec.initial["region_veh"]
+        placed: dict[str, list[tuple[int, int, str | None, int, int | None]]] = {}  # edge -> vehicles
+        # region legs
+        for r, region in enumerate(spec.region_names):
+            legs = np.flatnonzero(A.leg_region == r)
+            if len(legs) == 0:
+                continue
+            counts = _largest_remainder(st.n[0, legs], round(float(nr0[r])))
+            node = spec.origin_nodes.index(region) if region in spec.origin_nodes else 0
+            for lg, m in zip(legs, counts, strict=True):
+                y = int(A.leg_route[lg])
+                li = self._route_leg_index(y, int(lg))
+                for _ in range(int(m)):
+                    e = self._random_street(region, rng)
+                    dest = self._random_street(region, rng, avoid=e) if self._dest_code(y) < self.nR else None
+                    placed.setdefault(e, []).append((y, li, dest, node, None))
+        # mainline cells
+        for g in range(self.nG):
+            e = int(A.g_exp[g])
+            name = spec.expressway_names[e]
+            total = round(float(spec.initial["density_veh_m"][e] * A.e_ls[e]))
+            cls = [c for c in range(int(A.e_ncls[e])) if A.y_exp_a[A.c_route[e, c]] <= g <= A.y_exp_b[A.c_route[e, c]]]
+            if total <= 0 or not cls:
+                continue
+            w = st.K[0, g, cls]
+            counts = _largest_remainder(w if w.sum() > 0 else np.ones(len(cls)), total)
+            edge = self.lay.carriageways[name].edges[g - int(A.e_first[e])]
+            node = spec.origin_nodes.index(name) if name in spec.origin_nodes else 0
+            for c, m in zip(cls, counts, strict=True):
+                y = int(A.c_route[e, c])
+                li = next(i for i, leg in enumerate(spec.routes[y].legs) if isinstance(leg, ExpresswayLeg))
+                for _ in range(int(m)):
+                    dest = (
+                        self._random_street(spec.routes[y].destination, rng) if self._dest_code(y) < self.nR else None
+                    )
+                    placed.setdefault(edge, []).append((y, li, dest, node, g - int(A.e_first[e]) + 1))
+        k = 0
+        for edge, vehs in placed.items():
+            lanes = tc.edge.getLaneNumber(edge)
+            length = tc.lane.getLength(f"{edge}_0")
+            kind = self.lay.edge_kind.get(edge, ("", ""))[0]
+            lane0, nl = 0, lanes
+            if kind == "cell":
+                cw = self.lay.carriageways[self.lay.edge_kind[edge][1]]
+                lane0, nl = lanes - cw.lanes, cw.lanes  # the mainline lanes (acceleration lanes are the rightmost)
+            per_lane = -(-len(vehs) // nl)
+            for i, (y, li, dest, node, cell) in enumerate(vehs):
+                rid = self._route_id(y, li, edge, dest, cell)
+                pos = (i // nl + 0.5) * length / per_lane
+                self._add(f"i{k}", rid, y, node, lane=str(lane0 + i % nl), pos=f"{min(pos, length - 0.1):.2f}")
+                k += 1
+
+    def _route_leg_index(self, y: int, lg: int) -> int:
+        """The position in ``routes[y].legs`` of the spec's region leg ``lg``."""
+        A = self.spec.arrays
+        k = list(A.y_legs[y][: A.y_nlegs[y]]).index(lg)
+        region_legs = [i for i, leg in enumerate(self.spec.routes[y].legs) if isinstance(leg, RegionLeg)]
+        return region_legs[k]
+
+    def _depart(self, t0: float, t1: float, route_count: np.ndarray) -> None:
+        spec = self.spec
+        sl = self.dep.between(t0, t1)
+        for i in range(sl.start, sl.stop):
+            d = int(self.dep.od[i])
+            y, _ = choose_route(
+                spec,
+                d,
+                self.route_times,
+                self.controls,
+                guided=bool(self.guided[d]),
+                compliance=self.compliance,
+                rng=self.rng,
+            )
+            o, dn = spec.od_pairs[d]
+            if o in self.ridx:
+                origin = self._random_street(o, self.rng)
+            else:
+                origin = self.lay.carriageways[o].first_edge
+            dest = self._random_street(dn, self.rng, avoid=origin) if dn in self.ridx else None
+            rid = self._route_id(y, 0, origin, dest)
+            self._add(f"v{i}", rid, y, self.origin_of_route[y])
+            route_count[y] += 1
+
+    # ------------------------------------------------------------------ actuators
+    def _set_green(self, tls: str, frac: float) -> None:
+        cycle, n_links = self.lay.programs[tls]
+        g = round(float(frac) * cycle)
+        if self._programs.get(tls) == g:
+            return
+        P = self.tc.trafficlight.Phase
+        if g >= cycle:
+            phases = [P(cycle, "G" * n_links)]
+        elif g <= 0:
+            phases = [P(cycle, "r" * n_links)]
+        else:
+            phases = [P(g, "G" * n_links), P(cycle - g, "r" * n_links)]
+        self.tc.trafficlight.setProgramLogic(tls, self.tc.trafficlight.Logic(PROGRAM_ID, 0, 0, phases))
+        self._programs[tls] = g
+
+    def apply(self, controls, guided) -> None:
+        spec = self.spec
+        c = np.asarray(controls, float)
+        self.controls = c.copy()
+        self.guided = np.asarray(guided, bool).copy()
+        sl = spec.control_slices()
+        for b, u in zip(spec.boundary_labels, c[sl["perimeter"]], strict=True):
+            f, t = b.split(":")
+            self._set_green(self.lay.gates[(f, t)].tls_id, u)
+        for lab, eta in zip(spec.onramp_labels, c[sl["metering"]], strict=True):
+            r, e = lab.split(":")
+            self._set_green(self.lay.onramps[(r, e)].meter_tls, eta)
+
+    # ------------------------------------------------------------------ measuring
+    def _counting_edges(self) -> list[tuple[str, str, int]]:
+        """(edge, what it counts, index): vehicles entering a gate's far half ("boundary"), entering an
+        on-ramp ("onramp_in"), leaving a metered stretch onto the mainline ("onramp_out")."""
+        out = []
+        for b, lab in enumerate(self.spec.boundary_labels):
+            f, t = lab.split(":")
+            out += [(e_out, "boundary", b) for _, e_out in self.lay.gates[(f, t)].links]
+        for o, lab in enumerate(self.spec.onramp_labels):
+            r, e = lab.split(":")
+            ramp = self.lay.onramps[(r, e)]
+            out += [(ramp.queue_edge, "onramp_in", o), (ramp.metered_edge, "onramp_out", o)]
+        return out
+
+    def _bucket_counts(self) -> np.ndarray:
+        get = self.tc.edge.getLastStepVehicleNumber
+        n = np.array([get(e) for e in self._all_edges], dtype=float)
+        return np.bincount(self._edge_buckets, weights=n, minlength=self.n_buckets)
+
+    def _invisible_teleporting(self) -> int:
+        if not self.teleporting:
+            return 0
+        visible = set(self.tc.vehicle.getIDList())
+        return len(self.teleporting - visible)
+
+    def _second(self, boundary, on_in, on_out, done) -> None:
+        """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
+        tc = self.tc
+        tc.simulationStep()
+        for v in tc.simulation.getArrivedIDList():
+            info = self.veh.pop(v, None)
+            self.arrived += 1
+            self.teleporting.discard(v)
+            if info is not None:
+                done[info[2]] += 1
+        starting = tc.simulation.getStartingTeleportIDList()
+        if starting:
+            self.teleports += len(starting)
+            self.teleporting.update(v for v in starting if v in self.veh)
+        ending = tc.simulation.getEndingTeleportIDList()
+        if ending:
+            self.teleporting.difference_update(ending)
+        for e, what, i in self._counters:
+            cur = set(tc.edge.getLastStepVehicleIDs(e))
+            prev = self._prev_ids[e]
+            if what == "boundary":
+                boundary[i] += len(cur - prev)
+            elif what == "onramp_in":
+                on_in[i] += len(cur - prev)
+            else:
+                on_out[i] += len(prev - cur)
+            self._prev_ids[e] = cur
+
+    def advance(self, n_steps: int) -> np.ndarray:
+        spec, tc, A = self.spec, self.tc, self.spec.arrays
+        g = self.groups
+        n = min(int(n_steps), spec.n_steps - self.step)
+        rows = np.zeros((max(n, 0), len(self.columns)))
+        nR, nB, nO = self.nR, len(spec.boundary_labels), self.nO
+        for k in range(max(n, 0)):
+            t_start = (self.step + k) * self.ts
+            boundary = np.zeros(nB)
+            on_in = np.zeros(nO)
+            on_out = np.zeros(nO)
+            done = np.zeros(nR + self.nE)
+            route_count = np.zeros(len(spec.routes))
+            tts = 0.0
+            for s in range(self.spt):
+                t = t_start + s
+                self._depart(t, t + 1.0, route_count)
+                self._second(boundary, on_in, on_out, done)
+                tts += float(self.generated - self.arrived)  # in the network or waiting, for 1 s
+            counts = self._bucket_counts()
+            pending = tc.simulation.getPendingVehicles()
+            queue = np.zeros(len(spec.origin_nodes))
+            for v in pending:
+                info = self.veh.get(v)
+                queue[info[1] if info is not None else 0] += 1
+            inside = int(round(counts.sum())) + self._invisible_teleporting()
+            err = self.generated - (self.arrived + inside + len(pending))
+            self.max_error = max(self.max_error, abs(err))
+            row = rows[k]
+            ts = self.ts
+            row[g["region_acc"]] = counts[:nR]
+            cells = counts[self.b_cell0 : self.b_on0]
+            ramps = np.zeros(self.nE)
+            np.add.at(ramps, np.asarray(A.o_exp, np.int64), counts[self.b_on0 : self.b_off0])
+            np.add.at(ramps, np.asarray(A.f_exp, np.int64), counts[self.b_off0 : self.b_other])
+            exp_acc = np.zeros(self.nE)
+            np.add.at(exp_acc, np.asarray(A.g_exp, np.int64), cells)
+            row[g["exp_acc"]] = exp_acc
+            row[g["ramp_acc"]] = ramps
+            out_of = np.zeros(nR)
+            np.add.at(out_of, np.asarray(A.b_from, np.int64), boundary)
+            row[g["region_M"]] = (done[:nR] + out_of) / ts
+            f_of = np.zeros(nR)
+            np.add.at(f_of, np.asarray(A.o_region, np.int64), on_in)
+            row[g["region_F"]] = f_of / ts
+            row[g["region_done"]] = done[:nR] / ts
+            row[g["exp_out"]] = done[nR:] / ts
+            row[g["boundary_flow"]] = boundary / ts
+            row[g["onramp_flow"]] = on_out / ts
+            row[g["queue"]] = queue
+            j = 0
+            for routes in spec.od_route_index:
+                if len(routes) < 2:
+                    continue
+                c = route_count[list(routes)]
+                if c.sum() > 0:
+                    self.share[j : j + len(routes)] = c / c.sum()
+                j += len(routes)
+            row[g["share"]] = self.share
+            row[g["density"]] = cells / np.asarray(A.e_ls, float)[np.asarray(A.g_exp, np.int64)]
+            row[g["tts"]] = tts
+            row[g["cons_err"]] = err
+            row[g["held"]] = 0.0
+            self.route_times = self._measure_route_times()
+            self._last = row.copy()
+        self.step += max(n, 0)
+        return rows
+
+    def observe(self) -> Observation:
+        spec, A = self.spec, self.spec.arrays
+        counts = self._bucket_counts()
+        legs = np.zeros(len(A.leg_region))
+        get_ids = self.tc.edge.getLastStepVehicleIDs
+        for e, r in self._region_edges:
+            for v in get_ids(e):
+                info = self.veh.get(v)
+                lg = self.leg_of.get((info[0], r)) if info is not None else None
+                if lg is None:
+                    lg = self.first_leg_of_region.get(r)
+                if lg is not None:
+                    legs[lg] += 1
+        queue = np.zeros(len(spec.origin_nodes))
+        for v in self.tc.simulation.getPendingVehicles():
+            info = self.veh.get(v)
+            queue[info[1] if info is not None else 0] += 1
+        flows = {}
+        if self._last is not None:
+            flows = {
+                k: self._last[self.groups[k]].copy()
+                for k in ("region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out")
+            }
+        lr = np.asarray(A.e_lr, float)
+        return Observation(
+            time_s=self.step * self.ts,
+            step=self.step,
+            region_accumulation=counts[: self.nR].copy(),
+            cell_density=counts[self.b_cell0 : self.b_on0] / np.asarray(A.e_ls, float)[np.asarray(A.g_exp, np.int64)],
+            onramp_density=counts[self.b_on0 : self.b_off0] / lr[np.asarray(A.o_exp, np.int64)],
+            offramp_density=counts[self.b_off0 : self.b_other] / lr[np.asarray(A.f_exp, np.int64)],
+            origin_queue=queue,
+            flows=flows,
+            leg_accumulation=legs,
+            route_travel_time_s=self.route_times.copy(),
+            state=None,
+        )
+
+    def stats(self) -> dict:
+        pending = len(self.tc.simulation.getPendingVehicles())
+        return {
+            "mode": self.mode,
+            "seed": self.seed,
+            "vehicles_generated": int(self.generated),
+            "trips_completed": int(self.arrived),
+            "in_network_at_end": int(self.generated - self.arrived - pending),
+            "never_inserted": int(pending),
+            "teleports": int(self.teleports),
+            "conservation_error_veh": int(self.max_error),
+            "routes_built": len(self._routes),
+            "sumo_wall_s": time.perf_counter() - self.t0_wall,
+        }
+
+
+# --------------------------------------------------------------------------- the parent's side
+
+
+class SumoPlant:
+    """SUMO as the plant of a closed loop (see the module docstring); use it as a context manager
+    or call :meth:`close`, which ends the SUMO child process.
+
+    ``mode``: ``"meso"`` (default) or ``"micro"``; ``seed`` seeds SUMO and the departures and
+    route choices; ``compliance`` (default: the scenario's) is the travellers' epsilon;
+    ``folder`` keeps the built network (default: a temporary folder removed on close);
+    ``timeout_s`` bounds each call into the child (it is killed past it).
+    Raises :class:`mixflow.calibration.sumo.SumoMissing` without SUMO or libsumo.
+    """
+
+    name = "sumo"
+
+    def __init__(
+        self,
+        spec: NetworkSpec,
+        *,
+        mode: str = "meso",
+        seed: int = 0,
+        compliance: float | None = None,
+        folder: str | Path | None = None,
+        time_to_teleport_s: float = 300.0,
+        timeout_s: float | None = 600.0,
+        sumo_args: tuple[str, ...] = (),
+    ):
+        from mixflow.calibration.sumo import SumoMissing
+        from mixflow.plants.remote import Remote
+        from mixflow.plants.sumo_network import build_network
+        from mixflow.scenario import scenario_to_dict
+
+        if mode not in SUMO_MODES:
+            raise ValueError(f"mode must be one of {', '.join(SUMO_MODES)}, not {mode!r}")
+        why = libsumo_missing()
+        if why is not None:
+            raise SumoMissing(why)
+        self.spec, self.mode, self.seed = spec, mode, int(seed)
+        self._remote = None
+        self._tmp = None
+        if folder is None:
+            self._tmp = tempfile.mkdtemp(prefix="mixflow-sumo-")
+            folder = self._tmp
+        try:
+            net = build_network(spec.scenario, folder)
+            self._remote = Remote(
+                SumoSession,
+                str(net),
+                scenario_to_dict(spec.scenario),
+                mode=mode,
+                seed=self.seed,
+                compliance=compliance,
+                time_to_teleport_s=time_to_teleport_s,
+                sumo_args=tuple(sumo_args),
+                timeout_s=timeout_s,
+            )
+        except BaseException:
+            self.close()
+            raise
+        self.net_file = net
+        self._step = 0
+        self._max_error = 0.0
+        self._fresh = True
+
+    # ------------------------------------------------------------------ plant interface
+    @property
+    def step(self) -> int:
+        return self._step
+
+    @property
+    def conservation_error_veh(self) -> float:
+        return self._max_error
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        if self._fresh and (seed is None or int(seed) == self.seed):
+            obs = self._remote.call("observe")
+        else:
+            if seed is not None:
+                self.seed = int(seed)
+            obs = self._remote.call("reset", self.seed)
+        self._fresh = False
+        self._step = 0
+        self._max_error = 0.0
+        return obs
+
+    def observe(self) -> Observation:
+        return self._remote.call("observe")
+
+    def apply(self, controls: np.ndarray, guided: np.ndarray) -> None:
+        c = np.asarray(controls, float)
+        if c.shape != (self.spec.n_controls,):
+            raise ValueError(f"controls must have shape ({self.spec.n_controls},), not {c.shape}")
+        if not np.all((c >= 0.0) & (c <= 1.0)):
+            raise ValueError("controls must lie in [0, 1]")
+        g = np.asarray(guided, bool)
+        if g.shape != (len(self.spec.od_pairs),):
+            raise ValueError(f"guided must have shape ({len(self.spec.od_pairs)},), not {g.shape}")
+        self._fresh = False
+        self._remote.call("apply", c, g)
+
+    def _second(self, boundary, on_in, on_out, done) -> None:
+        """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
+        tc = self.tc
+        tc.simulationStep()
+        for v in tc.simulation.getArrivedIDList():
+            info = self.veh.pop(v, None)
+            self.arrived += 1
+            self.teleporting.discard(v)
+            if info is not None:
+                done[info[2]] += 1
+        starting = tc.simulation.getStartingTeleportIDList()
+        if starting:
+            self.teleports += len(starting)
+            self.teleporting.update(v for v in starting if v in self.veh)
+        ending = tc.simulation.getEndingTeleportIDList()
+        if ending:
+            self.teleporting.difference_update(ending)
+        for e, what, i in self._counters:
+            cur = set(tc.edge.getLastStepVehicleIDs(e))
+            prev = self._prev_ids[e]
+            if what == "boundary":
+                boundary[i] += len(cur - prev)
+            elif what == "onramp_in":
+                on_in[i] += len(cur - prev)
+            else:
+                on_out[i] += len(prev - cur)
+            self._prev_ids[e] = cur
+
+    def advance(self, n_steps: int) -> np.ndarray:
+        self._fresh = False
+        recs = self._remote.call("advance", int(n_steps))
+        check_finite(self.spec, recs, start_step=self._step, what="the SUMO plant")
+        self._step += len(recs)
+        if len(recs):
+            _, cols, _ = record_layout(self.spec)
+            j = cols.index("conservation_error_veh")
+            self._max_error = max(self._max_error, float(np.abs(recs[:, j]).max()))
+        return recs
+
+    def stats(self) -> dict:
+        """What a run's summary reports of the plant: ``{"sumo": {...}}`` (teleports, never_inserted, ...)."""
+        return {"sumo": self._remote.call("stats")}
+
+    def close(self) -> None:
+        if self._remote is not None:
+            self._remote.close()
+            self._remote = None
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __enter__(self) -> SumoPlant:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
