@@ -37,6 +37,7 @@ def run_policy(
     model plant and what the policy assumes of it (default: the scenario's). Every control step T_c:
     ``obs = plant.observe()``, ``plant.apply(policy.decide(spec, obs, k), guided)``,
     ``plant.advance(T_c / T_s)``. ``on_step(k, n)`` is called after each of the n control steps.
+    A plant with a ``stats()`` method adds what it returns to the result's ``extra`` (and so to the summary).
     Raises :class:`mixflow.model.records.NonFiniteError` as soon as the plant produces NaN or inf.
     """
     if isinstance(policy, str):
@@ -64,6 +65,10 @@ def run_policy(
             bar.update(1)
             if on_step is not None:
                 on_step(kc + 1, nck)
+    extra = dict(policy.stats())
+    plant_stats = getattr(plant, "stats", None)
+    if callable(plant_stats):  # e.g. the SUMO plant's teleports and trips (summary.json's "sumo")
+        extra.update(plant_stats())
     return RunResult(
         spec=spec,
         policy=policy.name,
@@ -73,7 +78,7 @@ def run_policy(
         wall_s=time.perf_counter() - t0,
         mu_per_min=mu * 60.0,
         compliance=eps,
-        extra=policy.stats(),
+        extra=extra,
         guided=guided,
         plant=plant.name,
     )

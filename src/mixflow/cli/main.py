@@ -9,6 +9,7 @@ one line. Warnings are one line each (``mixflow: warning: ...``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -35,7 +36,7 @@ def _policies() -> tuple[str, ...]:
     return POLICIES
 
 
-PLANTS = ("model",)  # mixflow.plants
+PLANTS = ("model", "sumo")  # mixflow.plants
 
 
 def _resolved_toml(spec, policy, fixed_ov) -> str:
@@ -69,8 +70,9 @@ def cmd_run(args) -> int:
     fixed_ov = parse_assignments(args.set) if args.set else {}
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario)
     check_policy(spec, args.policy, args.scenario, limits)
-    with RunFolder(args.out) as folder:
-        res = run_policy(spec, policy, progress=not args.no_progress)
+    plant = _make_plant(args, spec, policy)
+    with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder:
+        res = run_policy(spec, policy, plant=plant, progress=not args.no_progress)
         d = folder.path
         files = ["timeseries.csv", "summary.json", "scenario.resolved.toml"]
         summary = res.summary()
@@ -87,6 +89,27 @@ def cmd_run(args) -> int:
         folder.commit()
     _print_summary(summary, Path(args.out), files + ["manifest.json"])
     return 0
+
+
+def _make_plant(args, spec, policy):
+    """The plant ``--plant`` names (None: the model plant, which run_policy makes)."""
+    if args.plant != "sumo":
+        if args.sumo_mode is not None:
+            raise UsageError("--sumo-mode: only with --plant sumo")
+        return None
+    from mixflow.calibration.sumo import SumoMissing
+    from mixflow.control.mpc import MPCPolicy
+    from mixflow.plants.sumo import SumoPlant
+
+    if isinstance(policy, MPCPolicy):
+        raise UsageError(
+            f"--policy {args.policy} --plant sumo: the MPC predicts from a model state, and there is no estimator "
+            "of it from SUMO's measurements yet; use ngnc, fixed, alinea, perimeter or alinea+perimeter"
+        )
+    try:
+        return SumoPlant(spec, mode=args.sumo_mode or "meso", seed=0 if args.seed is None else args.seed)
+    except SumoMissing as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _print_summary(s: dict, out: Path, files: list[str]) -> None:
@@ -109,6 +132,12 @@ def _print_summary(s: dict, out: Path, files: list[str]) -> None:
         print(
             f"MPC: {m['decisions']} decisions, mean {m['mean_solve_s']:.3f} s, max {m['max_solve_s']:.3f} s, "
             f"{m['model_evaluations']} particle rollouts (compilation before the first decision: {m['warmup_s']:.1f} s)"
+        )
+    if "sumo" in s:
+        m = s["sumo"]
+        print(
+            f"SUMO ({m['mode']}, seed {m['seed']}): {m['vehicles_generated']} vehicles, {m['trips_completed']} trips "
+            f"completed, {m['never_inserted']} never inserted, {m['teleports']} teleports"
         )
     print(f"wall {s['wall_s']:.2f} s (simulation {s['simulation_wall_s']:.2f} s, the rest writing)")
     print(f"wrote {out}/: " + ", ".join(files))
@@ -197,7 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="scenario TOML file")
     r.add_argument("--policy", default="ngnc", choices=_policies(), help="control policy (default: ngnc)")
     r.add_argument(
-        "--plant", default="model", choices=PLANTS, help="what the policy controls (default: model, mixflow's own)"
+        "--plant",
+        default="model",
+        choices=PLANTS,
+        help="what the policy controls (default: model, mixflow's own; sumo: the scenario's network in SUMO, "
+        "needs the optional extra sumo)",
     )
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument(
@@ -215,7 +248,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="override the logit mu (in the scenario's unit: per minute or per second)",
     )
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
-    r.add_argument("--seed", type=int, default=None, help="override the MPC's random seed (control.mpc.seed)")
+    r.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="override the MPC's random seed (control.mpc.seed); with --plant sumo also SUMO's and the trips' "
+        "(default 0)",
+    )
+    r.add_argument(
+        "--sumo-mode",
+        choices=("meso", "micro"),
+        default=None,
+        help="with --plant sumo: SUMO's mesoscopic model (default, fast) or its microsimulation",
+    )
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     r.add_argument("--no-progress", action="store_true", help="no progress display")
     _add_allow_large(r)

@@ -151,7 +151,7 @@ class SumoSession:
             warnings.simplefilter("ignore")  # the parent has seen the scenario's warnings
             sc = parse_scenario(scenario)
         self.spec = spec = compile_spec(sc)
-        self.lay = lay = layout(sc)
+        self.lay = layout(sc)
         self.cfg = sumo_config(sc)
         self.net_file, self.mode = str(net_file), mode
         self.time_to_teleport_s, self.sumo_args = float(time_to_teleport_s), tuple(sumo_args)
@@ -278,6 +278,7 @@ class SumoSession:
         self.arrived = 0
         self.teleports = 0
         self.teleporting: set[str] = set()
+        self.route_departures = np.zeros(len(self.spec.routes), dtype=np.int64)
         self.step = 0
         self.max_error = 0
         self.controls = np.ones(self.spec.n_controls)
@@ -474,6 +475,7 @@ class SumoSession:
             rid = self._route_id(y, 0, origin, dest)
             self._add(f"v{i}", rid, y, self.origin_of_route[y])
             route_count[y] += 1
+            self.route_departures[y] += 1
 
     # ------------------------------------------------------------------ actuators
     def _set_green(self, tls: str, frac: float) -> None:
@@ -675,6 +677,9 @@ class SumoSession:
             "teleports": int(self.teleports),
             "conservation_error_veh": int(self.max_error),
             "routes_built": len(self._routes),
+            "departures_by_route": {
+                rt.label: int(n) for rt, n in zip(self.spec.routes, self.route_departures, strict=True)
+            },
             "sumo_wall_s": time.perf_counter() - self.t0_wall,
         }
 
