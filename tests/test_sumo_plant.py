@@ -1,0 +1,215 @@
+"""SUMO as the plant (mixflow.plants.sumo): the plant contract, exact bookkeeping, the actuators, the loop, the CLI.
+
+Everything runs a short, light variant of the paper's case study (10-20 min, a fifth of its demand
+and initial load) in SUMO's mesoscopic mode: a few seconds of SUMO per test.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import tomli_w
+
+from mixflow.cli import main
+from mixflow.model.records import record_layout
+from mixflow.model.spec import compile_spec
+from mixflow.plants.base import Observation, Plant
+from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+
+from .conftest import PAPER
+
+SCALE = 0.2
+
+
+def short_paper(horizon_s: float = 600.0, scale: float = SCALE) -> dict:
+    d = scenario_to_dict(load_scenario(PAPER))
+    d["simulation"]["horizon_s"] = horizon_s
+    for dm in d["demand"]:
+        dm["rate_veh_s"] *= scale
+    for r in d["regions"]:
+        r["initial_accumulation_veh"] *= scale
+    return d
+
+
+def _sumo_or_skip():
+    pytest.importorskip("libsumo")
+    from mixflow.plants.sumo import libsumo_missing
+
+    why = libsumo_missing()
+    if why is not None:
+        pytest.skip(why)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return compile_spec(parse_scenario(short_paper()))
+
+
+@pytest.fixture(scope="module")
+def plant(spec):
+    """One SUMO child for the module (each test resets it); every traveller complies when guided."""
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    with SumoPlant(spec, seed=1, compliance=1.0) as p:
+        yield p
+
+
+def run(plant, controls, n_steps, *, guided=None, seed=1):
+    spec = plant.spec
+    plant.reset(seed=seed)
+    g = np.zeros(len(spec.od_pairs), bool) if guided is None else guided
+    plant.apply(np.asarray(controls, float), g)
+    return plant.advance(n_steps)
+
+
+def col(spec, name):
+    return record_layout(spec)[1].index(name)
+
+
+def test_plant_contract(plant, spec):
+    assert isinstance(plant, Plant) and plant.name == "sumo"
+    obs = plant.reset(seed=1)
+    assert isinstance(obs, Observation) and obs.state is None and obs.step == 0
+    nr = len(spec.region_names)
+    assert obs.region_accumulation.shape == (nr,)
+    assert obs.cell_density.shape == (len(spec.arrays.g_exp),)
+    assert obs.onramp_density.shape == (len(spec.onramp_labels),)
+    assert obs.offramp_density.shape == (len(spec.offramp_labels),)
+    assert obs.origin_queue.shape == (len(spec.origin_nodes),)
+    assert obs.route_travel_time_s.shape == (len(spec.routes),) and (obs.route_travel_time_s > 0).all()
+    # t = 0 matches the model's initial state to the rounding (vehicles SUMO could not place yet wait)
+    init = spec.initial["region_veh"]
+    placed = obs.region_accumulation.sum() + obs.origin_queue.sum()
+    assert abs(placed - init.sum()) <= nr
+    assert np.all(obs.region_accumulation >= 0.95 * init)
+    k0 = spec.initial["density_veh_m"][spec.arrays.g_exp]
+    assert abs(obs.cell_density.sum() - k0.sum()) * 500 <= len(k0)
+    assert obs.leg_accumulation.sum() == pytest.approx(obs.region_accumulation.sum())
+
+    plant.apply(np.ones(spec.n_controls), np.zeros(len(spec.od_pairs), bool))
+    recs = plant.advance(6)
+    assert recs.shape == (6, len(record_layout(spec)[1])) and np.isfinite(recs).all()
+    assert plant.step == 6 and plant.conservation_error_veh == 0
+    more = plant.advance(spec.n_steps)  # clipped to the horizon
+    assert len(more) == spec.n_steps - 6 and plant.advance(1).shape == (0, recs.shape[1])
+    obs = plant.observe()
+    assert obs.step == spec.n_steps and obs.time_s == spec.n_steps * 10
+    assert set(obs.flows) == {"region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out"}
+    assert obs.leg_accumulation.sum() == pytest.approx(obs.region_accumulation.sum())
+    all_recs = np.concatenate([recs, more])
+    assert np.all(all_recs[:, col(spec, "conservation_error_veh")] == 0)
+    assert all_recs[:, col(spec, "tts_veh_s")].min() > 0
+    s = plant.stats()["sumo"]
+    assert s["trips_completed"] > 0 and s["conservation_error_veh"] == 0 and s["mode"] == "meso"
+    assert s["vehicles_generated"] == s["trips_completed"] + s["in_network_at_end"] + s["never_inserted"]
+
+
+def test_same_seed_same_records(plant, spec):
+    ones = np.ones(spec.n_controls)
+    a = run(plant, ones, 30, seed=7)
+    b = run(plant, ones, 30, seed=7)
+    c = run(plant, ones, 30, seed=8)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_closed_meter_lets_no_vehicle_onto_the_mainline(plant, spec):
+    c = np.ones(spec.n_controls)
+    j = spec.control_labels.index("eta[SR1:E12]")
+    c[j] = 0.0
+    recs = run(plant, c, spec.n_steps)
+    g, cols, _ = record_layout(spec)
+    assert np.all(recs[:, cols.index("onramp_SR1:E12")] == 0)
+    assert recs[:, cols.index("onramp_SR2:E21")].sum() > 0  # an open meter lets them through
+    assert recs[:, cols.index("F_SR1")].sum() > 0  # vehicles did enter SR1's ramps
+    obs = plant.observe()
+    o = spec.onramp_labels.index("SR1:E12")
+    assert obs.onramp_density[o] * spec.arrays.e_lr[0] >= 5  # and queue behind the red meter
+
+
+def test_closed_gate_stops_crossings_that_way(plant, spec):
+    c = np.ones(spec.n_controls)
+    c[spec.control_labels.index("u[SR1:SR2]")] = 0.0
+    recs = run(plant, c, spec.n_steps)
+    _, cols, _ = record_layout(spec)
+    assert np.all(recs[:, cols.index("boundary_SR1:SR2")] == 0)
+    assert recs[:, cols.index("boundary_SR2:SR1")].sum() > 0
+
+
+def test_full_guidance_sends_compliant_travellers_on_the_first_route(plant, spec):
+    c = np.ones(spec.n_controls)  # guidance variables 1: every share on each OD pair's first route
+    run(plant, c, 30, guided=np.ones(len(spec.od_pairs), bool))
+    by_route = plant.stats()["sumo"]["departures_by_route"]
+    alt = [routes for routes in spec.od_route_index if len(routes) > 1]
+    assert alt
+    for routes in alt:
+        assert all(by_route[spec.routes[y].label] == 0 for y in routes[1:])
+    assert sum(by_route[spec.routes[routes[0]].label] for routes in alt) > 0
+
+
+def test_ngnc_closed_loop():
+    _sumo_or_skip()
+    from mixflow.loop import run_policy
+    from mixflow.plants.sumo import SumoPlant
+
+    spec = compile_spec(parse_scenario(short_paper(horizon_s=1200.0)))
+    with SumoPlant(spec, seed=2) as p:
+        res = run_policy(spec, "ngnc", plant=p, progress=False)
+    assert res.plant == "sumo" and res.records.shape[0] == spec.n_steps
+    assert res.conservation_error_veh == 0
+    s = res.summary()
+    assert s["plant"] == "sumo" and s["sumo"]["trips_completed"] > 0 and s["sumo"]["conservation_error_veh"] == 0
+
+
+def _short_file(tmp_path, horizon_s=600.0):
+    path = tmp_path / "short.toml"
+    path.write_bytes(tomli_w.dumps(short_paper(horizon_s=horizon_s)).encode())
+    return path
+
+
+def test_cli_run_on_sumo(tmp_path, capsys):
+    _sumo_or_skip()
+    out = tmp_path / "out"
+    rc = main(
+        ["run", str(_short_file(tmp_path)), "--policy", "ngnc", "--plant", "sumo", "--seed", "3"]
+        + ["--out", str(out), "--no-plots", "--no-progress"]
+    )
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["plant"] == "sumo" and s["conservation_error_veh"] == 0
+    for k in ("teleports", "never_inserted", "trips_completed", "conservation_error_veh", "vehicles_generated"):
+        assert k in s["sumo"], k
+    assert s["sumo"]["seed"] == 3 and s["sumo"]["mode"] == "meso" and s["sumo"]["trips_completed"] > 0
+    assert "SUMO (meso, seed 3)" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- without SUMO
+
+
+def test_cli_without_sumo_is_one_line(tmp_path, capsys, monkeypatch):
+    import mixflow.plants.sumo as ps
+
+    monkeypatch.setattr(ps, "libsumo_missing", lambda: "SUMO is not installed: install the optional extra")
+    out = tmp_path / "out"
+    rc = main(["run", str(_short_file(tmp_path)), "--plant", "sumo", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().count("\n") == 0 and "SUMO is not installed" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--policy", "cgc", "--plant", "sumo"], ["MPC", "estimator"]),
+        (["--sumo-mode", "micro"], ["--sumo-mode", "--plant sumo"]),
+    ],
+)
+def test_cli_refuses_what_the_sumo_plant_cannot_do(tmp_path, capsys, argv, words):
+    rc = main(["run", str(_short_file(tmp_path)), *argv, "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().count("\n") == 0, err
+    for w in words:
+        assert w in err
