@@ -58,12 +58,15 @@ measurements; where a column means something else than in the model, it says her
 * ``density_E.c``: vehicles on the cell / its length (veh/m, all lanes).
 * ``tts_veh_s``: the sum over the step's seconds of the vehicles in the network and waiting for
   insertion (veh s), i.e. T_s times their mean over the step.
-* ``conservation_error_veh``: generated - (arrived + in the network + teleporting + waiting),
-  counted vehicle by vehicle (an integer: 0 unless a vehicle is lost).
+* ``conservation_error_veh``: generated - (arrived + in the network + waiting), counted vehicle
+  by vehicle (an integer: 0 unless a vehicle is lost). SUMO holds a vehicle it teleports on no
+  edge (in meso it may wait there for a free segment): such a vehicle counts in the network, in
+  the region, cell or ramp of the edge its route is at.
 * ``held_*``: 0 (not measured).
 
-Teleports in micro may let a vehicle jump over a counting edge (a gate or a metered stretch), so
-a teleport can miss one boundary or on-ramp count; conservation is not affected.
+A teleport may let a vehicle jump over a counting edge (a gate or a metered stretch), so it can
+miss one boundary or on-ramp count, and it lets a vehicle past a red gate or meter (raise
+``time_to_teleport_s``, or -1 for none, where that matters); conservation is not affected.
 """
 
 from __future__ import annotations
@@ -268,6 +271,7 @@ class SumoSession:
         self.next_dep = 0
         self._all_edges = list(tc.edge.getIDList())
         self._edge_buckets = np.array([self._edge_bucket(e) for e in self._all_edges], dtype=np.int64)
+        self._bucket_of = dict(zip(self._all_edges, self._edge_buckets.tolist(), strict=True))
         self._region_edges = [
             (e, int(b)) for e, b in zip(self._all_edges, self._edge_buckets, strict=True) if b < self.nR
         ]
@@ -276,8 +280,7 @@ class SumoSession:
         self.veh: dict[str, tuple[int, int, int]] = {}  # id -> (route, origin node, destination code)
         self.generated = 0
         self.arrived = 0
-        self.teleports = 0
-        self.teleporting: set[str] = set()
+        self.off_road_max = 0
         self.route_departures = np.zeros(len(self.spec.routes), dtype=np.int64)
         self.step = 0
         self.max_error = 0
@@ -520,16 +523,27 @@ class SumoSession:
             out += [(ramp.queue_edge, "onramp_in", o), (ramp.metered_edge, "onramp_out", o)]
         return out
 
-    def _bucket_counts(self) -> np.ndarray:
-        get = self.tc.edge.getLastStepVehicleNumber
-        n = np.array([get(e) for e in self._all_edges], dtype=float)
-        return np.bincount(self._edge_buckets, weights=n, minlength=self.n_buckets)
+    def _counts(self) -> tuple[np.ndarray, list[str], list[str]]:
+        """(vehicles per bucket, ids waiting for insertion, ids of the vehicles off every edge).
 
-    def _invisible_teleporting(self) -> int:
-        if not self.teleporting:
-            return 0
-        visible = set(self.tc.vehicle.getIDList())
-        return len(self.teleporting - visible)
+        Vehicles on the road are counted on their edges. SUMO also holds vehicles on no edge while it
+        teleports them (in meso they wait there for a free segment): those count in the bucket of
+        the edge their route is at, found vehicle by vehicle when SUMO's count of vehicles still
+        expected exceeds those on edges and waiting."""
+        tc = self.tc
+        get = tc.edge.getLastStepVehicleNumber
+        n = np.array([get(e) for e in self._all_edges], dtype=float)
+        counts = np.bincount(self._edge_buckets, weights=n, minlength=self.n_buckets)
+        pending = list(tc.simulation.getPendingVehicles())
+        off: list[str] = []
+        if tc.simulation.getMinExpectedNumber() > int(round(counts.sum())) + len(pending):
+            off = sorted(self.veh.keys() - set(tc.vehicle.getIDList()) - set(pending))
+            for v in off:
+                route = tc.vehicle.getRoute(v)
+                e = route[min(max(tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
+                counts[self._bucket_of.get(e, self.b_other)] += 1
+            self.off_road_max = max(self.off_road_max, len(off))
+        return counts, pending, off
 
     def _second(self, boundary, on_in, on_out, done) -> None:
         """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
@@ -538,16 +552,8 @@ class SumoSession:
         for v in tc.simulation.getArrivedIDList():
             info = self.veh.pop(v, None)
             self.arrived += 1
-            self.teleporting.discard(v)
             if info is not None:
                 done[info[2]] += 1
-        starting = tc.simulation.getStartingTeleportIDList()
-        if starting:
-            self.teleports += len(starting)
-            self.teleporting.update(v for v in starting if v in self.veh)
-        ending = tc.simulation.getEndingTeleportIDList()
-        if ending:
-            self.teleporting.difference_update(ending)
         for e, what, i in self._counters:
             cur = set(tc.edge.getLastStepVehicleIDs(e))
             prev = self._prev_ids[e]
@@ -560,7 +566,7 @@ class SumoSession:
             self._prev_ids[e] = cur
 
     def advance(self, n_steps: int) -> np.ndarray:
-        spec, tc, A = self.spec, self.tc, self.spec.arrays
+        spec, A = self.spec, self.spec.arrays
         g = self.groups
         n = min(int(n_steps), spec.n_steps - self.step)
         rows = np.zeros((max(n, 0), len(self.columns)))
@@ -578,13 +584,12 @@ class SumoSession:
                 self._depart(t, t + 1.0, route_count)
                 self._second(boundary, on_in, on_out, done)
                 tts += float(self.generated - self.arrived)  # in the network or waiting, for 1 s
-            counts = self._bucket_counts()
-            pending = tc.simulation.getPendingVehicles()
+            counts, pending, _ = self._counts()
             queue = np.zeros(len(spec.origin_nodes))
             for v in pending:
                 info = self.veh.get(v)
                 queue[info[1] if info is not None else 0] += 1
-            inside = int(round(counts.sum())) + self._invisible_teleporting()
+            inside = int(round(counts.sum()))
             err = self.generated - (self.arrived + inside + len(pending))
             self.max_error = max(self.max_error, abs(err))
             row = rows[k]
@@ -629,19 +634,24 @@ class SumoSession:
 
     def observe(self) -> Observation:
         spec, A = self.spec, self.spec.arrays
-        counts = self._bucket_counts()
+        counts, pending, off = self._counts()
         legs = np.zeros(len(A.leg_region))
         get_ids = self.tc.edge.getLastStepVehicleIDs
-        for e, r in self._region_edges:
-            for v in get_ids(e):
-                info = self.veh.get(v)
-                lg = self.leg_of.get((info[0], r)) if info is not None else None
-                if lg is None:
-                    lg = self.first_leg_of_region.get(r)
-                if lg is not None:
-                    legs[lg] += 1
+        on_region = [(v, r) for e, r in self._region_edges for v in get_ids(e)]
+        for v in off:
+            route = self.tc.vehicle.getRoute(v)
+            e = route[min(max(self.tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
+            if self._bucket_of.get(e, self.b_other) < self.nR:
+                on_region.append((v, self._bucket_of[e]))
+        for v, r in on_region:
+            info = self.veh.get(v)
+            lg = self.leg_of.get((info[0], r)) if info is not None else None
+            if lg is None:
+                lg = self.first_leg_of_region.get(r)
+            if lg is not None:
+                legs[lg] += 1
         queue = np.zeros(len(spec.origin_nodes))
-        for v in self.tc.simulation.getPendingVehicles():
+        for v in pending:
             info = self.veh.get(v)
             queue[info[1] if info is not None else 0] += 1
         flows = {}
@@ -665,6 +675,13 @@ class SumoSession:
             state=None,
         )
 
+    def teleports(self) -> int:
+        """Teleports so far, from SUMO's statistics (libsumo's teleport lists stay empty in meso)."""
+        try:
+            return int(float(self.tc.simulation.getParameter("", "stats.teleports.total")))
+        except Exception:  # noqa: BLE001 - an older SUMO: its teleport counter
+            return int(self.tc.simulation.getStartingTeleportNumber())
+
     def stats(self) -> dict:
         pending = len(self.tc.simulation.getPendingVehicles())
         return {
@@ -674,7 +691,8 @@ class SumoSession:
             "trips_completed": int(self.arrived),
             "in_network_at_end": int(self.generated - self.arrived - pending),
             "never_inserted": int(pending),
-            "teleports": int(self.teleports),
+            "teleports": self.teleports(),
+            "max_off_road": int(self.off_road_max),
             "conservation_error_veh": int(self.max_error),
             "routes_built": len(self._routes),
             "departures_by_route": {
@@ -784,34 +802,6 @@ class SumoPlant:
             raise ValueError(f"guided must have shape ({len(self.spec.od_pairs)},), not {g.shape}")
         self._fresh = False
         self._remote.call("apply", c, g)
-
-    def _second(self, boundary, on_in, on_out, done) -> None:
-        """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
-        tc = self.tc
-        tc.simulationStep()
-        for v in tc.simulation.getArrivedIDList():
-            info = self.veh.pop(v, None)
-            self.arrived += 1
-            self.teleporting.discard(v)
-            if info is not None:
-                done[info[2]] += 1
-        starting = tc.simulation.getStartingTeleportIDList()
-        if starting:
-            self.teleports += len(starting)
-            self.teleporting.update(v for v in starting if v in self.veh)
-        ending = tc.simulation.getEndingTeleportIDList()
-        if ending:
-            self.teleporting.difference_update(ending)
-        for e, what, i in self._counters:
-            cur = set(tc.edge.getLastStepVehicleIDs(e))
-            prev = self._prev_ids[e]
-            if what == "boundary":
-                boundary[i] += len(cur - prev)
-            elif what == "onramp_in":
-                on_in[i] += len(cur - prev)
-            else:
-                on_out[i] += len(prev - cur)
-            self._prev_ids[e] = cur
 
     def advance(self, n_steps: int) -> np.ndarray:
         self._fresh = False
