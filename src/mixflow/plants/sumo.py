@@ -11,14 +11,17 @@ counted (:meth:`SumoPlant.stats`).
 **Initial state.** At t = 0 the scenario's initial state is loaded as vehicles: each region
 leg's share of the region's initial accumulation (:func:`mixflow.model.state.initial_state`:
 the split over routes in proportion to their demand at t = 0), rounded by largest remainder so
-that the region total is ``round(n_i(0))``, each vehicle on a random street of the region
-(spread along the street and over its lanes), routed along the rest of its route from that leg
-on; each mainline cell's ``round(k(0) L_s)`` vehicles, split over the classes present there the
-same way, spread along the cell, routed from the cell to the class's exit and on. On-ramps,
-off-ramps and origin queues start empty, as in the model. So at t = 0 region and cell totals
-match the model's to the rounding (< 1 veh each), the split by route to the rounding of each leg;
-vehicles that SUMO cannot place at once wait for insertion (their region or expressway's origin
-queue) and enter within the first seconds.
+that the region total is ``round(n_i(0))``, each vehicle on a street of the region drawn in
+proportion to its lane length, evenly spaced along the street and over its lanes, routed along
+the rest of its route from that leg on; each mainline cell's ``round(k(0) L_s)`` vehicles, split
+over the classes present there the same way, spread along the cell's mainline lanes, routed from
+the cell to the class's exit and on. On-ramps, off-ramps and origin queues start empty, as in the
+model. In micro every vehicle is on the road at t = 0 (the paper's 6000 + 3000 + 340 included):
+region and cell totals match the model's to the rounding (< 1 veh each), the split by route to
+the rounding of each leg. Meso inserts a vehicle only into a segment below its jam threshold,
+so a congested start is only partly placed: of the paper's SR1 (6000 veh, above n_cr) about
+4900 are on the road at t = 0, the rest wait for insertion (SR1's origin queue) and enter as
+room frees; a light start (below ~50 veh/km/lane) is placed in full.
 
 **Demand.** :func:`mixflow.plants.departures.poisson_departures` with a generator seeded from the
 plant's seed; each departure is added in its second with a prebuilt route
@@ -252,7 +255,9 @@ class SumoSession:
             "--duration-log.disable", "true",
         ]  # fmt: skip
         if self.mode == "meso":
-            args += ["--mesosim", "true", "--meso-junction-control", "true"]
+            # eager insertion: a vehicle that cannot enter its segment does not hold back the others of its
+            # edge (without it, meso places about a fifth of a congested initial state at t = 0)
+            args += ["--mesosim", "true", "--meso-junction-control", "true", "--eager-insert", "true"]
         return args + list(self.sumo_args)
 
     def reset(self, seed: int | None = None) -> Observation:
@@ -405,11 +410,14 @@ class SumoSession:
                 continue
             counts = _largest_remainder(st.n[0, legs], round(float(nr0[r])))
             node = spec.origin_nodes.index(region) if region in spec.origin_nodes else 0
+            streets = self.street_edges[region]
+            room = np.array([tc.lane.getLength(f"{e}_0") * tc.edge.getLaneNumber(e) for e in streets])
+            room = room / room.sum()  # streets drawn in proportion to their lane length
             for lg, m in zip(legs, counts, strict=True):
                 y = int(A.leg_route[lg])
                 li = self._route_leg_index(y, int(lg))
-                for _ in range(int(m)):
-                    e = self._random_street(region, rng)
+                for j in rng.choice(len(streets), size=int(m), p=room):
+                    e = streets[int(j)]
                     dest = self._random_street(region, rng, avoid=e) if self._dest_code(y) < self.nR else None
                     placed.setdefault(e, []).append((y, li, dest, node, None))
         # mainline cells
@@ -442,7 +450,10 @@ class SumoSession:
                 cw = self.lay.carriageways[self.lay.edge_kind[edge][1]]
                 lane0, nl = lanes - cw.lanes, cw.lanes  # the mainline lanes (acceleration lanes are the rightmost)
             per_lane = -(-len(vehs) // nl)
-            for i, (y, li, dest, node, cell) in enumerate(vehs):
+            # evenly spaced, over the lanes; the ones furthest downstream first, so that each follows a
+            # vehicle already there (micro inserts a vehicle only where the one behind can still brake)
+            for i in reversed(range(len(vehs))):
+                y, li, dest, node, cell = vehs[i]
                 rid = self._route_id(y, li, edge, dest, cell)
                 pos = (i // nl + 0.5) * length / per_lane
                 self._add(f"i{k}", rid, y, node, lane=str(lane0 + i % nl), pos=f"{min(pos, length - 0.1):.2f}")
