@@ -164,6 +164,21 @@ def test_ngnc_closed_loop():
     assert s["plant"] == "sumo" and s["sumo"]["trips_completed"] > 0 and s["sumo"]["conservation_error_veh"] == 0
 
 
+def test_micro_places_the_initial_state_and_conserves():
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    spec = compile_spec(parse_scenario(short_paper(horizon_s=120.0)))
+    with SumoPlant(spec, mode="micro", seed=4) as p:
+        obs = p.reset()
+        assert np.array_equal(obs.region_accumulation, np.round(spec.initial["region_veh"]))
+        assert obs.origin_queue.sum() == 0
+        p.apply(np.ones(spec.n_controls), np.zeros(len(spec.od_pairs), bool))
+        recs = p.advance(spec.n_steps)
+        assert np.isfinite(recs).all() and p.conservation_error_veh == 0
+        assert p.stats()["sumo"]["mode"] == "micro"
+
+
 def _short_file(tmp_path, horizon_s=600.0):
     path = tmp_path / "short.toml"
     path.write_bytes(tomli_w.dumps(short_paper(horizon_s=horizon_s)).encode())
