@@ -7,6 +7,7 @@ and initial load) in SUMO's mesoscopic mode: a few seconds of SUMO per test.
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -157,7 +158,10 @@ def test_ngnc_closed_loop():
 
     spec = compile_spec(parse_scenario(short_paper(horizon_s=1200.0)))
     with SumoPlant(spec, seed=2) as p:
+        pid = p._remote.pid
         res = run_policy(spec, "ngnc", plant=p, progress=False)
+    with pytest.raises(ProcessLookupError):  # closing the plant ended SUMO's process
+        os.kill(pid, 0)
     assert res.plant == "sumo" and res.records.shape[0] == spec.n_steps
     assert res.conservation_error_veh == 0
     s = res.summary()
