@@ -27,7 +27,8 @@ room frees; a light start (below ~50 veh/km/lane) is placed in full.
 plant's seed; each departure is added in its second with a prebuilt route
 (``vehicle.add``). A region origin or destination is a random street of the region (uniform
 over its streets, never the same street for both), an expressway origin its first cell, an
-expressway destination its last. Each traveller's route: :func:`~mixflow.plants.departures.choose_route`
+expressway destination its last; a region trip starts and ends at a random point of its first and last
+streets. Each traveller's route: :func:`~mixflow.plants.departures.choose_route`
 with the measured route travel times (recomputed every step of T_s), the compliance epsilon (the
 scenario's unless given) and the guided OD pairs of :meth:`SumoPlant.apply`. A mixflow route
 becomes SUMO edges by the shortest paths between its waypoints
@@ -385,8 +386,12 @@ class SumoSession:
 
     # ------------------------------------------------------------------ vehicles
     def _add(self, vid: str, rid: str, y: int, origin_node: int, *, lane="best", pos="base", speed="max") -> None:
-        self.tc.vehicle.add(vid, rid, depart="now", departLane=lane, departPos=pos, departSpeed=speed)
-        self.veh[vid] = (y, origin_node, self._dest_code(y))
+        dest = self._dest_code(y)
+        arrival = "random" if dest < self.nR else "max"  # a trip into a region ends anywhere on its last street
+        self.tc.vehicle.add(
+            vid, rid, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
+        )
+        self.veh[vid] = (y, origin_node, dest)
         self.generated += 1
 
     def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
@@ -487,7 +492,9 @@ class SumoSession:
                 origin = self.lay.carriageways[o].first_edge
             dest = self._random_street(dn, self.rng, avoid=origin) if dn in self.ridx else None
             rid = self._route_id(y, 0, origin, dest)
-            self._add(f"v{i}", rid, y, self.origin_of_route[y])
+            # a trip from a region starts anywhere on its first street (random point to random point, as the
+            # trip lengths of Section III-C), one from an expressway at its upstream end
+            self._add(f"v{i}", rid, y, self.origin_of_route[y], pos="random" if o in self.ridx else "base")
             route_count[y] += 1
             self.route_departures[y] += 1
 
