@@ -19,9 +19,10 @@ the cell to the class's exit and on. On-ramps, off-ramps and origin queues start
 model. In micro every vehicle is on the road at t = 0 (the paper's 6000 + 3000 + 340 included):
 region and cell totals match the model's to the rounding (< 1 veh each), the split by route to
 the rounding of each leg. Meso inserts a vehicle only into a segment below its jam threshold,
-so a congested start is only partly placed: of the paper's SR1 (6000 veh, above n_cr) about
-4900 are on the road at t = 0, the rest wait for insertion (SR1's origin queue) and enter as
-room frees; a light start (below ~50 veh/km/lane) is placed in full.
+and one it cannot insert holds back the rest of its street, so a congested start is only partly
+placed: of the paper's SR1 (6000 veh, above n_cr) about 3800 are on the road at t = 0 (SR2's
+3000: 2700), the rest wait for insertion (their region's origin queue) and enter as room frees;
+a light start (the tests' fifth of the paper's) is placed to within 1%.
 
 **Demand.** :func:`mixflow.plants.departures.poisson_departures` with a generator seeded from the
 plant's seed; each departure is added in its second with a prebuilt route
@@ -95,6 +96,7 @@ __all__ = ["SUMO_MODES", "SumoSession", "SumoPlant", "libsumo_missing"]
 
 SUMO_MODES = ("meso", "micro")
 PROGRAM_ID = "mixflow"
+MESO_SEGMENT_M = 98.0  # meso's segment length (SUMO's default)
 
 
 def libsumo_missing() -> str | None:
@@ -256,9 +258,7 @@ class SumoSession:
             "--duration-log.disable", "true",
         ]  # fmt: skip
         if self.mode == "meso":
-            # eager insertion: a vehicle that cannot enter its segment does not hold back the others of its
-            # edge (without it, meso places about a fifth of a congested initial state at t = 0)
-            args += ["--mesosim", "true", "--meso-junction-control", "true", "--eager-insert", "true"]
+            args += ["--mesosim", "true", "--meso-junction-control", "true", "--meso-edgelength", f"{MESO_SEGMENT_M:g}"]
         return args + list(self.sumo_args)
 
     def reset(self, seed: int | None = None) -> Observation:
@@ -455,12 +455,19 @@ class SumoSession:
                 cw = self.lay.carriageways[self.lay.edge_kind[edge][1]]
                 lane0, nl = lanes - cw.lanes, cw.lanes  # the mainline lanes (acceleration lanes are the rightmost)
             per_lane = -(-len(vehs) // nl)
-            # evenly spaced, over the lanes; the ones furthest downstream first, so that each follows a
-            # vehicle already there (micro inserts a vehicle only where the one behind can still brake)
-            for i in reversed(range(len(vehs))):
+            pos_of = [(i // nl + 0.5) * length / per_lane for i in range(len(vehs))]
+            # evenly spaced, over the lanes. Micro: the ones furthest downstream first, so that each follows a
+            # vehicle already there (it inserts a vehicle only where the one behind can still brake). Meso: one
+            # vehicle per segment in turn, since a vehicle its segment cannot take holds back the rest of the edge
+            order = list(reversed(range(len(vehs))))
+            if self.mode == "meso":
+                seg = [int(x // MESO_SEGMENT_M) for x in pos_of]
+                rank = [sum(1 for j in range(i) if seg[j] == seg[i]) for i in range(len(vehs))]
+                order.sort(key=lambda i: (rank[i], -pos_of[i]))
+            for i in order:
                 y, li, dest, node, cell = vehs[i]
                 rid = self._route_id(y, li, edge, dest, cell)
-                pos = (i // nl + 0.5) * length / per_lane
+                pos = pos_of[i]
                 self._add(f"i{k}", rid, y, node, lane=str(lane0 + i % nl), pos=f"{min(pos, length - 0.1):.2f}")
                 k += 1
 
