@@ -26,7 +26,7 @@ import numpy as np
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
-__all__ = ["Observation", "Plant"]
+__all__ = ["Observation", "Plant", "PlantBase"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,3 +82,33 @@ class Plant(Protocol):
     def apply(self, controls: np.ndarray, guided: np.ndarray) -> None: ...
 
     def advance(self, n_steps: int) -> np.ndarray: ...
+
+
+class PlantBase:
+    """What every plant keeps the same way: the steps run since the reset and the largest
+    conservation error seen (``_step``, ``_max_error``, set by the plant's ``reset``/``advance``)."""
+
+    spec: NetworkSpec
+    _step: int = 0
+    _max_error: float = 0.0
+
+    @property
+    def step(self) -> int:
+        return self._step
+
+    @property
+    def conservation_error_veh(self) -> float:
+        return self._max_error
+
+    def _checked(self, controls, guided) -> tuple[np.ndarray, np.ndarray]:
+        """``apply``'s arguments as arrays, or ValueError: controls [n_controls] in [0, 1],
+        guided [n_od] (truth values)."""
+        c = np.asarray(controls, float)
+        if c.shape != (self.spec.n_controls,):
+            raise ValueError(f"controls must have shape ({self.spec.n_controls},), not {c.shape}")
+        if not np.all((c >= 0.0) & (c <= 1.0)):
+            raise ValueError("controls must lie in [0, 1]")
+        g = np.asarray(guided, bool)
+        if g.shape != (len(self.spec.od_pairs),):
+            raise ValueError(f"guided must have shape ({len(self.spec.od_pairs)},), not {g.shape}")
+        return c.copy(), g

@@ -8,12 +8,12 @@ from mixflow.model.records import NonFiniteError, check_finite, record_layout
 from mixflow.model.simulate import simulate
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State, initial_state
-from mixflow.plants.base import Observation
+from mixflow.plants.base import Observation, PlantBase
 
 __all__ = ["ModelPlant"]
 
 
-class ModelPlant:
+class ModelPlant(PlantBase):
     """mixflow's model as the plant: one copy (batch 1) of the state, advanced with the controls applied.
 
     ``mu_per_s`` and ``compliance`` are the plant's drivers (default: the scenario's); a controller may
@@ -40,14 +40,6 @@ class ModelPlant:
 
     # ------------------------------------------------------------------ plant interface
     @property
-    def step(self) -> int:
-        return self._step
-
-    @property
-    def conservation_error_veh(self) -> float:
-        return self._max_error
-
-    @property
     def state(self) -> State:
         """The current state (a copy: the plant's own is not handed out)."""
         return self._state.copy()
@@ -62,13 +54,8 @@ class ModelPlant:
         return self.observe()
 
     def apply(self, controls: np.ndarray, guided: np.ndarray) -> None:
-        c = np.asarray(controls, float)
-        if c.shape != (self.spec.n_controls,):
-            raise ValueError(f"controls must have shape ({self.spec.n_controls},), not {c.shape}")
-        if not np.all((c >= 0.0) & (c <= 1.0)):
-            raise ValueError("controls must lie in [0, 1]")
-        self._controls = c.copy()
-        self._eps_od = np.where(np.asarray(guided, bool), self.compliance, 0.0)
+        self._controls, g = self._checked(controls, guided)
+        self._eps_od = np.where(g, self.compliance, 0.0)
 
     def advance(self, n_steps: int) -> np.ndarray:
         n = min(int(n_steps), self.spec.n_steps - self._step)

@@ -88,7 +88,7 @@ import numpy as np
 from mixflow.model.records import check_finite, record_layout
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route
-from mixflow.plants.base import Observation
+from mixflow.plants.base import Observation, PlantBase
 from mixflow.plants.departures import choose_route, poisson_departures
 from mixflow.plants.sumo_network import route_waypoints
 
@@ -730,7 +730,7 @@ class SumoSession:
 # --------------------------------------------------------------------------- the parent's side
 
 
-class SumoPlant:
+class SumoPlant(PlantBase):
     """SUMO as the plant of a closed loop (see the module docstring); use it as a context manager
     or call :meth:`close`, which ends the SUMO child process.
 
@@ -793,14 +793,6 @@ class SumoPlant:
         self._fresh = True
 
     # ------------------------------------------------------------------ plant interface
-    @property
-    def step(self) -> int:
-        return self._step
-
-    @property
-    def conservation_error_veh(self) -> float:
-        return self._max_error
-
     def reset(self, *, seed: int | None = None) -> Observation:
         if self._fresh and (seed is None or int(seed) == self.seed):
             obs = self._remote.call("observe")
@@ -817,14 +809,7 @@ class SumoPlant:
         return self._remote.call("observe")
 
     def apply(self, controls: np.ndarray, guided: np.ndarray) -> None:
-        c = np.asarray(controls, float)
-        if c.shape != (self.spec.n_controls,):
-            raise ValueError(f"controls must have shape ({self.spec.n_controls},), not {c.shape}")
-        if not np.all((c >= 0.0) & (c <= 1.0)):
-            raise ValueError("controls must lie in [0, 1]")
-        g = np.asarray(guided, bool)
-        if g.shape != (len(self.spec.od_pairs),):
-            raise ValueError(f"guided must have shape ({len(self.spec.od_pairs)},), not {g.shape}")
+        c, g = self._checked(controls, guided)
         self._fresh = False
         self._remote.call("apply", c, g)
 
