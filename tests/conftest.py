@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import copy
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mixflow import compile_spec, initial_state, load_scenario, parse_scenario
+
+# A shell without job control starts background commands with SIGINT ignored, and the programs
+# the tests start would inherit that: the Ctrl-C tests would then test the shell, not mixflow.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
