@@ -159,4 +159,38 @@ def rng():
     return np.random.default_rng(12345)
 
 
+def sumo_or_skip():
+    """The SUMO binary's path (``mixflow.calibration.sumo.find_sumo``), or skip the test without SUMO."""
+    pytest.importorskip("sumolib")
+    from mixflow.calibration import sumo as sumo_mod
+
+    try:
+        return sumo_mod.find_sumo()
+    except sumo_mod.SumoMissing as exc:
+        pytest.skip(str(exc))
+
+
+def tiny_metering_problem():
+    """One metering rate held over a 20-minute window in front of a bottleneck with capacity drop:
+    ``(tts, grid, vals)``, the batched TTS ``(P, 1) -> (P,)`` and its values on 401 rates in [0, 1]."""
+    from mixflow import simulate
+
+    bn = {"capacity_veh_h": 2700.0, "critical_density_veh_km": 37.5, "drop": 0.4}
+    d = corridor_one_region(horizon=1200.0, through=0.6, bottleneck=bn, cells=10)
+    d["regions"][0]["initial_accumulation_veh"] = 300.0
+    d["demand"][2] = {"origin": "R", "destination": "E", "times_s": [0.0, 1e7], "rates_veh_s": [0.45, 0.45]}
+    spec = build(d)
+    st0 = initial_state(spec)
+    eta_col = spec.control_slices()["metering"].start
+
+    def tts(X):
+        P = len(X)
+        c = np.ones((P, 1, spec.n_controls))
+        c[:, 0, eta_col] = X[:, 0]
+        return simulate(spec, st0.repeat(P), controls=c, record=False).tts_veh_s
+
+    grid = np.linspace(0, 1, 401)[:, None]
+    return tts, grid, tts(grid)
+
+
 __all__ = ["build", "base", "region", "expressway", "const", "corridor_one_region", "two_regions", "initial_state"]

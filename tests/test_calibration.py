@@ -30,7 +30,7 @@ from mixflow.calibration.stats import (
 from mixflow.cli import main
 from mixflow.scenario import ScenarioError, load_scenario, scenario_to_dict
 
-from .conftest import PAPER, SUBPROCESS_ENV
+from .conftest import PAPER, SUBPROCESS_ENV, sumo_or_skip
 
 # --------------------------------------------------------------------------- eq. (13) and its fit
 
@@ -336,18 +336,10 @@ def test_run_with_limit_kills_the_child(tmp_path):
 # --------------------------------------------------------------------------- with SUMO
 
 
-def _sumo_or_skip():
-    pytest.importorskip("sumolib")
-    try:
-        return sumo_mod.find_sumo()
-    except sumo_mod.SumoMissing as exc:
-        pytest.skip(str(exc))
-
-
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     # relative --out and --as, as typed in a shell: SUMO runs in each run's folder, not in this cwd
-    _sumo_or_skip()
+    sumo_or_skip()
     cwd = tmp_path_factory.mktemp("calibrate")
     t0 = time.monotonic()
     proc = subprocess.run(
@@ -435,7 +427,7 @@ def test_failed_run_is_reported_and_does_not_lose_the_others(tmp_path):
     from mixflow.calibration.pipeline import Options, make_specs
     from mixflow.calibration.runner import run_batch
 
-    tools = _sumo_or_skip()
+    tools = sumo_or_skip()
     net = build_network(tmp_path / "network", tools.netconvert, env=tools.env())
     specs = make_specs(Options(out=tmp_path, quick=True, shares=(0.0, 0.5), scenarios=("L1",)))
     specs[1] = dataclasses.replace(specs[1], limit_s=0.05)  # cannot finish in 50 ms
@@ -454,7 +446,7 @@ def test_failed_run_is_reported_and_does_not_lose_the_others(tmp_path):
 
 @pytest.mark.slow
 def test_full_calibration(tmp_path):
-    _sumo_or_skip()
+    sumo_or_skip()
     out = tmp_path / "full"
     rc = main(["calibrate", "--out", str(out), "--write-scenario", str(PAPER), "--as", str(tmp_path / "cal.toml")])
     assert rc == 0

@@ -9,11 +9,10 @@ import importlib.util
 import numpy as np
 import pytest
 
-from mixflow import initial_state, simulate
 from mixflow.control.optimisers import CMAES, KINDS, DifferentialEvolution, make_optimiser
 from mixflow.control.pso import PSO, Optimiser, OptimResult, PSOOptions
 
-from .conftest import build, corridor_one_region
+from .conftest import tiny_metering_problem
 
 NAMES = ("pso", "cmaes", "de")
 needs_cma = pytest.mark.skipif(importlib.util.find_spec("cma") is None, reason="CMA-ES needs the cma package")
@@ -256,23 +255,7 @@ def test_cmaes_is_quiet_and_writes_no_files(tmp_path, monkeypatch, capfd):
 def tiny_mpc():
     """The tiny MPC problem of test_pso.py: one metering rate held over a 20-minute window in front
     of a bottleneck with capacity drop, with its brute-force solution on a grid of 401 rates."""
-    bn = {"capacity_veh_h": 2700.0, "critical_density_veh_km": 37.5, "drop": 0.4}
-    d = corridor_one_region(horizon=1200.0, through=0.6, bottleneck=bn, cells=10)
-    d["regions"][0]["initial_accumulation_veh"] = 300.0
-    d["demand"][2] = {"origin": "R", "destination": "E", "times_s": [0.0, 1e7], "rates_veh_s": [0.45, 0.45]}
-    spec = build(d)
-    st0 = initial_state(spec)
-    eta_col = spec.control_slices()["metering"].start
-
-    def tts(X):
-        P = len(X)
-        c = np.ones((P, 1, spec.n_controls))
-        c[:, 0, eta_col] = X[:, 0]
-        return simulate(spec, st0.repeat(P), controls=c, record=False).tts_veh_s
-
-    grid = np.linspace(0, 1, 401)[:, None]
-    vals = tts(grid)
-    return tts, grid, vals
+    return tiny_metering_problem()
 
 
 @pytest.mark.parametrize("kind", ALL)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import SUBPROCESS_ENV
+from .conftest import SUBPROCESS_ENV, sumo_or_skip
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; PR_SET_PDEATHSIG")
 
@@ -168,16 +168,6 @@ def test_worker_init_ends_a_worker_whose_parent_is_already_gone():
 # --------------------------------------------------------------------------- mixflow calibrate
 
 
-def _sumo_or_skip():
-    pytest.importorskip("sumolib")
-    from mixflow.calibration import sumo as sumo_mod
-
-    try:
-        sumo_mod.find_sumo()
-    except sumo_mod.SumoMissing as exc:
-        pytest.skip(str(exc))
-
-
 def _calibrate(out: Path, cwd: Path, **kw) -> subprocess.Popen:
     """``mixflow calibrate --quick --jobs 2`` in a session of its own, stdout and stderr to files in ``cwd``."""
     return subprocess.Popen(
@@ -214,7 +204,7 @@ def _end(proc: subprocess.Popen, seen: dict[int, int]) -> None:
 
 
 def test_kill_9_of_calibrate_ends_its_workers_and_sumo(tmp_path):
-    _sumo_or_skip()
+    sumo_or_skip()
     out = tmp_path / "cal"
     proc = _calibrate(out, tmp_path)
     seen: dict[int, int] = {}
@@ -230,7 +220,7 @@ def test_kill_9_of_calibrate_ends_its_workers_and_sumo(tmp_path):
 
 
 def test_ctrl_c_exits_130_quietly_and_a_rerun_completes(tmp_path):
-    _sumo_or_skip()
+    sumo_or_skip()
     out = tmp_path / "cal"
     proc = _calibrate(out, tmp_path)
     seen: dict[int, int] = {}

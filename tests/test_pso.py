@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mixflow import simulate
 from mixflow.control.pso import PSOOptions, minimise
 
-from .conftest import build, corridor_one_region
+from .conftest import tiny_metering_problem
 
 
 def sphere(X):
@@ -98,24 +97,7 @@ def test_rng_must_be_a_generator():
 def test_tiny_mpc_problem_matches_brute_force():
     """One metering rate held over a 20-minute window in front of a bottleneck with capacity
     drop: the PSO finds the brute-force optimum of the model's TTS."""
-    bn = {"capacity_veh_h": 2700.0, "critical_density_veh_km": 37.5, "drop": 0.4}
-    d = corridor_one_region(horizon=1200.0, through=0.6, bottleneck=bn, cells=10)
-    d["regions"][0]["initial_accumulation_veh"] = 300.0
-    d["demand"][2] = {"origin": "R", "destination": "E", "times_s": [0.0, 1e7], "rates_veh_s": [0.45, 0.45]}
-    spec = build(d)
-    from mixflow import initial_state
-
-    st0 = initial_state(spec)
-    eta_col = spec.control_slices()["metering"].start
-
-    def tts(X):
-        P = len(X)
-        c = np.ones((P, 1, spec.n_controls))
-        c[:, 0, eta_col] = X[:, 0]
-        return simulate(spec, st0.repeat(P), controls=c, record=False).tts_veh_s
-
-    grid = np.linspace(0, 1, 401)[:, None]
-    vals = tts(grid)
+    tts, grid, vals = tiny_metering_problem()
     best = grid[np.argmin(vals), 0]
     assert 0.0 < best < 1.0  # an interior optimum: metering pays, shutting the ramp does not
     assert vals.min() < 0.99 * vals[-1]

@@ -15,24 +15,16 @@ from mixflow.model.topology import enumerate_routes
 from mixflow.plants import sumo_network as sn
 from mixflow.scenario import ScenarioError, load_scenario, parse_scenario
 
+from .conftest import sumo_or_skip
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = {name: ROOT / "scenarios" / f"{name}.toml" for name in ("paper", "corridor3")}
-
-
-def _sumo_or_skip():
-    pytest.importorskip("sumolib")
-    from mixflow.calibration import sumo as sumo_mod
-
-    try:
-        return sumo_mod.find_sumo()
-    except sumo_mod.SumoMissing as exc:
-        pytest.skip(str(exc))
 
 
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """name -> (scenario, layout, sumolib net, net file): the packaged scenarios and a tree of regions."""
-    _sumo_or_skip()
+    sumo_or_skip()
     import sumolib
 
     out = {}
@@ -153,7 +145,7 @@ def test_bad_plant_sumo_values(tmp_path, table, field, words):
 
 
 def test_sumo_net_command(tmp_path):
-    _sumo_or_skip()
+    sumo_or_skip()
     r = _cli("sumo-net", str(SCENARIOS["paper"]), "--out", str(tmp_path / "net"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "net" / "paper.net.xml").exists() and "paper.net.xml" in r.stdout
@@ -274,7 +266,7 @@ def test_every_route_is_routable_through_its_sequence(case):
 
 def test_open_loop_meso_run(built, tmp_path):
     """A few hundred trips along every route, ten minutes of meso: all inserted, none teleported."""
-    tools = _sumo_or_skip()
+    tools = sumo_or_skip()
     import sumolib
 
     from mixflow.calibration.sumo import run_with_limit
