@@ -98,9 +98,14 @@ def test_plant_contract(plant, spec):
     assert len(more) == spec.n_steps - 6 and plant.advance(1).shape == (0, recs.shape[1])
     obs = plant.observe()
     assert obs.step == spec.n_steps and obs.time_s == spec.n_steps * 10
-    assert set(obs.flows) == {"region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out"}
-    assert obs.leg_accumulation.sum() == pytest.approx(obs.region_accumulation.sum())
+    assert set(obs.flows) == {"region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out", "counts"}
+    cum = obs.flows["counts"]  # the loop detectors' counts since the reset: the records' flows summed
     all_recs = np.concatenate([recs, more])
+    g = record_layout(spec)[0]
+    np.testing.assert_array_equal(cum["boundary"], np.round(all_recs[:, g["boundary_flow"]].sum(0) * 10))
+    np.testing.assert_array_equal(cum["onramp_out"], np.round(all_recs[:, g["onramp_flow"]].sum(0) * 10))
+    assert cum["offramp_out"].sum() > 0 and cum["onramp_in"].sum() > 0
+    assert obs.leg_accumulation.sum() == pytest.approx(obs.region_accumulation.sum())
     assert np.all(all_recs[:, col(spec, "conservation_error_veh")] == 0)
     assert all_recs[:, col(spec, "tts_veh_s")].min() > 0
     s = plant.stats()["sumo"]
@@ -205,6 +210,34 @@ def test_cli_run_on_sumo(tmp_path, capsys):
     assert "SUMO (meso, seed 3)" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("estimator", ["measured", "detector"])
+def test_cli_mpc_closed_loop_on_sumo(tmp_path, capsys, estimator):
+    """CGC planned on the model, applied to SUMO, its state estimated from SUMO's measurements."""
+    _sumo_or_skip()
+    out = tmp_path / "out"
+    rc = main(
+        ["run", str(_short_file(tmp_path)), "--policy", "cgc", "--plant", "sumo", "--seed", "1"]
+        + ["--estimator", estimator, "--out", str(out), "--no-plots", "--no-progress"]
+    )
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["plant"] == "sumo" and s["conservation_error_veh"] == 0 and s["sumo"]["trips_completed"] > 0
+    assert s["mpc"]["estimator"] == estimator and s["mpc"]["decisions"] == 10  # 600 s, one decision a minute
+    if estimator == "detector":  # the count balance, checked against SUMO's own counts it does not use
+        assert 0.0 <= s["mpc"]["estimation"]["region_accumulation_mean_rel_error"] < 0.5
+
+
+def test_cli_controller_model_must_be_the_same_network(tmp_path, capsys):
+    from .conftest import CORRIDOR
+
+    rc = main(
+        ["run", str(_short_file(tmp_path)), "--policy", "cgc", "--controller-model", str(CORRIDOR)]
+        + ["--out", str(tmp_path / "out"), "--no-progress"]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().count("\n") == 0 and "--controller-model" in err and "differ" in err, err
+
+
 # --------------------------------------------------------------------------- without SUMO
 
 
@@ -222,7 +255,8 @@ def test_cli_without_sumo_is_one_line(tmp_path, capsys, monkeypatch):
 @pytest.mark.parametrize(
     "argv, words",
     [
-        (["--policy", "cgc", "--plant", "sumo"], ["MPC", "estimator"]),
+        (["--estimator", "detector"], ["--estimator", "--plant sumo"]),
+        (["--policy", "ngnc", "--controller-model", "x.toml"], ["--controller-model", "cgc"]),
         (["--sumo-mode", "micro"], ["--sumo-mode", "--plant sumo"]),
     ],
 )

@@ -68,7 +68,8 @@ def cmd_run(args) -> int:
     limits = limits_from(args)
     sc, spec = load(args.scenario, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
     fixed_ov = parse_assignments(args.set) if args.set else {}
-    policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario)
+    model, estimator = _controller_model(args, spec, limits)
+    policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario, model=model, estimator=estimator)
     check_policy(spec, args.policy, args.scenario, limits)
     plant = _make_plant(args, spec, policy)
     with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder:
@@ -91,6 +92,37 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _controller_model(args, spec, limits):
+    """(the network the MPC predicts with, its state estimator): ``--controller-model`` and ``--estimator``."""
+    from mixflow.control.estimation import make_estimator
+
+    mpc = args.policy in ("cgc", "ncgc")
+    if args.controller_model is not None and not mpc:
+        raise UsageError(f"--controller-model: only for the MPC policies (cgc, ncgc), not {args.policy}")
+    if args.estimator is not None and (args.plant != "sumo" or not mpc):
+        raise UsageError("--estimator: only with --plant sumo and an MPC policy (cgc, ncgc)")
+    model = None
+    if args.controller_model is not None:
+        _, model = load(args.controller_model, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
+        _check_same_network(args.controller_model, model, spec)
+    estimator = make_estimator(args.estimator or "measured") if (mpc and args.plant == "sumo") else None
+    return model, estimator
+
+
+def _check_same_network(path: str, model, spec) -> None:
+    """The controller's model must have the plant's regions, expressways, routes and controls."""
+    for what, a, b in (
+        ("regions", model.region_names, spec.region_names),
+        ("expressways", model.expressway_names, spec.expressway_names),
+        ("routes", [r.label for r in model.routes], [r.label for r in spec.routes]),
+        ("controls", model.control_labels, spec.control_labels),
+        ("time step", [float(model.arrays.ts)], [float(spec.arrays.ts)]),
+        ("steps", [model.n_steps, model.steps_per_control], [spec.n_steps, spec.steps_per_control]),
+    ):
+        if list(a) != list(b):
+            raise UsageError(f"{path}: --controller-model: its {what} differ from the scenario's ({list(a)[:4]} ...)")
+
+
 def _make_plant(args, spec, policy):
     """The plant ``--plant`` names (None: the model plant, which run_policy makes)."""
     if args.plant != "sumo":
@@ -98,14 +130,8 @@ def _make_plant(args, spec, policy):
             raise UsageError("--sumo-mode: only with --plant sumo")
         return None
     from mixflow.calibration.sumo import SumoMissing
-    from mixflow.control.mpc import MPCPolicy
     from mixflow.plants.sumo import SumoPlant
 
-    if isinstance(policy, MPCPolicy):
-        raise UsageError(
-            f"--policy {args.policy} --plant sumo: the MPC predicts from a model state, and there is no estimator "
-            "of it from SUMO's measurements yet; use ngnc, fixed, alinea, perimeter or alinea+perimeter"
-        )
     try:
         return SumoPlant(spec, mode=args.sumo_mode or "meso", seed=0 if args.seed is None else args.seed)
     except SumoMissing as exc:
@@ -260,6 +286,20 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("meso", "micro"),
         default=None,
         help="with --plant sumo: SUMO's mesoscopic model (default, fast) or its microsimulation",
+    )
+    r.add_argument(
+        "--controller-model",
+        default=None,
+        metavar="SCENARIO",
+        help="for cgc/ncgc: the scenario the MPC predicts with (default: the plant's own), e.g. one calibrated "
+        "to the SUMO network (`mixflow calibrate-plant`); same regions, routes and controls",
+    )
+    r.add_argument(
+        "--estimator",
+        choices=("measured", "detector"),
+        default=None,
+        help="with --plant sumo and cgc/ncgc: the MPC's state from all SUMO measures (measured, default) or "
+        "from loop detectors only (detector)",
     )
     r.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     r.add_argument("--no-progress", action="store_true", help="no progress display")

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from mixflow.control.factory import make_policy
 from mixflow.control.feedback import FeedbackPolicy
-from mixflow.control.mpc import ModelStateEstimator, MPCPolicy, StateEstimator
+from mixflow.control.estimation import (
+    DetectorStateEstimator,
+    MeasuredStateEstimator,
+    ModelStateEstimator,
+    StateEstimator,
+    make_estimator,
+)
+from mixflow.control.mpc import MPCPolicy
 from mixflow.control.optimisers import CMAES, DifferentialEvolution, make_optimiser
 from mixflow.control.policy import POLICIES, BasePolicy, FixedControlPolicy, NoControl, Policy
 from mixflow.control.problem import MPCProblem
@@ -21,6 +28,9 @@ __all__ = [
     "MPCProblem",
     "StateEstimator",
     "ModelStateEstimator",
+    "MeasuredStateEstimator",
+    "DetectorStateEstimator",
+    "make_estimator",
     "FeedbackPolicy",
     "PSO",
     "PSOOptions",

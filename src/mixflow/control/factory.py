@@ -28,7 +28,18 @@ def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict
     return out
 
 
-def make_policy(spec: NetworkSpec, name: str, *, overrides: list[str] | None = None, source: str = "") -> Policy:
+def make_policy(
+    spec: NetworkSpec,
+    name: str,
+    *,
+    overrides: list[str] | None = None,
+    source: str = "",
+    model: NetworkSpec | None = None,
+    estimator=None,
+) -> Policy:
+    """The policy ``name`` with the scenario's settings; for the MPC (cgc, ncgc) ``model`` is the network it
+    predicts with (default ``spec``) and ``estimator`` turns observations into its states (default: the
+    model plant's exact state)."""
     if name == "ngnc":
         if overrides:
             raise ScenarioError("--set", overrides[0], "control values apply to the fixed policy only")
@@ -45,7 +56,7 @@ def make_policy(spec: NetworkSpec, name: str, *, overrides: list[str] | None = N
         return FixedControlPolicy(spec, perimeter=per, metering=met, guidance=gui, source=src)
     control = spec.scenario.control
     if name in ("cgc", "ncgc"):
-        return MPCPolicy(spec, name, control.mpc)
+        return MPCPolicy(spec, name, control.mpc, model=model, estimator=estimator)
     if name in ("alinea", "perimeter", "alinea+perimeter"):
         return FeedbackPolicy(
             spec,

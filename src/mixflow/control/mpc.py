@@ -24,10 +24,10 @@ doing nothing.
 from __future__ import annotations
 
 import time
-from typing import Protocol
 
 import numpy as np
 
+from mixflow.control.estimation import ModelStateEstimator, StateEstimator
 from mixflow.control.policy import BasePolicy
 from mixflow.control.problem import MPCProblem, cost_to_go
 from mixflow.control.pso import PSO, PSOOptions
@@ -40,22 +40,7 @@ from mixflow.model.state import State
 from mixflow.plants.base import Observation
 from mixflow.scenario import MPCConfig
 
-__all__ = ["MPCPolicy", "StateEstimator", "ModelStateEstimator", "cost_to_go", "optimiser_for"]
-
-
-class StateEstimator(Protocol):
-    """Turns a plant's observation into a state of the controller's model (one row)."""
-
-    def estimate(self, model: NetworkSpec, obs: Observation) -> State: ...
-
-
-class ModelStateEstimator:
-    """The identity on the model plant: its observation carries the exact model state."""
-
-    def estimate(self, model: NetworkSpec, obs: Observation) -> State:
-        if obs.state is None:
-            raise ValueError("this plant's observations carry no model state: give the MPC a state estimator")
-        return obs.state.row(0)
+__all__ = ["MPCPolicy", "cost_to_go", "optimiser_for"]
 
 
 def optimiser_for(config: MPCConfig):
@@ -124,6 +109,7 @@ class MPCPolicy(BasePolicy):
         self.solve_s: list[float] = []
         self.nfev = 0
         self.iterations: list[int] = []
+        self.estimator.reset()
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
         return np.ones(len(spec.od_pairs), bool)
@@ -147,6 +133,8 @@ class MPCPolicy(BasePolicy):
                 "optimiser": c.optimiser,
                 "seed": c.seed,
                 "forecast": c.forecast.model_dump(),
+                "estimator": getattr(self.estimator, "name", type(self.estimator).__name__),
+                **({"estimation": self.estimator.stats()} if hasattr(self.estimator, "stats") else {}),
             }
         }
 

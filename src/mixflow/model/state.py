@@ -10,7 +10,7 @@ from mixflow.model import equations as eq
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.travel_times import route_travel_times
 
-__all__ = ["State", "initial_state"]
+__all__ = ["State", "initial_state", "route_weights", "state_from_totals"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,38 +94,85 @@ def initial_state(spec: NetworkSpec, P: int = 1) -> State:
     has demand at t = 0 the split is equal. The initial vehicles count as entered.
     """
     A = spec.arrays
-    st = empty_state(spec, 1)
-    nr0 = spec.initial["region_veh"]
     k0 = spec.initial["density_veh_m"]
     ktot = k0[A.g_exp] if len(A.g_exp) else np.zeros(0)
-    kon = np.zeros(len(A.o_exp))
-    koff = np.zeros(len(A.f_exp))
-    T = route_travel_times(spec, nr0[None], ktot[None], kon[None], koff[None])[0]
-    w = np.zeros(len(A.y_first_leg))
+    st = state_from_totals(spec, spec.initial["region_veh"], ktot, np.zeros(len(A.o_exp)), np.zeros(len(A.f_exp)))
+    return st.repeat(P) if P != 1 else st
+
+
+def route_weights(
+    spec: NetworkSpec, nr: np.ndarray, k: np.ndarray, kon: np.ndarray, koff: np.ndarray, step: int = 0
+) -> np.ndarray:
+    """[n_routes] each route's share of new traffic at ``step``: its OD's rate times its logit
+    share (eq. (33)) under the travel times of eq. (21) at the given totals."""
+    T = route_travel_times(spec, nr[None], k[None], kon[None], koff[None])[0]
+    row = spec.demand[min(max(int(step), 0), spec.demand.shape[0] - 1)]
+    w = np.zeros(len(spec.arrays.y_first_leg))
     for d, routes in enumerate(spec.od_route_index):
         r = np.array(routes)
-        w[r] = spec.demand[0, d] * eq.logit_shares(T[r], spec.mu_per_s)
+        w[r] = row[d] * eq.logit_shares(T[r], spec.mu_per_s)
+    return w
+
+
+def _split(total: float, wt: np.ndarray) -> np.ndarray:
+    """``total`` over the entries of ``wt`` in proportion to them (equal where they are all 0)."""
+    wt = wt / wt.sum() if wt.sum() > 0 else np.full(len(wt), 1.0 / len(wt))
+    return total * wt
+
+
+def state_from_totals(
+    spec: NetworkSpec,
+    nr: np.ndarray,
+    k: np.ndarray,
+    kon: np.ndarray,
+    koff: np.ndarray,
+    *,
+    queue: np.ndarray | None = None,
+    legs: np.ndarray | None = None,
+    step: int = 0,
+) -> State:
+    """A model state (one row) from totals: veh per region ``nr`` [n_regions], veh/m per mainline cell
+    ``k`` [n_cells], per on-ramp ``kon`` and off-ramp ``koff``, veh waiting per origin ``queue``
+    [n_origins]; where a total covers several routes it is split over the legs / classes present in
+    proportion to :func:`route_weights` at ``step``. ``legs`` [n_legs], where known, replaces the split of
+    the regions. Everything in it counts as entered."""
+    A = spec.arrays
+    w = route_weights(spec, np.asarray(nr, float), k, kon, koff, step)
     n = np.zeros(len(A.leg_region))
-    for reg in range(len(nr0)):
-        legs = np.flatnonzero(A.leg_region == reg)
-        if len(legs) == 0:
-            continue
-        wt = w[A.leg_route[legs]]
-        wt = wt / wt.sum() if wt.sum() > 0 else np.full(len(legs), 1.0 / len(legs))
-        n[legs] = nr0[reg] * wt
+    if legs is not None:
+        n[:] = legs
+    else:
+        for reg in range(len(nr)):
+            sel = np.flatnonzero(A.leg_region == reg)
+            if len(sel):
+                n[sel] = _split(nr[reg], w[A.leg_route[sel]])
+    st = empty_state(spec, 1)
     K = np.zeros(st.K.shape[1:])
     for g in range(len(A.g_exp)):
         e = A.g_exp[g]
         present = [c for c in range(A.e_ncls[e]) if _class_present(spec, e, c, g)]
-        if not present:
-            continue
-        wt = np.array([w[A.c_route[e, c]] for c in present])
-        wt = wt / wt.sum() if wt.sum() > 0 else np.full(len(present), 1.0 / len(present))
-        K[g, present] = ktot[g] * wt
-    st = State(n=n[None], K=K[None], Kon=st.Kon, Koff=st.Koff, queue=st.queue, cum=st.cum)
-    inside = st.totals(spec)["inside"]
-    st.cum[:, 0] = inside
-    return st.repeat(P) if P != 1 else st
+        if present:
+            K[g, present] = _split(k[g], np.array([w[A.c_route[e, c]] for c in present]))
+    Kon = np.zeros(st.Kon.shape[1:])
+    for o in range(len(A.o_exp)):
+        cls = A.o_cls_main[o, : A.o_ncls[o]]
+        if len(cls) and kon[o] != 0:
+            Kon[o, : len(cls)] = _split(kon[o], w[A.c_route[A.o_exp[o], cls]])
+    Koff = np.zeros(st.Koff.shape[1:])
+    for f in range(len(A.f_exp)):
+        cls_legs = A.f_cls_leg[f, : A.f_ncls[f]]
+        if len(cls_legs) and koff[f] != 0:
+            Koff[f, : len(cls_legs)] = _split(koff[f], w[A.leg_route[cls_legs]])
+    q = np.zeros(len(A.y_first_leg))
+    if queue is not None:
+        for o in range(len(queue)):
+            ys = np.flatnonzero(A.y_origin_node == o)
+            if len(ys) and queue[o] != 0:
+                q[ys] = _split(queue[o], w[ys])
+    st = State(n=n[None], K=K[None], Kon=Kon[None], Koff=Koff[None], queue=q[None], cum=st.cum)
+    t = st.totals(spec)
+    st.cum[:, 0] = t["inside"] + t["queued"]
+    return st
 
 
 def _class_present(spec: NetworkSpec, e: int, c: int, g: int) -> bool:

@@ -42,7 +42,10 @@ class Observation:
     offramp_density      [n_offramps] veh/m on each off-ramp cell
     origin_queue         [n_origins] veh waiting to enter at each origin (spec.origin_nodes)
     flows                the last step's flows by record group (``region_M``, ``region_F``,
-                         ``boundary_flow``, ``onramp_flow``, ``exp_out``), veh/s
+                         ``boundary_flow``, ``onramp_flow``, ``exp_out``), veh/s; where the plant has
+                         loop detectors also ``counts``: veh counted since the reset at each boundary
+                         (``boundary``), into and out of each on-ramp (``onramp_in``, ``onramp_out``)
+                         and off each off-ramp (``offramp_out``)
     route_travel_time_s  [n_routes] current travel-time estimates, where measured
     state                the exact model state, where the plant is the model (else None)
     """

@@ -299,12 +299,21 @@ class SumoSession:
             [1.0 / len(rs) for rs in self.spec.od_route_index if len(rs) > 1 for _ in rs], dtype=float
         )
         self._counters = self._counting_edges()
+        nb = len(self.spec.boundary_labels)
+        self.cum_counts = {
+            "boundary": np.zeros(nb),
+            "onramp_in": np.zeros(self.nO),
+            "onramp_out": np.zeros(self.nO),
+            "offramp_out": np.zeros(self.nF),
+        }
         self._prev_ids = {e: set() for e, _, _ in self._counters}
         self._rep_edges = [self._route_edges(y, 0, None, None) for y in range(len(self.spec.routes))]
         self._insert_initial(r_init)
         # one SUMO second inserts the initial vehicles: plant time 0 is SUMO time 1 from here on
         nb, no = len(self.spec.boundary_labels), self.nO
         self._second(np.zeros(nb), np.zeros(no), np.zeros(no), np.zeros(self.nR + self.nE))
+        for v in self.cum_counts.values():  # counted from plant time 0 on
+            v[:] = 0.0
         self.route_times = self._measure_route_times()
         self._last = None
         return self.observe()
@@ -537,7 +546,8 @@ class SumoSession:
     # ------------------------------------------------------------------ measuring
     def _counting_edges(self) -> list[tuple[str, str, int]]:
         """(edge, what it counts, index): vehicles entering a gate's far half ("boundary"), entering an
-        on-ramp ("onramp_in"), leaving a metered stretch onto the mainline ("onramp_out")."""
+        on-ramp ("onramp_in"), leaving a metered stretch onto the mainline ("onramp_out"), leaving an
+        off-ramp into its region ("offramp_out"): the loop detectors of a traffic centre."""
         out = []
         for b, lab in enumerate(self.spec.boundary_labels):
             f, t = lab.split(":")
@@ -546,6 +556,9 @@ class SumoSession:
             r, e = lab.split(":")
             ramp = self.lay.onramps[(r, e)]
             out += [(ramp.queue_edge, "onramp_in", o), (ramp.metered_edge, "onramp_out", o)]
+        for f, lab in enumerate(self.spec.offramp_labels):
+            e, r = lab.split(":")
+            out.append((self.lay.offramps[(e, r)].edge, "offramp_out", f))
         return out
 
     def _counts(self) -> tuple[np.ndarray, list[str], list[str]]:
@@ -579,15 +592,22 @@ class SumoSession:
             self.arrived += 1
             if info is not None:
                 done[info[2]] += 1
+        cum = self.cum_counts
         for e, what, i in self._counters:
             cur = set(tc.edge.getLastStepVehicleIDs(e))
             prev = self._prev_ids[e]
             if what == "boundary":
-                boundary[i] += len(cur - prev)
+                m = len(cur - prev)
+                boundary[i] += m
             elif what == "onramp_in":
-                on_in[i] += len(cur - prev)
+                m = len(cur - prev)
+                on_in[i] += m
+            elif what == "onramp_out":
+                m = len(prev - cur)
+                on_out[i] += m
             else:
-                on_out[i] += len(prev - cur)
+                m = len(prev - cur)
+            cum[what][i] += m
             self._prev_ids[e] = cur
 
     def advance(self, n_steps: int) -> np.ndarray:
@@ -685,6 +705,7 @@ class SumoSession:
                 k: self._last[self.groups[k]].copy()
                 for k in ("region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out")
             }
+        flows["counts"] = {k: v.copy() for k, v in self.cum_counts.items()}
         lr = np.asarray(A.e_lr, float)
         return Observation(
             time_s=self.step * self.ts,

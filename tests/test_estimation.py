@@ -1,0 +1,122 @@
+"""State estimators (mixflow.control.estimation): the model state rebuilt from what a plant measures."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mixflow.control.estimation import DetectorStateEstimator, MeasuredStateEstimator, make_estimator
+from mixflow.model.state import route_weights
+from mixflow.plants.model import ModelPlant
+
+from .conftest import build, const, two_regions
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """The small two-region network after 20 steps of no control: every leg, cell and ramp holds vehicles."""
+    spec = build(two_regions())
+    plant = ModelPlant(spec)
+    plant.reset()
+    plant.apply(np.ones(spec.n_controls), np.zeros(len(spec.od_pairs), bool))
+    plant.advance(20)
+    obs = plant.observe()
+    return spec, obs
+
+
+def test_measured_estimate_keeps_every_measured_total(loaded):
+    spec, obs = loaded
+    A = spec.arrays
+    true = obs.state
+    st = MeasuredStateEstimator().estimate(spec, dataclasses.replace(obs, state=None))
+    assert np.array_equal(st.n[0], true.n[0])  # the legs are measured: taken as they are
+    np.testing.assert_allclose(st.K[0].sum(1), obs.cell_density, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.Kon[0].sum(1), obs.onramp_density, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.Koff[0].sum(1), obs.offramp_density, rtol=1e-12, atol=1e-15)
+    by_origin = np.zeros(len(spec.origin_nodes))
+    np.add.at(by_origin, A.y_origin_node, st.queue[0])
+    np.testing.assert_allclose(by_origin, obs.origin_queue, rtol=1e-12, atol=1e-12)
+    t, tt = st.totals(spec), true.totals(spec)
+    assert t["inside"][0] == pytest.approx(tt["inside"][0], rel=1e-12)
+    assert abs(st.conservation_error(spec)[0]) < 1e-9  # everything in it counts as entered
+    for a in st.arrays():
+        assert np.all(np.isfinite(a)) and np.all(a >= 0)
+
+
+def test_measured_estimate_splits_over_present_routes_by_their_weights(loaded):
+    spec, obs = loaded
+    A = spec.arrays
+    bare = dataclasses.replace(obs, state=None, leg_accumulation=None)
+    st = MeasuredStateEstimator().estimate(spec, bare)
+    np.testing.assert_allclose(st.region_accumulation(spec)[0], obs.region_accumulation, rtol=1e-12)
+    w = route_weights(spec, obs.region_accumulation, obs.cell_density, obs.onramp_density, obs.offramp_density, obs.step)
+    for d, routes in enumerate(spec.od_route_index):  # the weights of an OD pair share out its demand rate
+        assert w[list(routes)].sum() == pytest.approx(spec.demand[obs.step, d], rel=1e-12)
+    for reg in range(len(A.r_vf)):
+        legs = np.flatnonzero(A.leg_region == reg)
+        ww = w[A.leg_route[legs]]
+        np.testing.assert_allclose(st.n[0, legs], obs.region_accumulation[reg] * ww / ww.sum(), rtol=1e-12)
+    for g in range(len(A.g_exp)):
+        e = A.g_exp[g]
+        for c in range(A.e_ncls[e]):
+            y = A.c_route[e, c]
+            if not (A.y_exp_a[y] <= g <= A.y_exp_b[y]):
+                assert st.K[0, g, c] == 0.0  # no vehicles of a route where the route does not run
+
+
+def test_measured_estimate_refuses_an_observation_of_another_network(loaded):
+    spec, obs = loaded
+    bad = dataclasses.replace(obs, state=None, cell_density=obs.cell_density[:-1])
+    with pytest.raises(ValueError, match="cell_density"):
+        MeasuredStateEstimator().estimate(spec, bad)
+
+
+def _still_network():
+    """Two regions, no demand, nothing inside at the start: every change is a counted crossing."""
+    d = two_regions()
+    for r in d["regions"]:
+        r["initial_accumulation_veh"] = 0.0
+    for e in d["expressways"]:
+        e["initial_density_veh_km"] = 0.0
+    d["demand"] = [const(x["origin"], x["destination"], 0.0) for x in d["demand"]]
+    return build(copy.deepcopy(d))
+
+
+def test_detector_estimate_is_the_count_balance_by_hand():
+    spec = _still_network()
+    plant = ModelPlant(spec)
+    obs0 = dataclasses.replace(plant.reset(), state=None)
+    z = {
+        "boundary": np.zeros(len(spec.boundary_labels)),
+        "onramp_in": np.zeros(len(spec.onramp_labels)),
+        "onramp_out": np.zeros(len(spec.onramp_labels)),
+        "offramp_out": np.zeros(len(spec.offramp_labels)),
+    }
+    est = DetectorStateEstimator()
+    st0 = est.estimate(spec, dataclasses.replace(obs0, flows={"counts": z}))
+    assert st0.region_accumulation(spec)[0].tolist() == [0.0, 0.0]
+    c = copy.deepcopy(z)
+    c["boundary"][spec.boundary_labels.index("B:A")] = 100  # 100 crossed from B into A
+    c["onramp_in"][spec.onramp_labels.index("A:EAB")] = 20  # 20 left A onto an on-ramp
+    c["offramp_out"][spec.offramp_labels.index("EAB:A")] = 10  # 10 came off the expressway into A
+    obs1 = dataclasses.replace(obs0, time_s=600.0, step=60, flows={"counts": c})
+    st1 = est.estimate(spec, obs1)
+    # A: 0 + 100 - 20 + 10 = 90; B: 0 - 100 -> never below 0. No trips start (no demand) and none end
+    # (nothing was inside over the interval)
+    np.testing.assert_allclose(st1.region_accumulation(spec)[0], [90.0, 0.0], rtol=1e-12)
+    assert est.stats()["region_accumulation_mean_rel_error"] >= 0.0
+
+
+def test_detector_estimate_needs_counts(loaded):
+    spec, obs = loaded
+    with pytest.raises(ValueError, match="counts"):
+        DetectorStateEstimator().estimate(spec, dataclasses.replace(obs, state=None, flows={}))
+
+
+def test_estimators_by_name():
+    assert make_estimator("measured").name == "measured" and make_estimator("detector").name == "detector"
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        make_estimator("kalman")
