@@ -52,7 +52,9 @@ def test_measured_estimate_splits_over_present_routes_by_their_weights(loaded):
     bare = dataclasses.replace(obs, state=None, leg_accumulation=None)
     st = MeasuredStateEstimator().estimate(spec, bare)
     np.testing.assert_allclose(st.region_accumulation(spec)[0], obs.region_accumulation, rtol=1e-12)
-    w = route_weights(spec, obs.region_accumulation, obs.cell_density, obs.onramp_density, obs.offramp_density, obs.step)
+    w = route_weights(
+        spec, obs.region_accumulation, obs.cell_density, obs.onramp_density, obs.offramp_density, obs.step
+    )
     for d, routes in enumerate(spec.od_route_index):  # the weights of an OD pair share out its demand rate
         assert w[list(routes)].sum() == pytest.approx(spec.demand[obs.step, d], rel=1e-12)
     for reg in range(len(A.r_vf)):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from mixflow.control.factory import make_policy
-from mixflow.control.feedback import FeedbackPolicy
 from mixflow.control.estimation import (
     DetectorStateEstimator,
     MeasuredStateEstimator,
@@ -11,6 +9,8 @@ from mixflow.control.estimation import (
     StateEstimator,
     make_estimator,
 )
+from mixflow.control.factory import make_policy
+from mixflow.control.feedback import FeedbackPolicy
 from mixflow.control.mpc import MPCPolicy
 from mixflow.control.optimisers import CMAES, DifferentialEvolution, make_optimiser
 from mixflow.control.policy import POLICIES, BasePolicy, FixedControlPolicy, NoControl, Policy

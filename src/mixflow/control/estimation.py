@@ -125,7 +125,10 @@ class DetectorStateEstimator:
         """How far the estimated region accumulations were from the plant's own counts (which the
         estimate does not use): mean and largest relative error over the decisions."""
         e = np.array(self._err) if self._err else np.zeros(1)
-        return {"region_accumulation_mean_rel_error": float(e.mean()), "region_accumulation_max_rel_error": float(e.max())}
+        return {
+            "region_accumulation_mean_rel_error": float(e.mean()),
+            "region_accumulation_max_rel_error": float(e.max()),
+        }
 
     def estimate(self, model: NetworkSpec, obs: Observation) -> State:
         _check_shapes(model, obs)
