@@ -266,3 +266,21 @@ def test_cli_refuses_what_the_sumo_plant_cannot_do(tmp_path, capsys, argv, words
     assert rc == 2 and err.strip().count("\n") == 0, err
     for w in words:
         assert w in err
+
+
+def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
+    """`mixflow reproduce --plant sumo --quick`: each policy in SUMO beside the model plant; a rerun redoes nothing."""
+    _sumo_or_skip()
+    out = tmp_path / "rs"
+    argv = ["reproduce", "--plant", "sumo", "--quick", "--seeds", "0", "--policies", "ngnc,cgc", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    s = json.loads((out / "summaries.json").read_text())
+    assert set(s) == {"model-ngnc", "sumo-ngnc-s0", "model-cgc", "sumo-cgc-s0"}
+    assert all(s[k]["conservation_error_veh"] == 0 for k in ("sumo-ngnc-s0", "sumo-cgc-s0"))  # counted vehicles
+    assert all(abs(s[k]["conservation_error_veh"]) < 1e-6 for k in ("model-ngnc", "model-cgc"))  # floating point
+    assert s["sumo-cgc-s0"]["plant"] == "sumo" and s["sumo-cgc-s0"]["mpc"]["estimator"] == "measured"
+    md = (out / "sumo-tables.md").read_text()
+    assert "| cgc | SUMO (mean) |" in md and "| | model |" in md and (out / "sumo_accumulation.png").exists()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "0 runs to do, 4 finished before" in capsys.readouterr().out

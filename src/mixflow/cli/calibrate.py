@@ -34,6 +34,41 @@ def add_calibrate_parser(sub) -> None:
         help="calibrate trip lengths and the MFD in SUMO (Section III-C)",
         description=DESCRIPTION,
     )
+    p.add_argument(
+        "--network",
+        default=None,
+        metavar="SCENARIO",
+        help="calibrate instead the controller's model of SCENARIO to its own SUMO network (the plant of "
+        "`mixflow run --plant sumo`): uncontrolled SUMO runs at --scales of its demand, eq. (13) per region and the "
+        "trip lengths per path type fitted, checked on a held-out demand (model_vs_sumo.json); writes "
+        "DIR/calibrated.toml (or --as)",
+    )
+    p.add_argument(
+        "--scales",
+        default=None,
+        metavar="X,X,...",
+        help="with --network: demand scales of the fitting runs (default: 0.3,0.45,0.6)",
+    )
+    p.add_argument(
+        "--holdout-scale",
+        type=float,
+        default=None,
+        metavar="X",
+        help="with --network: demand scale of the held-out run (default: 0.5)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --network: simulate S seconds of each run instead of the scenario's horizon",
+    )
+    p.add_argument(
+        "--sumo-mode",
+        choices=("meso", "micro"),
+        default=None,
+        help="with --network: the SUMO plant's mode (default: meso, as `mixflow run --plant sumo`)",
+    )
     p.add_argument("--out", default="out/calibrate", help="output directory (default: out/calibrate)")
     p.add_argument(
         "--quick",
@@ -188,6 +223,16 @@ def cmd_calibrate(args) -> int:
         tools = _sumo.find_sumo()
     except _sumo.SumoMissing as exc:
         raise UsageError(str(exc)) from None
+    if args.network is not None:
+        return _calibrate_network(args)
+    for flag, val in (
+        ("--scales", args.scales),
+        ("--holdout-scale", args.holdout_scale),
+        ("--horizon", args.horizon),
+        ("--sumo-mode", args.sumo_mode),
+    ):
+        if val is not None:
+            raise UsageError(f"{flag}: only with --network")
     opts = _options(args)
     if args.write_scenario is not None:
         from mixflow.scenario import load_scenario
@@ -245,3 +290,97 @@ def cmd_calibrate(args) -> int:
         changes = write_calibrated_scenario(args.write_scenario, args.write_as, cal)
         print(f"wrote {args.write_as} ({len(changes)} values changed from {args.write_scenario})")
     return 0
+
+
+def _calibrate_network(args) -> int:
+    """``mixflow calibrate --network SCENARIO``: the controller's model fitted to the scenario's SUMO network."""
+    from mixflow.calibration.plant import DEFAULT_HOLDOUT, DEFAULT_SCALES, PlantCalibrationOptions, calibrate_to_plant
+    from mixflow.errors import UsageError
+    from mixflow.outdir import OutputError, locked, prepare_resumable
+    from mixflow.plants.sumo import libsumo_missing
+    from mixflow.scenario import load_scenario
+
+    for flag, val in (
+        ("--shares", args.shares),
+        ("--scenarios", args.scenarios),
+        ("--first-trips", args.first_trips),
+        ("--write-scenario", args.write_scenario),
+        ("--quick", args.quick or None),
+        ("--keep-xml", args.keep_xml or None),
+        ("--meso", args.meso or None),
+    ):
+        if val is not None:
+            raise UsageError(f"{flag}: not with --network (it belongs to the Section III-C calibration)")
+    why = libsumo_missing()
+    if why is not None:
+        raise UsageError(why)
+    load_scenario(args.network)  # a bad scenario fails now, with its one-line message
+    scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
+    hold = DEFAULT_HOLDOUT if args.holdout_scale is None else args.holdout_scale
+    if not (math.isfinite(hold) and 0.0 < hold <= 3.0):
+        raise UsageError(f"--holdout-scale: must lie in (0, 3] (got {hold:g})")
+    if args.horizon is not None and not (math.isfinite(args.horizon) and args.horizon >= 60):
+        raise UsageError(f"--horizon: must be at least 60 s (got {args.horizon:g})")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
+        raise UsageError(f"--n-cr: must be a positive number of vehicles (got {args.n_cr:g})")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"{out}: --out: not a directory")
+    if args.write_as is not None and Path(args.write_as).resolve() == Path(args.network).resolve():
+        raise UsageError(f"{args.write_as}: --as: is the input scenario itself; write the copy elsewhere")
+    opts = PlantCalibrationOptions(
+        scenario=Path(args.network),
+        out=out.resolve(),
+        scales=scales,
+        holdout_scale=hold,
+        seed=args.seed,
+        mode=args.sumo_mode or "meso",
+        jobs=args.jobs,
+        horizon_s=args.horizon,
+        n_cr=args.n_cr,
+        write_as=None if args.write_as is None else Path(args.write_as),
+    )
+    try:
+        with locked(opts.out):
+            prepare_resumable(opts.out)
+            cal = calibrate_to_plant(opts, log=lambda s: print(s, flush=True))
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
+    except ValueError as exc:
+        raise UsageError(f"{args.network}: calibrate --network: {exc}") from None
+    import json
+
+    cmp = json.loads((opts.out / "model_vs_sumo.json").read_text())
+    print("eq. (13) per region (fitted to SUMO):")
+    for name, f in cal["mfd"].items():
+        print(
+            f"  {name}: v_f {f['free_flow_speed_m_s']:.2f} m/s, xi {f['xi']:.3f}, gamma {f['gamma']:.3f}, "
+            f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
+            f"{f['production_peak_accumulation_veh']:.0f} veh), R2 {f['r2']:.2f}"
+        )
+    print(f"held-out NGNC run (demand x {hold:g}): NRMSE of the model against SUMO, calibrated (as the scenario was)")
+    for k, v in cmp["nrmse"].items():
+        print(f"  {k}: {100 * v:.1f}% ({100 * cmp['nrmse_uncalibrated'][k]:.1f}%)")
+    print(f"wrote {cal['calibrated_scenario']} and {args.out}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
+          "model_vs_sumo.png, runs/")  # fmt: skip
+    return 0
+
+
+def _scales(text: str, option: str) -> tuple[float, ...]:
+    from mixflow.errors import UsageError
+
+    vals = []
+    for part in text.split(","):
+        try:
+            x = float(part.strip())
+        except ValueError:
+            raise UsageError(f"{option}: {part.strip()!r} is not a number") from None
+        if not (math.isfinite(x) and 0.0 < x <= 3.0):
+            raise UsageError(f"{option}: {part.strip()} is outside (0, 3]")
+        if x not in vals:
+            vals.append(x)
+    if len(vals) < 1:
+        raise UsageError(f"{option}: give at least one scale")
+    return tuple(vals)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from mixflow.experiments import casestudy as _casestudy
 from mixflow.experiments.casestudy import (
@@ -30,7 +31,94 @@ def add_reproduce_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="small swarm and short horizons (for tests)")
     p.add_argument("--jobs", type=int, default=None, help="parallel runs (default: 2, or 1 on one core)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--plant",
+        choices=("model", "sumo"),
+        default="model",
+        help="model (default): the paper's tables on mixflow's model; sumo: NGNC, ALINEA, PI perimeter, NCGC and "
+        "CGC in closed loop on the scenario's SUMO network (sumo-tables.md; needs the extra sumo)",
+    )
+    p.add_argument(
+        "--controller-model",
+        default=None,
+        metavar="SCENARIO",
+        help="with --plant sumo: the scenario the MPC predicts with (default: the scenario itself), e.g. the "
+        "output of `mixflow calibrate --network`",
+    )
+    p.add_argument(
+        "--demand-scale",
+        type=float,
+        default=None,
+        metavar="X",
+        help="with --plant sumo: scale the demand and initial load of plant and controller's model (default 1)",
+    )
+    p.add_argument("--seeds", default=None, metavar="S,S", help="with --plant sumo: SUMO seeds (default: 0,1)")
+    p.add_argument(
+        "--policies",
+        default=None,
+        metavar="P,P",
+        help="with --plant sumo: the policies to run (default: ngnc,alinea,perimeter,ncgc,cgc)",
+    )
+    p.add_argument("--sumo-mode", choices=("meso", "micro"), default=None, help="with --plant sumo (default: meso)")
+    p.add_argument(
+        "--estimator",
+        choices=("measured", "detector"),
+        default=None,
+        help="with --plant sumo: the MPC's state estimate (default: measured)",
+    )
     p.set_defaults(func=_cmd)
+
+
+def _cmd_sumo(args) -> int:
+    import math
+
+    from mixflow.errors import UsageError
+    from mixflow.experiments.sumo_study import SumoStudy, run_sumo_study
+    from mixflow.plants.sumo import libsumo_missing
+    from mixflow.scenario import load_scenario
+
+    why = libsumo_missing()
+    if why is not None:
+        raise UsageError(why)
+    scale = 1.0 if args.demand_scale is None else args.demand_scale
+    if not (math.isfinite(scale) and 0 < scale <= 3):
+        raise UsageError(f"--demand-scale: must lie in (0, 3] (got {scale:g})")
+    try:
+        seeds = tuple(int(x) for x in (args.seeds or "0,1").split(","))
+    except ValueError:
+        raise UsageError(f"--seeds: expected integers separated by commas, not {args.seeds!r}") from None
+    if any(x < 0 for x in seeds) or len(set(seeds)) != len(seeds):
+        raise UsageError("--seeds: non-negative and distinct")
+    from mixflow.experiments.sumo_study import SUMO_POLICIES
+
+    policies = tuple(dict.fromkeys(x.strip() for x in (args.policies or ",".join(SUMO_POLICIES)).split(",")))
+    bad = [x for x in policies if x not in SUMO_POLICIES]
+    if bad:
+        raise UsageError(f"--policies: unknown policy {bad[0]!r} (have {', '.join(SUMO_POLICIES)})")
+    load_scenario(args.scenario)
+    if args.controller_model is not None:
+        load_scenario(args.controller_model)
+    quick = dict(horizon_s=1200.0, particles=8, iterations=4) if args.quick else {}
+    study = SumoStudy(
+        scenario=args.scenario,
+        out=args.out,
+        controller_model=args.controller_model,
+        demand_scale=scale * (0.2 if args.quick else 1.0),
+        seeds=seeds,
+        policies=policies,
+        mode=args.sumo_mode or "meso",
+        estimator=args.estimator or "measured",
+        jobs=args.jobs or 2,
+        **quick,
+    )
+    t0 = time.perf_counter()
+    summaries = run_sumo_study(study, log=lambda s: print(s, flush=True))
+    print((Path(args.out) / "sumo-tables.md").read_text())
+    print(
+        f"reproduce --plant sumo: {len(summaries)} runs, wall {time.perf_counter() - t0:.1f} s; wrote {args.out}/"
+        "sumo-tables.md, sumo-tables.csv, summaries.json, sumo_accumulation.png and runs/"
+    )
+    return 0
 
 
 def _cmd(args) -> int:
@@ -39,6 +127,11 @@ def _cmd(args) -> int:
 
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    if args.plant == "sumo":
+        return _cmd_sumo(args)
+    for flag in ("controller_model", "demand_scale", "seeds", "policies", "sumo_mode", "estimator"):
+        if getattr(args, flag) is not None:
+            raise UsageError(f"--{flag.replace('_', '-')}: only with --plant sumo")
     t0 = time.perf_counter()
     readings = default_readings(args.scenario)
     s = reproduce(

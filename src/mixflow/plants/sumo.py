@@ -146,6 +146,7 @@ class SumoSession:
         compliance: float | None = None,
         time_to_teleport_s: float = 300.0,
         sumo_args: tuple[str, ...] = (),
+        measure: bool = False,
     ):
         import libsumo
 
@@ -165,6 +166,7 @@ class SumoSession:
         self.net_file, self.mode = str(net_file), mode
         self.time_to_teleport_s, self.sumo_args = float(time_to_teleport_s), tuple(sumo_args)
         self.compliance = spec.compliance if compliance is None else float(compliance)
+        self.measure = bool(measure)
         ts = float(spec.arrays.ts)
         if abs(ts - round(ts)) > 1e-9 or ts < 1:
             raise ValueError(f"the SUMO plant needs a time step of whole seconds, not {ts:g} s")
@@ -198,6 +200,12 @@ class SumoSession:
         self.first_leg_of_region = {
             r: int(np.flatnonzero(A.leg_region == r)[0]) for r in range(self.nR) if (A.leg_region == r).any()
         }
+        self._b_from = [int(x) for x in A.b_from]
+        self._o_region = [int(x) for x in A.o_region]
+        self.leg_key = [
+            spec.routes[int(A.leg_route[lg])].legs[self._route_leg_index(int(A.leg_route[lg]), lg)].trip_length_key
+            for lg in range(len(A.leg_region))
+        ]
 
     def _edge_bucket(self, edge: str) -> int:
         kind = self.lay.edge_kind.get(edge)
@@ -283,6 +291,7 @@ class SumoSession:
         ]
         self._paths: dict[tuple[str, str], tuple[str, ...]] = {}
         self._routes: dict[tuple, str] = {}
+        self._rid_edges: dict[str, list[str]] = {}
         self.veh: dict[str, tuple[int, int, int]] = {}  # id -> (route, origin node, destination code)
         self.generated = 0
         self.arrived = 0
@@ -299,6 +308,12 @@ class SumoSession:
             [1.0 / len(rs) for rs in self.spec.od_route_index if len(rs) > 1 for _ in rs], dtype=float
         )
         self._counters = self._counting_edges()
+        n_legs = len(self.spec.arrays.leg_region)
+        self.leg_distance_m = np.zeros(n_legs)  # the route lengths of the ended legs
+        self.leg_completions = np.zeros(n_legs)  # legs ended: trip ends, boundary crossings, on-ramp entries
+        self._veh_leg_m: dict[str, dict] = {}  # vehicle (departed while measured) -> {region: its leg's length}
+        self._rid_leg_m: dict[str, dict] = {}
+        self.production_series: list[list[float]] = []  # [step][region] veh m/s
         nb = len(self.spec.boundary_labels)
         self.cum_counts = {
             "boundary": np.zeros(nb),
@@ -314,6 +329,7 @@ class SumoSession:
         self._second(np.zeros(nb), np.zeros(no), np.zeros(no), np.zeros(self.nR + self.nE))
         for v in self.cum_counts.values():  # counted from plant time 0 on
             v[:] = 0.0
+        self.leg_completions[:] = 0.0
         self.route_times = self._measure_route_times()
         self._last = None
         return self.observe()
@@ -380,8 +396,10 @@ class SumoSession:
         rid = self._routes.get(key)
         if rid is None:
             rid = f"r{len(self._routes)}"
-            self.tc.route.add(rid, self._route_edges(y, li, origin, dest, entry_cell))
+            edges = self._route_edges(y, li, origin, dest, entry_cell)
+            self.tc.route.add(rid, edges)
             self._routes[key] = rid
+            self._rid_edges[rid] = edges
         return rid
 
     def _dest_code(self, y: int) -> int:
@@ -511,6 +529,8 @@ class SumoSession:
             # a trip from a region starts anywhere on its first street (random point to random point, as the
             # trip lengths of Section III-C), one from an expressway at its upstream end
             self._add(f"v{i}", rid, y, self.origin_of_route[y], pos="random" if o in self.ridx else "base")
+            if self.measure:
+                self._veh_leg_m[f"v{i}"] = self._leg_lengths(rid, self._rid_edges[rid], o in self.ridx, dn in self.ridx)
             route_count[y] += 1
             self.route_departures[y] += 1
 
@@ -583,6 +603,70 @@ class SumoSession:
             self.off_road_max = max(self.off_road_max, len(off))
         return counts, pending, off
 
+    def _leg_done(self, v: str, y: int, region: int) -> None:
+        """Vehicle ``v`` (route ``y``) ended its leg in ``region``: the distance it drove on it counts, unless
+        it was placed mid-leg at t = 0 or began the leg before the measuring did."""
+        lg = self.leg_of.get((int(y), int(region)))
+        lengths = self._veh_leg_m.get(v)
+        if lg is not None and lengths is not None and region in lengths:
+            self.leg_completions[lg] += 1
+            self.leg_distance_m[lg] += lengths[region]
+
+    def _leg_lengths(self, rid: str, edges: list[str], random_start: bool, random_end: bool) -> dict[int, float]:
+        """{region: length of the route's stretch in it (m)}: its streets and boundary halves there, the first
+        and last street counted half where the trip starts or ends at a random point of it."""
+        got = self._rid_leg_m.get(rid)
+        if got is None:
+            got = {}
+            last = len(edges) - 1
+            for i, e in enumerate(edges):
+                r = self._bucket_of.get(e, self.b_other)
+                if r >= self.nR:
+                    continue
+                length = self.tc.lane.getLength(f"{e}_0")
+                if (i == 0 and random_start) or (i == last and random_end):
+                    length *= 0.5
+                got[r] = got.get(r, 0.0) + length
+            self._rid_leg_m[rid] = got
+        return got
+
+    def _leg_done_by_id(self, v: str, region: int) -> None:
+        info = self.veh.get(v)
+        if info is not None:
+            self._leg_done(v, info[0], region)
+
+    def _region_vehicles(self, off: list[str]) -> list[tuple[str, int]]:
+        """(vehicle, region) of every vehicle counted in a region (those off the road by their route's edge)."""
+        get_ids = self.tc.edge.getLastStepVehicleIDs
+        on_region = [(v, r) for e, r in self._region_edges for v in get_ids(e)]
+        for v in off:
+            route = self.tc.vehicle.getRoute(v)
+            e = route[min(max(self.tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
+            if self._bucket_of.get(e, self.b_other) < self.nR:
+                on_region.append((v, self._bucket_of[e]))
+        return on_region
+
+    def _sample_production(self) -> None:
+        """Each region's production now (the sum of its vehicles' speeds, veh m/s): the data of eq. (13)."""
+        speed = self.tc.vehicle.getSpeed
+        prod = np.zeros(self.nR)
+        for v, r in self._region_vehicles([]):  # on the road (those off it, teleporting, drive nowhere)
+            sp = max(float(speed(v)), 0.0)
+            prod[r] += sp
+        self.production_series.append(prod.tolist())
+
+    def measurements(self) -> dict:
+        """What a calibration of the controller's model needs (with ``measure=True``): per step of T_s each
+        region's production (veh m/s); per region leg the legs ended (by the vehicles that departed in the
+        run) and the sum of their lengths along the vehicles' routes."""
+        return {
+            "production_veh_m_s": np.array(self.production_series, float),
+            "leg_distance_m": self.leg_distance_m.copy(),
+            "leg_completions": self.leg_completions.copy(),
+            "leg_key": list(self.leg_key),
+            "leg_region": [int(x) for x in self.spec.arrays.leg_region],
+        }
+
     def _second(self, boundary, on_in, on_out, done) -> None:
         """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
         tc = self.tc
@@ -592,16 +676,27 @@ class SumoSession:
             self.arrived += 1
             if info is not None:
                 done[info[2]] += 1
+                if self.measure and info[2] < self.nR:
+                    self._leg_done(v, info[0], info[2])
+                self._veh_leg_m.pop(v, None)
         cum = self.cum_counts
         for e, what, i in self._counters:
             cur = set(tc.edge.getLastStepVehicleIDs(e))
             prev = self._prev_ids[e]
             if what == "boundary":
-                m = len(cur - prev)
+                new = cur - prev
+                m = len(new)
                 boundary[i] += m
+                if self.measure:
+                    for v in new:
+                        self._leg_done_by_id(v, self._b_from[i])
             elif what == "onramp_in":
-                m = len(cur - prev)
+                new = cur - prev
+                m = len(new)
                 on_in[i] += m
+                if self.measure:
+                    for v in new:
+                        self._leg_done_by_id(v, self._o_region[i])
             elif what == "onramp_out":
                 m = len(prev - cur)
                 on_out[i] += m
@@ -630,6 +725,8 @@ class SumoSession:
                 self._second(boundary, on_in, on_out, done)
                 tts += float(self.generated - self.arrived)  # in the network or waiting, for 1 s
             counts, pending, _ = self._counts()
+            if self.measure:
+                self._sample_production()
             queue = np.zeros(len(spec.origin_nodes))
             for v in pending:
                 info = self.veh.get(v)
@@ -681,14 +778,7 @@ class SumoSession:
         spec, A = self.spec, self.spec.arrays
         counts, pending, off = self._counts()
         legs = np.zeros(len(A.leg_region))
-        get_ids = self.tc.edge.getLastStepVehicleIDs
-        on_region = [(v, r) for e, r in self._region_edges for v in get_ids(e)]
-        for v in off:
-            route = self.tc.vehicle.getRoute(v)
-            e = route[min(max(self.tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
-            if self._bucket_of.get(e, self.b_other) < self.nR:
-                on_region.append((v, self._bucket_of[e]))
-        for v, r in on_region:
+        for v, r in self._region_vehicles(off):
             info = self.veh.get(v)
             lg = self.leg_of.get((info[0], r)) if info is not None else None
             if lg is None:
@@ -775,6 +865,7 @@ class SumoPlant(PlantBase):
         time_to_teleport_s: float = 300.0,
         timeout_s: float | None = 600.0,
         sumo_args: tuple[str, ...] = (),
+        measure: bool = False,
     ):
         from mixflow.calibration.sumo import SumoMissing
         from mixflow.plants.remote import Remote
@@ -803,6 +894,7 @@ class SumoPlant(PlantBase):
                 compliance=compliance,
                 time_to_teleport_s=time_to_teleport_s,
                 sumo_args=tuple(sumo_args),
+                measure=measure,
                 timeout_s=timeout_s,
             )
         except BaseException:
@@ -848,6 +940,10 @@ class SumoPlant(PlantBase):
     def stats(self) -> dict:
         """What a run's summary reports of the plant: ``{"sumo": {...}}`` (teleports, never_inserted, ...)."""
         return {"sumo": self._remote.call("stats")}
+
+    def measurements(self) -> dict:
+        """The calibration data of :meth:`SumoSession.measurements` (the plant made with ``measure=True``)."""
+        return self._remote.call("measurements")
 
     def close(self) -> None:
         if self._remote is not None:

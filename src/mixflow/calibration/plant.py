@@ -1,0 +1,342 @@
+"""The controller's model calibrated to a scenario's own SUMO network (``mixflow calibrate --network``).
+
+:mod:`mixflow.calibration.pipeline` calibrates on the paper's Section III-C network. A controller tested in
+SUMO (:class:`mixflow.plants.sumo.SumoPlant`) plans on the macroscopic model of the network it controls,
+so that model is calibrated here on the network the scenario generates
+(:func:`mixflow.plants.sumo_network.build_network`), from uncontrolled (NGNC) closed-loop runs of the
+SUMO plant at several demand scales:
+
+* **eq. (13) per region**: every step of T_s gives one point, the region's accumulation n (veh) and its
+  space-mean speed v = P / n, P its production (the sum of its vehicles' speeds); fitted with
+  :func:`mixflow.calibration.stats.fit_mfd` over the points of all runs (n_cr fitted as the production
+  peak, or fixed by ``n_cr``).
+* **average trip lengths per path type** (eqs. (14)-(17)): for each region and path type
+  (``interior_interior``, ``boundary_onramp``, ...), the mean length of the legs of that type that ended
+  in the run (a trip's end, a boundary crossing, an on-ramp entry), measured along each vehicle's SUMO
+  route (its streets and boundary halves in the region; the first and last street counted half where
+  the trip starts or ends at a random point of it; junction-internal lanes not counted). Only vehicles
+  that departed in the run count (not those placed mid-leg at t = 0). A path type with fewer than
+  ``min_legs`` ended legs keeps the scenario's value (and says so).
+* n_max, c_max, the expressways and the behaviour stay as the scenario has them.
+
+The calibrated scenario is then checked on a **held-out** NGNC demand (another scale and seed): the
+model (calibrated, and the scenario as it was) against SUMO, as the NRMSE of each region's accumulation
+and each expressway's vehicles (RMSE over the run / SUMO's mean), in ``model_vs_sumo.json``.
+
+Every run is written to ``runs/NAME.json`` atomically with a fingerprint of its inputs; a rerun with the
+same ``out`` skips the finished ones.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import time
+import warnings
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "scaled_scenario", "nrmse"]
+
+DEFAULT_SCALES = (0.3, 0.45, 0.6)
+DEFAULT_HOLDOUT = 0.5
+MIN_LEGS = 50
+
+
+@dataclass(frozen=True)
+class PlantCalibrationOptions:
+    """What ``mixflow calibrate --network`` was asked (see the module docstring)."""
+
+    scenario: Path
+    out: Path
+    scales: tuple[float, ...] = DEFAULT_SCALES
+    holdout_scale: float = DEFAULT_HOLDOUT
+    seed: int = 0
+    mode: str = "meso"
+    jobs: int = 2
+    horizon_s: float | None = None  # None: the scenario's
+    n_cr: float | None = None
+    min_legs: int = MIN_LEGS
+    write_as: Path | None = None  # default: out / "calibrated.toml"
+
+
+def scaled_scenario(data: dict, scale: float, horizon_s: float | None = None) -> dict:
+    """The scenario dict with every OD rate, initial region accumulation and initial expressway density
+    times ``scale`` (and the horizon ``horizon_s``, where given)."""
+    d = copy.deepcopy(data)
+    for dm in d["demand"]:
+        for key in ("rate_veh_s", "rates_veh_s"):
+            if dm.get(key) is not None:
+                dm[key] = _times(dm[key], scale)
+    for r in d["regions"]:
+        r["initial_accumulation_veh"] = r.get("initial_accumulation_veh", 0.0) * scale
+    for e in d.get("expressways", []):
+        if "initial_density_veh_km" in e:
+            e["initial_density_veh_km"] = e["initial_density_veh_km"] * scale
+    if horizon_s is not None:
+        d["simulation"]["horizon_s"] = float(horizon_s)
+    return d
+
+
+def _times(v, scale):
+    return [x * scale for x in v] if isinstance(v, list) else v * scale
+
+
+def nrmse(model: np.ndarray, sumo: np.ndarray) -> float:
+    """RMSE of ``model`` against ``sumo`` over SUMO's mean (0 where both are 0)."""
+    model, sumo = np.asarray(model, float), np.asarray(sumo, float)
+    m = float(np.mean(np.abs(sumo)))
+    rmse = float(np.sqrt(np.mean((model - sumo) ** 2)))
+    return rmse / m if m > 0 else (0.0 if rmse == 0 else float("inf"))
+
+
+def _fingerprint(data: dict, **kw) -> str:
+    blob = json.dumps({"scenario": data, **kw}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _series(spec, records: np.ndarray) -> dict:
+    from mixflow.model.records import record_layout
+
+    g = record_layout(spec)[0]
+    return {
+        "region_acc": records[:, g["region_acc"]].tolist(),
+        "exp_acc": records[:, g["exp_acc"]].tolist(),
+        "tts_veh_s": records[:, g["tts"]].tolist(),
+    }
+
+
+def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) -> dict:
+    """One NGNC run of the SUMO plant with measurements, written to ``folder/NAME.json``."""
+    from mixflow.io import write_json
+    from mixflow.loop import run_policy
+    from mixflow.model.spec import compile_spec
+    from mixflow.plants.sumo import SumoPlant
+    from mixflow.scenario import parse_scenario
+
+    path = folder / f"{name}.json"
+    fp = _fingerprint(data, seed=seed, mode=mode, kind="sumo")
+    if path.exists():
+        old = json.loads(path.read_text())
+        if old.get("fingerprint") == fp:
+            log(f"  {name}: done before, kept")
+            return old
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spec = compile_spec(parse_scenario(data))
+    with SumoPlant(spec, mode=mode, seed=seed, measure=True, timeout_s=3600.0) as plant:
+        res = run_policy(spec, "ngnc", plant=plant, progress=False)
+        m = plant.measurements()
+        st = plant.stats()["sumo"]
+    out = {
+        "name": name,
+        "fingerprint": fp,
+        "seed": seed,
+        "mode": mode,
+        **_series(spec, res.records),
+        "production_veh_m_s": m["production_veh_m_s"].tolist(),
+        "leg_distance_m": m["leg_distance_m"].tolist(),
+        "leg_completions": m["leg_completions"].tolist(),
+        "leg_key": m["leg_key"],
+        "leg_region": m["leg_region"],
+        "sumo": {k: v for k, v in st.items() if k != "departures_by_route"},
+        "conservation_error_veh": float(res.conservation_error_veh),
+        "wall_s": time.perf_counter() - t0,
+    }
+    write_json(path, out)
+    log(
+        f"  {name}: {st['vehicles_generated']} vehicles, {st['trips_completed']} trips completed, "
+        f"{st['teleports']} teleports, {out['wall_s']:.0f} s"
+    )
+    return out
+
+
+def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
+    """eq. (13) per region and trip lengths per (region, path type) from the fitting runs."""
+    from mixflow.calibration.stats import fit_mfd
+
+    regions = [r["name"] for r in data["regions"]]
+    fits = {}
+    for i, name in enumerate(regions):
+        n = np.concatenate([np.asarray(r["region_acc"], float)[:, i] for r in runs])
+        p = np.concatenate([np.asarray(r["production_veh_m_s"], float)[:, i] for r in runs])
+        ok = n >= 1.0
+        v = np.where(ok, p / np.where(ok, n, 1.0), np.nan)
+        fits[name] = fit_mfd(n, v, n_cr=opts.n_cr, min_accumulation=1.0).to_dict()
+    dist: dict[tuple[int, str], float] = {}
+    done: dict[tuple[int, str], float] = {}
+    for r in runs:
+        for lg, key in enumerate(r["leg_key"]):
+            k = (int(r["leg_region"][lg]), key)
+            dist[k] = dist.get(k, 0.0) + float(r["leg_distance_m"][lg])
+            done[k] = done.get(k, 0.0) + float(r["leg_completions"][lg])
+    lengths: dict[str, dict] = {}
+    for (ri, key), dsum in sorted(dist.items()):
+        c = done[(ri, key)]
+        old = data["regions"][ri].get("trip_lengths_m", {}).get(key)
+        row = {"legs_ended": int(c), "scenario_m": old}
+        if c >= opts.min_legs:
+            row["measured_m"] = dsum / c
+        else:
+            row["kept"] = f"fewer than {opts.min_legs} legs ended"
+        lengths.setdefault(regions[ri], {})[key] = row
+    return {"mfd": fits, "trip_lengths_m": lengths}
+
+
+def _calibrated(data: dict, fit: dict) -> dict:
+    d = copy.deepcopy(data)
+    for r in d["regions"]:
+        f = fit["mfd"][r["name"]]
+        r["free_flow_speed_m_s"] = round(f["free_flow_speed_m_s"], 4)
+        r["critical_accumulation_veh"] = round(f["critical_accumulation_veh"], 1)
+        r["xi"] = round(f["xi"], 4)
+        r["gamma"] = round(f["gamma"], 4)
+        tl = r.setdefault("trip_lengths_m", {})
+        for key, row in fit["trip_lengths_m"].get(r["name"], {}).items():
+            if "measured_m" in row:
+                tl[key] = round(row["measured_m"], 1)
+    return d
+
+
+def _model_series(data: dict) -> tuple[dict, list[str], list[str]]:
+    from mixflow.loop import run_policy
+    from mixflow.model.spec import compile_spec
+    from mixflow.scenario import parse_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spec = compile_spec(parse_scenario(data))
+    res = run_policy(spec, "ngnc", progress=False)
+    return _series(spec, res.records), list(spec.region_names), list(spec.expressway_names)
+
+
+def _compare(sumo: dict, model: dict, regions: list[str], exps: list[str]) -> dict:
+    s_r, m_r = np.asarray(sumo["region_acc"], float), np.asarray(model["region_acc"], float)
+    s_e, m_e = np.asarray(sumo["exp_acc"], float), np.asarray(model["exp_acc"], float)
+    out = {name: nrmse(m_r[:, i], s_r[:, i]) for i, name in enumerate(regions)}
+    out.update({name: nrmse(m_e[:, i], s_e[:, i]) for i, name in enumerate(exps)})
+    return out
+
+
+def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None] = print) -> dict:
+    """Run the fitting and held-out SUMO runs, fit, write ``calibration.json``, the calibrated scenario,
+    ``model_vs_sumo.json`` and the figures under ``opts.out``; return the calibration dict."""
+    import tomli_w
+
+    from mixflow.io import write_json, write_text
+    from mixflow.scenario import load_scenario, scenario_to_dict
+
+    t0 = time.perf_counter()
+    base = scenario_to_dict(load_scenario(opts.scenario))
+    out = Path(opts.out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    jobs = [(f"fit-x{s:g}", scaled_scenario(base, s, opts.horizon_s), opts.seed + i) for i, s in enumerate(opts.scales)]
+    hold = (f"holdout-x{opts.holdout_scale:g}", scaled_scenario(base, opts.holdout_scale, opts.horizon_s))
+    jobs.append((hold[0], hold[1], opts.seed + 1000))
+    log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
+        f"x {opts.holdout_scale:g} held out")  # fmt: skip
+    with ThreadPoolExecutor(max_workers=max(1, opts.jobs)) as ex:
+        futures = [ex.submit(_sumo_run, d, name, seed, opts.mode, runs_dir, log) for name, d, seed in jobs]
+        results = [f.result() for f in futures]
+    fit_runs, held = results[:-1], results[-1]
+    fit = _fit(base, fit_runs, opts)
+    cal_data = _calibrated(base, fit)
+    cal_data.setdefault("meta", {})["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
+    target = Path(opts.write_as) if opts.write_as is not None else out / "calibrated.toml"
+    header = (
+        f"# {base['meta']['name']} with eq. (13) and the trip lengths calibrated to its SUMO network ({opts.mode}),\n"
+        f"# by `mixflow calibrate --network` (demand x {', '.join(f'{s:g}' for s in opts.scales)}, seed {opts.seed})\n"
+    )
+    load_check = _check_scenario(cal_data)
+    write_text(target, header + tomli_w.dumps(cal_data))
+    model_cal, regions, exps = _model_series(scaled_scenario(cal_data, opts.holdout_scale, opts.horizon_s))
+    model_raw, _, _ = _model_series(hold[1])
+    comparison = {
+        "holdout": {"scale": opts.holdout_scale, "seed": opts.seed + 1000, "mode": opts.mode},
+        "nrmse": _compare(held, model_cal, regions, exps),
+        "nrmse_uncalibrated": _compare(held, model_raw, regions, exps),
+        "mean_sumo": {
+            **{n: float(np.mean(np.asarray(held["region_acc"])[:, i])) for i, n in enumerate(regions)},
+            **{n: float(np.mean(np.asarray(held["exp_acc"])[:, i])) for i, n in enumerate(exps)},
+        },
+        "tts_veh_h": {
+            "sumo": float(np.sum(held["tts_veh_s"]) / 3600.0),
+            "model_calibrated": float(np.sum(model_cal["tts_veh_s"]) / 3600.0),
+            "model_uncalibrated": float(np.sum(model_raw["tts_veh_s"]) / 3600.0),
+        },
+    }
+    write_json(out / "model_vs_sumo.json", comparison)
+    cal = {
+        "scenario": str(opts.scenario),
+        "mode": opts.mode,
+        "scales": list(opts.scales),
+        "seed": opts.seed,
+        "runs": [{k: r[k] for k in ("name", "seed", "sumo", "conservation_error_veh", "wall_s")} for r in results],
+        **fit,
+        "calibrated_scenario": str(target),
+        "scenario_warnings": load_check,
+        "wall_s": time.perf_counter() - t0,
+    }
+    write_json(out / "calibration.json", cal)
+    _figures(out, base, fit_runs, fit, held, model_cal, model_raw, regions, exps)
+    return cal
+
+
+def _check_scenario(data: dict) -> list[str]:
+    """The calibrated scenario's warnings; ValueError (one line) where the fit made it invalid."""
+    from mixflow.errors import ScenarioError
+    from mixflow.scenario import parse_scenario
+
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        try:
+            parse_scenario(copy.deepcopy(data), source="the calibrated scenario")
+        except ScenarioError as exc:
+            first = str(exc).splitlines()[0]
+            raise ValueError(
+                f"{first} (the fitting runs probably stayed far below congestion, so eq. (13) was extrapolated: "
+                "add larger --scales)"
+            ) from None
+    return [str(x.message) for x in w]
+
+
+def _figures(out, base, fit_runs, fit, held, model_cal, model_raw, regions, exps) -> None:
+    from mixflow.calibration.stats import mfd_speed
+    from mixflow.plotting import _plt, save_figure
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 3.6), squeeze=False)
+    for i, name in enumerate(regions):
+        ax = axes[0, i]
+        for r in fit_runs:
+            n = np.asarray(r["region_acc"], float)[:, i]
+            p = np.asarray(r["production_veh_m_s"], float)[:, i]
+            ax.plot(n, p, ".", ms=2, label=r["name"])
+        f = fit["mfd"][name]
+        x = np.linspace(0, max(1.0, 1.2 * max(np.max(np.asarray(r["region_acc"])[:, i]) for r in fit_runs)), 200)
+        ax.plot(x, x * mfd_speed(x, f["free_flow_speed_m_s"], f["xi"], f["gamma"], f["critical_accumulation_veh"]),
+                "k-", label="eq. (13) fit")  # fmt: skip
+        rb = next(r for r in base["regions"] if r["name"] == name)
+        ax.plot(x, x * mfd_speed(x, rb["free_flow_speed_m_s"], rb.get("xi", 1.0), rb.get("gamma", 1.0),
+                                 rb["critical_accumulation_veh"]), "k:", label="scenario")  # fmt: skip
+        ax.set(title=name, xlabel="accumulation n (veh)", ylabel="production (veh m/s)")
+        ax.legend(fontsize=7)
+    save_figure(fig, out / "mfd_fit.png")
+    ts = float(base["simulation"]["time_step_s"])
+    series = [(n, i, "region_acc") for i, n in enumerate(regions)] + [(n, i, "exp_acc") for i, n in enumerate(exps)]
+    fig, axes = plt.subplots(1, len(series), figsize=(3.6 * len(series), 3.2), squeeze=False)
+    for ax, (name, i, key) in zip(axes[0], series, strict=True):
+        for lab, src, style in (("SUMO", held, "k-"), ("model, calibrated", model_cal, "C0-"),
+                                ("model, scenario", model_raw, "C1:")):  # fmt: skip
+            y = np.asarray(src[key], float)[:, i]
+            ax.plot(np.arange(1, len(y) + 1) * ts / 60.0, y, style, label=lab, lw=1.2)
+        ax.set(title=name, xlabel="time (min)", ylabel="vehicles")
+    axes[0, 0].legend(fontsize=7)
+    save_figure(fig, out / "model_vs_sumo.png")

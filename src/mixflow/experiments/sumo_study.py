@@ -1,0 +1,259 @@
+"""The case study with SUMO as the plant: ``mixflow reproduce --plant sumo``.
+
+Each policy (NGNC, ALINEA, PI perimeter, NCGC, CGC) runs in closed loop on the scenario's SUMO network
+(:class:`mixflow.plants.sumo.SumoPlant`) with each SUMO seed; the MPC plans on ``controller_model`` (by
+default the scenario itself; normally the scenario calibrated to the SUMO network by
+``mixflow calibrate --network``) and estimates its state from SUMO's measurements. Beside each, the same
+policy on the model plant of the controller's model: what the macroscopic model promised.
+
+``demand_scale`` scales the demand and the initial load of both the plant's and the controller's scenario
+(:func:`mixflow.calibration.plant.scaled_scenario`): the generated SUMO network passes less traffic than
+the paper's MFDs assume (see the README), so the paper's own demand jams it for every policy.
+
+Every run is written to ``OUT/runs/NAME/`` (``summary.json`` last, with a fingerprint of its inputs); a
+rerun skips the finished ones. Writes ``sumo-tables.md``, ``sumo-tables.csv``, ``summaries.json`` and
+``sumo_accumulation.png``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mixflow import procs
+
+__all__ = ["SUMO_POLICIES", "SumoStudy", "run_sumo_study", "sumo_tables"]
+
+SUMO_POLICIES = ("ngnc", "alinea", "perimeter", "ncgc", "cgc")
+
+
+@dataclass(frozen=True)
+class SumoStudy:
+    scenario: str
+    out: str
+    controller_model: str | None = None
+    demand_scale: float = 1.0
+    seeds: tuple[int, ...] = (0, 1)
+    policies: tuple[str, ...] = SUMO_POLICIES
+    mode: str = "meso"
+    estimator: str = "measured"
+    horizon_s: float | None = None
+    particles: int | None = None  # MPC swarm override (quick runs)
+    iterations: int | None = None
+    jobs: int = 2
+
+
+def _data(path: str, scale: float, horizon_s: float | None, study: SumoStudy) -> dict:
+    from mixflow.calibration.plant import scaled_scenario
+    from mixflow.scenario import load_scenario, scenario_to_dict
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = scaled_scenario(scenario_to_dict(load_scenario(path)), scale, horizon_s)
+    if study.particles is not None:
+        d["control"]["mpc"]["particles"] = study.particles
+    if study.iterations is not None:
+        d["control"]["mpc"]["iterations"] = study.iterations
+    return d
+
+
+def _spec(data: dict, source: str):
+    from mixflow.model.spec import compile_spec
+    from mixflow.scenario import parse_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return compile_spec(parse_scenario(json.loads(json.dumps(data)), source=source))
+
+
+def _fp(**kw) -> str:
+    from mixflow._version import __version__
+
+    blob = json.dumps({**kw, "version": __version__}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, out: str, fp: str):
+    """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None)."""
+    from mixflow.control.estimation import make_estimator
+    from mixflow.control.factory import make_policy
+    from mixflow.io import atomic_path, write_json
+    from mixflow.loop import run_policy
+    from mixflow.plants.sumo import SumoPlant
+
+    t0 = time.perf_counter()
+    spec = _spec(plant_data, "the plant's scenario")
+    model = _spec(model_data, "the controller's model")
+    mpc = policy_name in ("cgc", "ncgc")
+    if seed is None:  # the model plant: the controller's model as the plant
+        policy = make_policy(model, policy_name)
+        if hasattr(policy, "parallel"):
+            policy.parallel = False
+        res = run_policy(model, policy, progress=False)
+        name = f"model-{policy_name}"
+    else:
+        if mpc:
+            model_data = json.loads(json.dumps(model_data))
+            model_data["control"]["mpc"]["seed"] = seed
+            model = _spec(model_data, "the controller's model")
+        est = make_estimator(study["estimator"]) if mpc else None
+        policy = make_policy(spec, policy_name, model=model if mpc else None, estimator=est)
+        if hasattr(policy, "parallel"):
+            policy.parallel = False
+        with SumoPlant(spec, mode=study["mode"], seed=seed, timeout_s=3600.0) as plant:
+            res = run_policy(spec, policy, plant=plant, progress=False)
+        name = f"sumo-{policy_name}-s{seed}"
+    summary = res.summary()
+    summary["run"] = name
+    summary["fingerprint"] = fp
+    summary["wall_s"] = time.perf_counter() - t0
+    rdir = Path(out) / "runs" / name
+    with atomic_path(rdir / "records.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, records=res.records, controls=res.controls)
+    write_json(rdir / "summary.json", summary)  # last: marks the run finished
+    return name, summary
+
+
+def _worker_init() -> None:
+    procs.worker_init()
+
+
+def run_sumo_study(study: SumoStudy, log=print) -> dict:
+    """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
+    import multiprocessing
+
+    out = Path(study.out)
+    plant_data = _data(study.scenario, study.demand_scale, study.horizon_s, study)
+    model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
+    _spec(plant_data, study.scenario)
+    _spec(model_data, study.controller_model or study.scenario)
+    sd = asdict(study)
+    todo, summaries = [], {}
+    for pol in study.policies:
+        for seed in (None, *study.seeds):
+            name = f"model-{pol}" if seed is None else f"sumo-{pol}-s{seed}"
+            fp = _fp(plant=plant_data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
+            f = out / "runs" / name / "summary.json"
+            if f.exists():
+                s = json.loads(f.read_text())
+                if s.get("fingerprint") == fp:
+                    summaries[name] = s
+                    continue
+            todo.append((plant_data, model_data, pol, seed, sd, str(out), fp))
+    log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
+    if todo:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=max(1, study.jobs), mp_context=ctx, initializer=_worker_init) as ex:
+            futs = [ex.submit(_one, *t) for t in todo]
+            for fut in futs:
+                name, s = fut.result()
+                summaries[name] = s
+                log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
+    from mixflow.io import write_json, write_text
+
+    write_json(out / "summaries.json", summaries)
+    md, csv = sumo_tables(summaries, study)
+    write_text(out / "sumo-tables.md", md)
+    write_text(out / "sumo-tables.csv", csv)
+    _figure(out, study, plant_data)
+    return summaries
+
+
+def _row(s: dict) -> dict:
+    acc = s["avg_accumulation"]
+    su = s.get("sumo", {})
+    return {
+        "tts_veh_h": s["tts_veh_h"],
+        **{f"acc_{k}": v for k, v in acc.items() if k != "total"},
+        "trips_completed": su.get("trips_completed"),
+        "teleports": su.get("teleports"),
+        "never_inserted": su.get("never_inserted"),
+        "wall_s": s.get("wall_s"),
+    }
+
+
+def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
+    """(Markdown, CSV): per policy the SUMO runs (mean over seeds, each seed) beside the model plant."""
+    cols = None
+    lines_csv = []
+    md = [
+        f"# The case study in SUMO ({study.mode}), demand x {study.demand_scale:g}",
+        "",
+        f"Plant: `{study.scenario}`'s network in SUMO; controller's model: "
+        f"`{study.controller_model or study.scenario}`; "
+        f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}. Accumulations are run means "
+        "(veh); TTS in veh h counts the vehicles waiting for insertion.",
+        "",
+    ]
+    ngnc = [summaries.get(f"sumo-ngnc-s{s}") for s in study.seeds]
+    ngnc_tts = np.mean([x["tts_veh_h"] for x in ngnc if x]) if all(ngnc) else None
+    model_ngnc = summaries.get("model-ngnc")
+    for pol in study.policies:
+        by_seed = [(s, summaries.get(f"sumo-{pol}-s{s}")) for s in study.seeds]
+        by_seed = [(s, r) for s, r in by_seed if r]
+        runs = [r for _, r in by_seed]
+        m = summaries.get(f"model-{pol}")
+        if not runs:
+            continue
+        rows = [_row(r) for r in runs]
+        if cols is None:
+            cols = list(rows[0])
+            md.append("| policy | plant | " + " | ".join(cols) + " | TTS vs NGNC |")
+            md.append("|---|---|" + "---|" * (len(cols) + 1))
+            lines_csv.append("policy,plant,seed," + ",".join(cols))
+        mean = {k: (float(np.mean([r[k] for r in rows])) if rows[0][k] is not None else None) for k in cols}
+        gain = f"{100 * (mean['tts_veh_h'] / ngnc_tts - 1):+.1f}%" if ngnc_tts else ""
+        md.append(f"| {pol} | SUMO (mean) | " + " | ".join(_fmt(mean[k]) for k in cols) + f" | {gain} |")
+        for (seed, _), row in zip(by_seed, rows, strict=True):
+            md.append(f"| | SUMO seed {seed} | " + " | ".join(_fmt(row[k]) for k in cols) + " | |")
+            lines_csv.append(f"{pol},sumo,{seed}," + ",".join(_csv(row[k]) for k in cols))
+        if m:
+            row = _row(m)
+            g = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%" if model_ngnc else ""
+            md.append("| | model | " + " | ".join(_fmt(row.get(k)) for k in cols) + f" | {g} |")
+            lines_csv.append(f"{pol},model,," + ",".join(_csv(row.get(k)) for k in cols))
+    return "\n".join(md) + "\n", "\n".join(lines_csv) + "\n"
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    return f"{v:,.0f}" if abs(v) >= 10 else f"{v:.2f}"
+
+
+def _csv(v) -> str:
+    return "" if v is None else f"{v:.6g}"
+
+
+def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
+    from mixflow.model.records import record_layout
+    from mixflow.plotting import _plt, save_figure
+
+    spec = _spec(plant_data, study.scenario)
+    g = record_layout(spec)[0]
+    names = list(spec.region_names) + list(spec.expressway_names)
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False)
+    ts = float(spec.arrays.ts)
+    seed = study.seeds[0]
+    for j, pol in enumerate(study.policies):
+        f = out / "runs" / f"sumo-{pol}-s{seed}" / "records.npz"
+        if not f.exists():
+            continue
+        rec = np.load(f)["records"]
+        acc = np.concatenate([rec[:, g["region_acc"]], rec[:, g["exp_acc"]]], axis=1)
+        t = np.arange(1, len(rec) + 1) * ts / 60.0
+        for i, ax in enumerate(axes[0]):
+            ax.plot(t, acc[:, i], color=f"C{j}", lw=1.1, label=pol)
+    for ax, n in zip(axes[0], names, strict=True):
+        ax.set(title=f"{n} in SUMO (seed {seed})", xlabel="time (min)", ylabel="vehicles")
+    axes[0, 0].legend(fontsize=7)
+    save_figure(fig, out / "sumo_accumulation.png")

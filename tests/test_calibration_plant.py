@@ -1,0 +1,105 @@
+"""The controller's model calibrated to a scenario's SUMO network (mixflow.calibration.plant, calibrate --network)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mixflow.calibration.plant import PlantCalibrationOptions, _fit, nrmse, scaled_scenario
+from mixflow.calibration.stats import mfd_speed
+from mixflow.cli import main
+from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+
+from .conftest import PAPER, sumo_or_skip
+
+
+def test_nrmse_by_hand():
+    # errors 1, -1, 0, 0 -> RMSE sqrt(2/4); SUMO's mean 10
+    assert nrmse([11, 9, 10, 10], [10, 10, 10, 10]) == pytest.approx(np.sqrt(0.5) / 10, rel=1e-12)
+    assert nrmse([0, 0], [0, 0]) == 0.0
+
+
+def test_scaled_scenario_scales_demand_and_initial_load_only():
+    d = scenario_to_dict(load_scenario(PAPER))
+    s = scaled_scenario(d, 0.5, horizon_s=1800.0)
+    assert [x["rate_veh_s"] * 2 for x in s["demand"]] == pytest.approx([x["rate_veh_s"] for x in d["demand"]])
+    assert [r["initial_accumulation_veh"] for r in s["regions"]] == [3000.0, 1500.0]
+    assert s["simulation"]["horizon_s"] == 1800.0 and d["simulation"]["horizon_s"] == 10800
+    assert s["regions"][0]["critical_accumulation_veh"] == d["regions"][0]["critical_accumulation_veh"]
+    parse_scenario(s)  # still a valid scenario
+
+
+def _synthetic_run(vf, xi, gamma, ncr, rng):
+    """A fake SUMO run's measurements: accumulations over a peak, production from eq. (13) with 2% noise."""
+    n = np.concatenate([np.linspace(50, 9000, 200), np.linspace(9000, 50, 200)])
+    nn = np.stack([n, 0.6 * n], axis=1)
+    v = mfd_speed(nn, vf, xi, gamma, ncr) * (1 + 0.02 * rng.standard_normal(nn.shape))
+    legs = ["interior_interior", "interior_boundary", "boundary_interior", "interior_interior"]
+    return {
+        "region_acc": nn.tolist(),
+        "production_veh_m_s": (nn * v).tolist(),
+        "leg_key": legs,
+        "leg_region": [0, 0, 1, 1],
+        "leg_distance_m": [2000.0 * 300, 1500.0 * 100, 1800.0 * 10, 2100.0 * 80],
+        "leg_completions": [300, 100, 10, 80],
+    }
+
+
+def test_fit_recovers_eq13_and_averages_trip_lengths():
+    rng = np.random.default_rng(3)
+    d = scenario_to_dict(load_scenario(PAPER))
+    runs = [_synthetic_run(10.0, 1.0 / 1.2, 1.2, 4000.0, rng) for _ in range(2)]
+    opts = PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50)
+    fit = _fit(d, runs, opts)
+    for name in ("SR1", "SR2"):
+        f = fit["mfd"][name]
+        assert f["free_flow_speed_m_s"] == pytest.approx(10.0, rel=0.02)
+        assert f["gamma"] == pytest.approx(1.2, rel=0.05)
+        assert f["critical_accumulation_veh"] == pytest.approx(4000.0, rel=0.05)
+    tl = fit["trip_lengths_m"]
+    assert tl["SR1"]["interior_interior"]["measured_m"] == pytest.approx(2000.0)  # (2000 * 600) / 600
+    assert tl["SR1"]["interior_boundary"]["measured_m"] == pytest.approx(1500.0)
+    assert tl["SR2"]["interior_interior"]["measured_m"] == pytest.approx(2100.0)
+    row = tl["SR2"]["boundary_interior"]  # 20 legs ended: fewer than 50, the scenario's value stays
+    assert "measured_m" not in row and row["legs_ended"] == 20 and "fewer than 50" in row["kept"]
+
+
+def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):
+    rc = main(["calibrate", "--network", str(PAPER), "--shares", "0.1", "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    if "SUMO" in err and "install" in err:
+        pytest.skip("no SUMO")
+    assert rc == 2 and err.strip().count("\n") == 0 and "--shares" in err and "--network" in err, err
+    rc = main(["calibrate", "--scales", "0.5", "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--scales: only with --network" in err, err
+
+
+def test_calibrate_network_end_to_end(tmp_path, capsys):
+    """Short SUMO runs of the paper's network: a valid calibrated scenario, the fit per region, the NRMSE file,
+    and a rerun that reuses the finished runs."""
+    sumo_or_skip()
+    pytest.importorskip("libsumo")
+    out = tmp_path / "cal"
+    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.6,0.9", "--holdout-scale", "0.75"]
+    argv += ["--horizon", "1500", "--seed", "1", "--out", str(out)]
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    cal = json.loads((out / "calibration.json").read_text())
+    cmp = json.loads((out / "model_vs_sumo.json").read_text())
+    assert set(cmp["nrmse"]) == {"SR1", "SR2", "E12", "E21"}
+    assert all(np.isfinite(v) and v >= 0 for v in cmp["nrmse"].values())
+    assert all(r["conservation_error_veh"] == 0 for r in cal["runs"])
+    sc = load_scenario(out / "calibrated.toml")  # valid, and carries the fit
+    for r in sc.regions:
+        assert r.critical_accumulation_veh == pytest.approx(cal["mfd"][r.name]["critical_accumulation_veh"], abs=0.1)
+        tl = cal["trip_lengths_m"][r.name]["interior_interior"]
+        assert r.trip_lengths_m.interior_interior == pytest.approx(tl["measured_m"], abs=0.1)
+        assert 1000 < tl["measured_m"] < 4000  # a trip across a 2 km x 2 km grid
+    for f in ("mfd_fit.png", "model_vs_sumo.png"):
+        assert (out / f).stat().st_size > 0
+    rc = main(argv)
+    assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 3
