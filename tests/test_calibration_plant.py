@@ -32,13 +32,19 @@ def test_scaled_scenario_scales_demand_and_initial_load_only():
 
 
 def _synthetic_run(vf, xi, gamma, ncr, rng):
-    """A fake SUMO run's measurements: accumulations over a peak, production from eq. (13) with 2% noise."""
-    n = np.concatenate([np.linspace(50, 9000, 200), np.linspace(9000, 50, 200)])
+    """A fake SUMO run's measurements: accumulations over a peak, split over the legs 70/30 (SR1) and 50/50
+    (SR2), completions from eqs. (13)-(18) with the legs' lengths, with 2% noise."""
+    n = np.repeat(np.concatenate([np.linspace(50, 9000, 60), np.linspace(9000, 50, 60)]), 6)  # 6 steps per T_c
     nn = np.stack([n, 0.6 * n], axis=1)
-    v = mfd_speed(nn, vf, xi, gamma, ncr) * (1 + 0.02 * rng.standard_normal(nn.shape))
     legs = ["interior_interior", "interior_boundary", "boundary_interior", "interior_interior"]
+    L = np.array([2000.0, 1500.0, 2083.0, 2100.0])  # SR2's boundary_interior: too few legs, the scenario's 2083
+    leg_acc = np.stack([0.7 * nn[:, 0], 0.3 * nn[:, 0], 0.5 * nn[:, 1], 0.5 * nn[:, 1]], axis=1)
+    v = mfd_speed(nn, vf, xi, gamma, ncr) * (1 + 0.02 * rng.standard_normal(nn.shape))
+    G = np.stack([v[:, 0] * (leg_acc[:, :2] / L[:2]).sum(1), v[:, 1] * (leg_acc[:, 2:] / L[2:]).sum(1)], axis=1)
     return {
         "region_acc": nn.tolist(),
+        "region_G": G.tolist(),
+        "leg_acc": leg_acc.tolist(),
         "production_veh_m_s": (nn * v).tolist(),
         "leg_key": legs,
         "leg_region": [0, 0, 1, 1],
@@ -54,16 +60,18 @@ def test_fit_recovers_eq13_and_averages_trip_lengths():
     opts = PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50)
     fit = _fit(d, runs, opts)
     for name in ("SR1", "SR2"):
-        f = fit["mfd"][name]
-        assert f["free_flow_speed_m_s"] == pytest.approx(10.0, rel=0.02)
-        assert f["gamma"] == pytest.approx(1.2, rel=0.05)
-        assert f["critical_accumulation_veh"] == pytest.approx(4000.0, rel=0.05)
+        for key in ("mfd", "mfd_space_mean_speed"):  # from the completions, and from the speeds
+            f = fit[key][name]
+            assert f["free_flow_speed_m_s"] == pytest.approx(10.0, rel=0.02), (key, name)
+            assert f["gamma"] == pytest.approx(1.2, rel=0.05), (key, name)
+            assert f["critical_accumulation_veh"] == pytest.approx(4000.0, rel=0.05), (key, name)
     tl = fit["trip_lengths_m"]
     assert tl["SR1"]["interior_interior"]["measured_m"] == pytest.approx(2000.0)  # (2000 * 600) / 600
     assert tl["SR1"]["interior_boundary"]["measured_m"] == pytest.approx(1500.0)
     assert tl["SR2"]["interior_interior"]["measured_m"] == pytest.approx(2100.0)
     row = tl["SR2"]["boundary_interior"]  # 20 legs ended: fewer than 50, the scenario's value stays
     assert "measured_m" not in row and row["legs_ended"] == 20 and "fewer than 50" in row["kept"]
+    assert row["scenario_m"] == 2083
 
 
 def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):

@@ -6,10 +6,16 @@ so that model is calibrated here on the network the scenario generates
 (:func:`mixflow.plants.sumo_network.build_network`), from uncontrolled (NGNC) closed-loop runs of the
 SUMO plant at several demand scales:
 
-* **eq. (13) per region**: every step of T_s gives one point, the region's accumulation n (veh) and its
-  space-mean speed v = P / n, P its production (the sum of its vehicles' speeds); fitted with
-  :func:`mixflow.calibration.stats.fit_mfd` over the points of all runs (n_cr fitted as the production
-  peak, or fixed by ``n_cr``).
+* **eq. (13) per region, as the model uses it**: the model lets a region's vehicles leave at
+  G = sum over legs of n^y v(n) / L^y (eqs. (14)-(18)), so v is fitted to what makes the measured
+  completions come out: every control step T_c gives one point, the region's mean accumulation n and
+  v_G = G / sum_y (n^y / L^y), G its measured completion flow (trips ended, boundary crossings and on-ramp
+  entries, M + F of Section III-C), n^y its vehicles on each route leg and L^y the leg's calibrated
+  trip length; fitted with :func:`mixflow.calibration.stats.fit_mfd` over the points of all runs (n_cr
+  fitted as the production peak, or fixed by ``n_cr``). The space-mean speed P / n (P the sum of the
+  vehicles' speeds) is fitted too and reported (``mfd_space_mean_speed``), not used: in SUMO's
+  mesoscopic mode it hardly falls as a region jams (vehicles move at the segments' speeds between
+  queues at the junctions), while the completions collapse.
 * **average trip lengths per path type** (eqs. (14)-(17)): for each region and path type
   (``interior_interior``, ``boundary_onramp``, ...), the mean length of the legs of that type that ended
   in the run (a trip's end, a boundary crossing, an on-ramp entry), measured along each vehicle's SUMO
@@ -46,6 +52,7 @@ __all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "scaled_scenario", "
 DEFAULT_SCALES = (0.3, 0.45, 0.6)
 DEFAULT_HOLDOUT = 0.5
 MIN_LEGS = 50
+FORMAT = 2  # of the run files: a rerun redoes runs written in another format
 
 
 @dataclass(frozen=True)
@@ -106,6 +113,7 @@ def _series(spec, records: np.ndarray) -> dict:
     g = record_layout(spec)[0]
     return {
         "region_acc": records[:, g["region_acc"]].tolist(),
+        "region_G": (records[:, g["region_M"]] + records[:, g["region_F"]]).tolist(),
         "exp_acc": records[:, g["exp_acc"]].tolist(),
         "tts_veh_s": records[:, g["tts"]].tolist(),
     }
@@ -120,7 +128,7 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) ->
     from mixflow.scenario import parse_scenario
 
     path = folder / f"{name}.json"
-    fp = _fingerprint(data, seed=seed, mode=mode, kind="sumo")
+    fp = _fingerprint(data, seed=seed, mode=mode, kind="sumo", format=FORMAT)
     if path.exists():
         old = json.loads(path.read_text())
         if old.get("fingerprint") == fp:
@@ -141,6 +149,7 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) ->
         "mode": mode,
         **_series(spec, res.records),
         "production_veh_m_s": m["production_veh_m_s"].tolist(),
+        "leg_acc": m["leg_acc"].tolist(),
         "leg_distance_m": m["leg_distance_m"].tolist(),
         "leg_completions": m["leg_completions"].tolist(),
         "leg_key": m["leg_key"],
@@ -158,17 +167,10 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) ->
 
 
 def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
-    """eq. (13) per region and trip lengths per (region, path type) from the fitting runs."""
+    """Trip lengths per (region, path type), then eq. (13) per region, from the fitting runs."""
     from mixflow.calibration.stats import fit_mfd
 
     regions = [r["name"] for r in data["regions"]]
-    fits = {}
-    for i, name in enumerate(regions):
-        n = np.concatenate([np.asarray(r["region_acc"], float)[:, i] for r in runs])
-        p = np.concatenate([np.asarray(r["production_veh_m_s"], float)[:, i] for r in runs])
-        ok = n >= 1.0
-        v = np.where(ok, p / np.where(ok, n, 1.0), np.nan)
-        fits[name] = fit_mfd(n, v, n_cr=opts.n_cr, min_accumulation=1.0).to_dict()
     dist: dict[tuple[int, str], float] = {}
     done: dict[tuple[int, str], float] = {}
     for r in runs:
@@ -177,16 +179,44 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
             dist[k] = dist.get(k, 0.0) + float(r["leg_distance_m"][lg])
             done[k] = done.get(k, 0.0) + float(r["leg_completions"][lg])
     lengths: dict[str, dict] = {}
+    use: dict[tuple[int, str], float] = {}
     for (ri, key), dsum in sorted(dist.items()):
         c = done[(ri, key)]
         old = data["regions"][ri].get("trip_lengths_m", {}).get(key)
         row = {"legs_ended": int(c), "scenario_m": old}
         if c >= opts.min_legs:
             row["measured_m"] = dsum / c
+            use[(ri, key)] = dsum / c
         else:
             row["kept"] = f"fewer than {opts.min_legs} legs ended"
+            if old is not None:
+                use[(ri, key)] = float(old)
         lengths.setdefault(regions[ri], {})[key] = row
-    return {"mfd": fits, "trip_lengths_m": lengths}
+    spc = max(1, round(float(data["simulation"]["control_step_s"]) / float(data["simulation"]["time_step_s"])))
+    fits, speed_fits, points = {}, {}, {}
+    for i, name in enumerate(regions):
+        n_pts, vg_pts, n_all, v_all = [], [], [], []
+        for r in runs:
+            n = np.asarray(r["region_acc"], float)[:, i]
+            G = np.asarray(r["region_G"], float)[:, i]
+            legs = np.flatnonzero(np.asarray(r["leg_region"]) == i)
+            inv_L = np.array([1.0 / use.get((i, r["leg_key"][lg]), np.inf) for lg in legs])
+            S = np.asarray(r["leg_acc"], float)[:, legs] @ inv_L  # sum_y n^y / L^y (1/s per (m/s))
+            m = len(n) // spc * spc
+            nb = n[:m].reshape(-1, spc).mean(1)
+            Gb = G[:m].reshape(-1, spc).mean(1)
+            Sb = S[:m].reshape(-1, spc).mean(1)
+            ok = (nb >= 1.0) & (Sb > 0)
+            n_pts.append(nb[ok])
+            vg_pts.append(Gb[ok] / Sb[ok])
+            p = np.asarray(r["production_veh_m_s"], float)[:, i]
+            keep = n >= 1.0
+            n_all.append(n[keep])
+            v_all.append(p[keep] / n[keep])
+        fits[name] = fit_mfd(np.concatenate(n_pts), np.concatenate(vg_pts), n_cr=opts.n_cr).to_dict()
+        points[name] = (np.concatenate(n_pts), np.concatenate(vg_pts))
+        speed_fits[name] = fit_mfd(np.concatenate(n_all), np.concatenate(v_all), n_cr=opts.n_cr).to_dict()
+    return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}
 
 
 def _calibrated(data: dict, fit: dict) -> dict:
@@ -247,6 +277,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
         results = [f.result() for f in futures]
     fit_runs, held = results[:-1], results[-1]
     fit = _fit(base, fit_runs, opts)
+    points = fit.pop("points")
     cal_data = _calibrated(base, fit)
     cal_data.setdefault("meta", {})["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
     target = Path(opts.write_as) if opts.write_as is not None else out / "calibrated.toml"
@@ -285,7 +316,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
         "wall_s": time.perf_counter() - t0,
     }
     write_json(out / "calibration.json", cal)
-    _figures(out, base, fit_runs, fit, held, model_cal, model_raw, regions, exps)
+    _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
     return cal
 
 
@@ -307,7 +338,7 @@ def _check_scenario(data: dict) -> list[str]:
     return [str(x.message) for x in w]
 
 
-def _figures(out, base, fit_runs, fit, held, model_cal, model_raw, regions, exps) -> None:
+def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) -> None:
     from mixflow.calibration.stats import mfd_speed
     from mixflow.plotting import _plt, save_figure
 
@@ -315,18 +346,16 @@ def _figures(out, base, fit_runs, fit, held, model_cal, model_raw, regions, exps
     fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 3.6), squeeze=False)
     for i, name in enumerate(regions):
         ax = axes[0, i]
-        for r in fit_runs:
-            n = np.asarray(r["region_acc"], float)[:, i]
-            p = np.asarray(r["production_veh_m_s"], float)[:, i]
-            ax.plot(n, p, ".", ms=2, label=r["name"])
+        n, v = points[name]
+        ax.plot(n, n * v, ".", ms=2, color="0.5", label="SUMO, per control step")
         f = fit["mfd"][name]
-        x = np.linspace(0, max(1.0, 1.2 * max(np.max(np.asarray(r["region_acc"])[:, i]) for r in fit_runs)), 200)
+        x = np.linspace(0, max(1.0, 1.2 * float(n.max()) if len(n) else 1.0), 200)
         ax.plot(x, x * mfd_speed(x, f["free_flow_speed_m_s"], f["xi"], f["gamma"], f["critical_accumulation_veh"]),
                 "k-", label="eq. (13) fit")  # fmt: skip
         rb = next(r for r in base["regions"] if r["name"] == name)
         ax.plot(x, x * mfd_speed(x, rb["free_flow_speed_m_s"], rb.get("xi", 1.0), rb.get("gamma", 1.0),
                                  rb["critical_accumulation_veh"]), "k:", label="scenario")  # fmt: skip
-        ax.set(title=name, xlabel="accumulation n (veh)", ylabel="production (veh m/s)")
+        ax.set(title=name, xlabel="accumulation n (veh)", ylabel="n v_G (veh m/s)")
         ax.legend(fontsize=7)
     save_figure(fig, out / "mfd_fit.png")
     ts = float(base["simulation"]["time_step_s"])

@@ -314,6 +314,7 @@ class SumoSession:
         self._veh_leg_m: dict[str, dict] = {}  # vehicle (departed while measured) -> {region: its leg's length}
         self._rid_leg_m: dict[str, dict] = {}
         self.production_series: list[list[float]] = []  # [step][region] veh m/s
+        self.leg_acc_series: list[list[float]] = []  # [step][leg] veh on the road
         nb = len(self.spec.boundary_labels)
         self.cum_counts = {
             "boundary": np.zeros(nb),
@@ -647,20 +648,28 @@ class SumoSession:
         return on_region
 
     def _sample_production(self) -> None:
-        """Each region's production now (the sum of its vehicles' speeds, veh m/s): the data of eq. (13)."""
+        """Each region's production now (the sum of its vehicles' speeds, veh m/s) and its vehicles by route
+        leg: the data of eq. (13)."""
         speed = self.tc.vehicle.getSpeed
         prod = np.zeros(self.nR)
+        legs = np.zeros(len(self.leg_key))
         for v, r in self._region_vehicles([]):  # on the road (those off it, teleporting, drive nowhere)
             sp = max(float(speed(v)), 0.0)
             prod[r] += sp
+            info = self.veh.get(v)
+            lg = self.leg_of.get((info[0], r)) if info is not None else None
+            if lg is not None:
+                legs[lg] += 1
         self.production_series.append(prod.tolist())
+        self.leg_acc_series.append(legs.tolist())
 
     def measurements(self) -> dict:
         """What a calibration of the controller's model needs (with ``measure=True``): per step of T_s each
-        region's production (veh m/s); per region leg the legs ended (by the vehicles that departed in the
-        run) and the sum of their lengths along the vehicles' routes."""
+        region's production (veh m/s) and the vehicles on each region leg; per region leg the legs ended (by
+        the vehicles that departed in the run) and the sum of their lengths along the vehicles' routes."""
         return {
             "production_veh_m_s": np.array(self.production_series, float),
+            "leg_acc": np.array(self.leg_acc_series, float),
             "leg_distance_m": self.leg_distance_m.copy(),
             "leg_completions": self.leg_completions.copy(),
             "leg_key": list(self.leg_key),
