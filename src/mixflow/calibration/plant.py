@@ -11,8 +11,10 @@ SUMO plant at several demand scales:
   completions come out: every control step T_c gives one point, the region's mean accumulation n and
   v_G = G / sum_y (n^y / L^y), G its measured completion flow (trips ended, boundary crossings and on-ramp
   entries, M + F of Section III-C), n^y its vehicles on each route leg and L^y the leg's calibrated
-  trip length; fitted with :func:`mixflow.calibration.stats.fit_mfd` over the points of all runs (n_cr
-  fitted as the production peak, or fixed by ``n_cr``). The space-mean speed P / n (P the sum of the
+  trip length; fitted with :func:`mixflow.calibration.stats.fit_mfd` over the points of all runs: v_f
+  and n_cr, with the scenario's xi and gamma kept (eq. (13)'s shape; xi and n_cr are not separately
+  identifiable), or with ``free_shape`` v_f, gamma and n_cr (xi = 1 / gamma, n_cr the production peak),
+  or with ``n_cr`` given v_f, xi and gamma. The space-mean speed P / n (P the sum of the
   vehicles' speeds) is fitted too and reported (``mfd_space_mean_speed``), not used: in SUMO's
   mesoscopic mode it hardly falls as a region jams (vehicles move at the segments' speeds between
   queues at the junctions), while the completions collapse.
@@ -68,6 +70,7 @@ class PlantCalibrationOptions:
     jobs: int = 2
     horizon_s: float | None = None  # None: the scenario's
     n_cr: float | None = None
+    free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
     min_legs: int = MIN_LEGS
     write_as: Path | None = None  # default: out / "calibrated.toml"
 
@@ -213,7 +216,9 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
             keep = n >= 1.0
             n_all.append(n[keep])
             v_all.append(p[keep] / n[keep])
-        fits[name] = fit_mfd(np.concatenate(n_pts), np.concatenate(vg_pts), n_cr=opts.n_cr).to_dict()
+        rd = data["regions"][i]
+        shape = None if (opts.free_shape or opts.n_cr is not None) else (rd.get("xi", 1.0), rd.get("gamma", 1.0))
+        fits[name] = fit_mfd(np.concatenate(n_pts), np.concatenate(vg_pts), n_cr=opts.n_cr, shape=shape).to_dict()
         points[name] = (np.concatenate(n_pts), np.concatenate(vg_pts))
         speed_fits[name] = fit_mfd(np.concatenate(n_all), np.concatenate(v_all), n_cr=opts.n_cr).to_dict()
     return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}

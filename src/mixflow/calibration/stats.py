@@ -105,6 +105,7 @@ def fit_mfd(
     n_cr: float | None = None,
     *,
     min_accumulation: float = 1.0,
+    shape: tuple[float, float] | None = None,
 ) -> MFDFit:
     """Fit eq. (13) to accumulation ``n`` (veh) and space-mean speed ``v`` (m/s), least squares in v.
 
@@ -112,6 +113,7 @@ def fit_mfd(
     v_f, xi and gamma are fitted.  Without it, n_cr is fitted too; since xi and n_cr enter eq. (13)
     only through xi^(1/gamma) / n_cr, they cannot both be estimated, and n_cr is pinned to the
     accumulation at which the production P(n) = n v(n) peaks, i.e. xi = 1 / gamma.
+    With ``shape = (xi, gamma)`` those two are kept and v_f and n_cr fitted (``n_cr`` must then be None).
     Points with ``n < min_accumulation`` (an almost empty network, speed undefined) are left out.
     """
     n = np.asarray(n, dtype=float)
@@ -124,7 +126,20 @@ def fit_mfd(
     low = v[order[: max(3, n.size // 10)]]
     v0 = float(np.median(low))
     n_max = float(n.max())
-    if n_cr is not None:
+    if shape is not None:
+        if n_cr is not None:
+            raise ValueError("give n_cr or shape, not both")
+        xi_s, g_s = (float(x) for x in shape)
+
+        def model(x, vf, ncr):
+            return vf * np.exp(-xi_s * (x / ncr) ** g_s)
+
+        starts = [(v0, c0) for c0 in (0.5 * n_max, n_max, 2 * n_max)]
+        p, cov = _best_fit(model, n, v, starts, ([0.01, 1.0], [100.0, 1e7]))
+        vf, ncr = (float(x) for x in p)
+        xi, gamma, fitted = xi_s, g_s, True
+        names = ("free_flow_speed_m_s", "critical_accumulation_veh")
+    elif n_cr is not None:
         if not n_cr > 0:
             raise ValueError("n_cr must be positive")
         scale = n_cr
@@ -149,7 +164,7 @@ def fit_mfd(
         xi, fitted = 1.0 / gamma, True
         names = ("free_flow_speed_m_s", "gamma", "critical_accumulation_veh")
     with np.errstate(invalid="ignore"):
-        se = np.sqrt(np.diag(cov)) if cov is not None else np.full(3, np.nan)
+        se = np.sqrt(np.diag(cov)) if cov is not None else np.full(len(names), np.nan)
     stderr = {k: (float(s) if np.isfinite(s) else None) for k, s in zip(names, se, strict=True)}
     pred = mfd_speed(n, vf, xi, gamma, ncr)
     rss = float(np.sum((pred - v) ** 2))

@@ -64,6 +64,12 @@ def add_calibrate_parser(sub) -> None:
         help="with --network: simulate S seconds of each run instead of the scenario's horizon",
     )
     p.add_argument(
+        "--free-shape",
+        action="store_true",
+        help="with --network: fit gamma of eq. (13) too (xi = 1/gamma); default: keep the scenario's xi and gamma "
+        "and fit v_f and n_cr",
+    )
+    p.add_argument(
         "--sumo-mode",
         choices=("meso", "micro"),
         default=None,
@@ -230,6 +236,7 @@ def cmd_calibrate(args) -> int:
         ("--holdout-scale", args.holdout_scale),
         ("--horizon", args.horizon),
         ("--sumo-mode", args.sumo_mode),
+        ("--free-shape", args.free_shape or None),
     ):
         if val is not None:
             raise UsageError(f"{flag}: only with --network")
@@ -340,6 +347,7 @@ def _calibrate_network(args) -> int:
         jobs=args.jobs,
         horizon_s=args.horizon,
         n_cr=args.n_cr,
+        free_shape=args.free_shape,
         write_as=None if args.write_as is None else Path(args.write_as),
     )
     try:
