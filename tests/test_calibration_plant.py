@@ -55,16 +55,19 @@ def _synthetic_run(vf, xi, gamma, ncr, rng):
 
 def test_fit_recovers_eq13_and_averages_trip_lengths():
     rng = np.random.default_rng(3)
-    d = scenario_to_dict(load_scenario(PAPER))
-    runs = [_synthetic_run(10.0, 1.0 / 1.2, 1.2, 4000.0, rng) for _ in range(2)]
-    opts = PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50)
-    fit = _fit(d, runs, opts)
+    d = scenario_to_dict(load_scenario(PAPER))  # xi = 1.286, gamma = 1
+    runs = [_synthetic_run(10.0, 1.286, 1.0, 3000.0, rng) for _ in range(2)]
+    fit = _fit(d, runs, PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50))
+    free = _fit(d, runs, PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50, free_shape=True))
     for name in ("SR1", "SR2"):
         for key in ("mfd", "mfd_space_mean_speed"):  # from the completions, and from the speeds
-            f = fit[key][name]
+            f = fit[key][name]  # the scenario's xi and gamma kept, v_f and n_cr fitted
+            assert (f["xi"], f["gamma"]) == (1.286, 1.0)
             assert f["free_flow_speed_m_s"] == pytest.approx(10.0, rel=0.02), (key, name)
-            assert f["gamma"] == pytest.approx(1.2, rel=0.05), (key, name)
-            assert f["critical_accumulation_veh"] == pytest.approx(4000.0, rel=0.05), (key, name)
+            assert f["critical_accumulation_veh"] == pytest.approx(3000.0, rel=0.03), (key, name)
+        f = free["mfd"][name]  # gamma fitted too, n_cr pinned to the production peak (xi = 1 / gamma)
+        assert f["gamma"] == pytest.approx(1.0, rel=0.05)
+        assert f["production_peak_accumulation_veh"] == pytest.approx(3000.0 / 1.286, rel=0.05)
     tl = fit["trip_lengths_m"]
     assert tl["SR1"]["interior_interior"]["measured_m"] == pytest.approx(2000.0)  # (2000 * 600) / 600
     assert tl["SR1"]["interior_boundary"]["measured_m"] == pytest.approx(1500.0)
@@ -91,8 +94,7 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     sumo_or_skip()
     pytest.importorskip("libsumo")
     out = tmp_path / "cal"
-    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.6,0.9", "--holdout-scale", "0.75"]
-    argv += ["--horizon", "1500", "--seed", "1", "--out", str(out)]
+    argv = ["calibrate", "--network", str(PAPER), "--quick", "--seed", "1", "--out", str(out)]
     rc = main(argv)
     cap = capsys.readouterr()
     assert rc == 0, cap.err

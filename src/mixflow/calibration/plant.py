@@ -220,7 +220,12 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
         shape = None if (opts.free_shape or opts.n_cr is not None) else (rd.get("xi", 1.0), rd.get("gamma", 1.0))
         fits[name] = fit_mfd(np.concatenate(n_pts), np.concatenate(vg_pts), n_cr=opts.n_cr, shape=shape).to_dict()
         points[name] = (np.concatenate(n_pts), np.concatenate(vg_pts))
-        speed_fits[name] = fit_mfd(np.concatenate(n_all), np.concatenate(v_all), n_cr=opts.n_cr).to_dict()
+        try:  # for the record only: in meso the speeds may hardly vary
+            speed_fits[name] = fit_mfd(
+                np.concatenate(n_all), np.concatenate(v_all), n_cr=opts.n_cr, shape=shape
+            ).to_dict()
+        except ValueError as exc:
+            speed_fits[name] = {"error": str(exc)}
     return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}
 
 

@@ -80,7 +80,7 @@ def add_calibrate_parser(sub) -> None:
         "--quick",
         action="store_true",
         help="SUMO mesoscopic, demand x0.95 over half the time, first 1500 trips per run (about half a minute; "
-        "for tests)",
+        "for tests); with --network: 25-minute runs at demand x0.6 and x0.9, x0.75 held out",
     )
     p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
     p.add_argument(
@@ -312,7 +312,6 @@ def _calibrate_network(args) -> int:
         ("--scenarios", args.scenarios),
         ("--first-trips", args.first_trips),
         ("--write-scenario", args.write_scenario),
-        ("--quick", args.quick or None),
         ("--keep-xml", args.keep_xml or None),
         ("--meso", args.meso or None),
     ):
@@ -322,12 +321,16 @@ def _calibrate_network(args) -> int:
     if why is not None:
         raise UsageError(why)
     load_scenario(args.network)  # a bad scenario fails now, with its one-line message
-    scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
-    hold = DEFAULT_HOLDOUT if args.holdout_scale is None else args.holdout_scale
+    # --quick: 25 minutes of heavier demand (the paper's initial load makes the regions congest at once)
+    scales = (
+        _scales(args.scales, "--scales") if args.scales is not None else ((0.6, 0.9) if args.quick else DEFAULT_SCALES)
+    )
+    hold = (0.75 if args.quick else DEFAULT_HOLDOUT) if args.holdout_scale is None else args.holdout_scale
+    horizon = 1500.0 if (args.quick and args.horizon is None) else args.horizon
     if not (math.isfinite(hold) and 0.0 < hold <= 3.0):
         raise UsageError(f"--holdout-scale: must lie in (0, 3] (got {hold:g})")
-    if args.horizon is not None and not (math.isfinite(args.horizon) and args.horizon >= 60):
-        raise UsageError(f"--horizon: must be at least 60 s (got {args.horizon:g})")
+    if horizon is not None and not (math.isfinite(horizon) and horizon >= 60):
+        raise UsageError(f"--horizon: must be at least 60 s (got {horizon:g})")
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
     if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
@@ -345,7 +348,7 @@ def _calibrate_network(args) -> int:
         seed=args.seed,
         mode=args.sumo_mode or "meso",
         jobs=args.jobs,
-        horizon_s=args.horizon,
+        horizon_s=horizon,
         n_cr=args.n_cr,
         free_shape=args.free_shape,
         write_as=None if args.write_as is None else Path(args.write_as),
