@@ -126,6 +126,25 @@ def test_feedback_baselines_stay_in_bounds(paper_spec):
             assert res.controls[:, sl["perimeter"]].min() < 1.0
 
 
+def test_perimeter_controller_aims_at_the_set_point_of_the_network_it_is_given(paper_spec):
+    """PI perimeter control with a controller's model whose n_cr is a quarter of the plant's: its set-point
+    n* = n_cr / xi is that model's, so it gates from the start, where with the plant's own it barely does."""
+    from mixflow.control.factory import make_policy
+
+    d = scenario_to_dict(paper_spec.scenario)
+    for r in d["regions"]:
+        r["critical_accumulation_veh"] /= 4.0
+    low = build(d)
+    own = run_policy(paper_spec, "perimeter", progress=False)
+    told = run_policy(paper_spec, make_policy(paper_spec, "perimeter", model=low), progress=False)
+    sl = paper_spec.control_slices()["perimeter"]
+    # both boundary directions protect a region above 4650 / 4 / 1.286 = 904 veh at once: u falls by K_I (n - n*)
+    # per step, clipped at u_min
+    u_min = paper_spec.scenario.control.perimeter.u_min
+    assert told.controls[:5, sl].max() < 1.0 and told.controls[:, sl].min() == pytest.approx(u_min)
+    assert own.controls[:, sl].mean() > told.controls[:, sl].mean() + 0.2
+
+
 @pytest.fixture(scope="module")
 def shortened_paper():
     """The case study in the instantaneous reading (where guidance is strong), shortened to its first

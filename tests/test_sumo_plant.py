@@ -256,7 +256,7 @@ def test_cli_without_sumo_is_one_line(tmp_path, capsys, monkeypatch):
     "argv, words",
     [
         (["--estimator", "detector"], ["--estimator", "--plant sumo"]),
-        (["--policy", "ngnc", "--controller-model", "x.toml"], ["--controller-model", "cgc"]),
+        (["--policy", "ngnc", "--controller-model", "x.toml"], ["--controller-model", "cgc", "perimeter"]),
         (["--sumo-mode", "micro"], ["--sumo-mode", "--plant sumo"]),
     ],
 )

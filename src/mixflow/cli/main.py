@@ -97,8 +97,11 @@ def _controller_model(args, spec, limits):
     from mixflow.control.estimation import make_estimator
 
     mpc = args.policy in ("cgc", "ncgc")
-    if args.controller_model is not None and not mpc:
-        raise UsageError(f"--controller-model: only for the MPC policies (cgc, ncgc), not {args.policy}")
+    if args.controller_model is not None and args.policy in ("ngnc", "fixed"):
+        raise UsageError(
+            f"--controller-model: only for the controllers (cgc, ncgc, alinea, perimeter, alinea+perimeter), "
+            f"not {args.policy}"
+        )
     if args.estimator is not None and (args.plant != "sumo" or not mpc):
         raise UsageError("--estimator: only with --plant sumo and an MPC policy (cgc, ncgc)")
     model = None
@@ -291,8 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--controller-model",
         default=None,
         metavar="SCENARIO",
-        help="for cgc/ncgc: the scenario the MPC predicts with (default: the plant's own), e.g. one calibrated "
-        "to the SUMO network (`mixflow calibrate-plant`); same regions, routes and controls",
+        help="the network as the controller knows it (default: the plant's scenario): the MPC predicts with it, "
+        "ALINEA and the PI perimeter controller take their set-points from it; e.g. one calibrated to the SUMO "
+        "network (`mixflow calibrate --network`); same regions, routes and controls",
     )
     r.add_argument(
         "--estimator",

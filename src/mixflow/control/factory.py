@@ -37,9 +37,9 @@ def make_policy(
     model: NetworkSpec | None = None,
     estimator=None,
 ) -> Policy:
-    """The policy ``name`` with the scenario's settings; for the MPC (cgc, ncgc) ``model`` is the network it
-    predicts with (default ``spec``) and ``estimator`` turns observations into its states (default: the
-    model plant's exact state)."""
+    """The policy ``name`` with the scenario's settings. ``model`` is the network as the controller knows it
+    (default ``spec``): the MPC (cgc, ncgc) predicts with it, the feedback baselines take their set-points from
+    it; ``estimator`` turns observations into the MPC's model states (default: the model plant's exact state)."""
     if name == "ngnc":
         if overrides:
             raise ScenarioError("--set", overrides[0], "control values apply to the fixed policy only")
@@ -62,5 +62,6 @@ def make_policy(
             spec,
             alinea=control.alinea if "alinea" in name else None,
             perimeter=control.perimeter if "perimeter" in name else None,
+            model=model,
         )
     raise ValueError(f"unknown policy {name!r} (known: {', '.join(POLICIES)})")

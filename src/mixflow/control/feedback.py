@@ -31,11 +31,19 @@ class FeedbackPolicy(BasePolicy):
     open_loop = False
 
     def __init__(
-        self, spec: NetworkSpec, *, alinea: AlineaConfig | None = None, perimeter: PerimeterConfig | None = None
+        self,
+        spec: NetworkSpec,
+        *,
+        alinea: AlineaConfig | None = None,
+        perimeter: PerimeterConfig | None = None,
+        model: NetworkSpec | None = None,
     ):
+        """``model``: the network as the controller knows it, whose K* and n* it aims at (default ``spec``;
+        a plant other than the model, such as SUMO, has its own critical densities and accumulations)."""
         if alinea is None and perimeter is None:
             raise ValueError("choose ALINEA, perimeter control or both")
         self.acfg, self.pcfg = alinea, perimeter
+        self.model = model
         self.use_alinea = alinea is not None
         self.use_perimeter = perimeter is not None
         self.name = "+".join(n for n, on in (("alinea", self.use_alinea), ("perimeter", self.use_perimeter)) if on)
@@ -64,7 +72,7 @@ class FeedbackPolicy(BasePolicy):
         A = spec.arrays
         ctrl = np.ones(spec.n_controls)
         sl = spec.control_slices()
-        kstar, nstar = self.targets(spec)
+        kstar, nstar = self.targets(self.model if self.model is not None else spec)
         if self.use_alinea and len(A.o_exp):
             kmerge = obs.cell_density[A.o_cell]  # a detector on each merge cell
             self.r = np.clip(self.r + self.acfg.gain_m_s * (kstar - kmerge), 0.0, A.e_c2[A.o_exp])

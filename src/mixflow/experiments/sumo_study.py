@@ -104,7 +104,7 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
             model_data["control"]["mpc"]["seed"] = seed
             model = _spec(model_data, "the controller's model")
         est = make_estimator(study["estimator"]) if mpc else None
-        policy = make_policy(spec, policy_name, model=model if mpc else None, estimator=est)
+        policy = make_policy(spec, policy_name, model=model, estimator=est)
         if hasattr(policy, "parallel"):
             policy.parallel = False
         with SumoPlant(spec, mode=study["mode"], seed=seed, timeout_s=3600.0) as plant:
