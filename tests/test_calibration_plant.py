@@ -94,7 +94,8 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     sumo_or_skip()
     pytest.importorskip("libsumo")
     out = tmp_path / "cal"
-    argv = ["calibrate", "--network", str(PAPER), "--quick", "--seed", "1", "--out", str(out)]
+    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.3,0.45", "--holdout-scale", "0.4", "--quick"]
+    argv += ["--seed", "1", "--out", str(out)]
     rc = main(argv)
     cap = capsys.readouterr()
     assert rc == 0, cap.err

@@ -51,8 +51,8 @@ import numpy as np
 
 __all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "scaled_scenario", "nrmse"]
 
-DEFAULT_SCALES = (0.3, 0.45, 0.6)
-DEFAULT_HOLDOUT = 0.5
+DEFAULT_SCALES = (0.25, 0.35, 0.45)
+DEFAULT_HOLDOUT = 0.4
 MIN_LEGS = 50
 FORMAT = 2  # of the run files: a rerun redoes runs written in another format
 
@@ -289,7 +289,12 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     fit = _fit(base, fit_runs, opts)
     points = fit.pop("points")
     cal_data = _calibrated(base, fit)
-    cal_data.setdefault("meta", {})["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
+    meta = cal_data.setdefault("meta", {})
+    meta["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
+    meta["description"] = (
+        f"{meta.get('description', base['meta']['name'])}; eq. (13) and the trip lengths calibrated to its SUMO "
+        f"network ({opts.mode}) by mixflow calibrate --network"
+    )
     target = Path(opts.write_as) if opts.write_as is not None else out / "calibrated.toml"
     header = (
         f"# {base['meta']['name']} with eq. (13) and the trip lengths calibrated to its SUMO network ({opts.mode}),\n"

@@ -47,14 +47,14 @@ def add_calibrate_parser(sub) -> None:
         "--scales",
         default=None,
         metavar="X,X,...",
-        help="with --network: demand scales of the fitting runs (default: 0.3,0.45,0.6)",
+        help="with --network: demand scales of the fitting runs (default: 0.25,0.35,0.45)",
     )
     p.add_argument(
         "--holdout-scale",
         type=float,
         default=None,
         metavar="X",
-        help="with --network: demand scale of the held-out run (default: 0.5)",
+        help="with --network: demand scale of the held-out run (default: 0.4)",
     )
     p.add_argument(
         "--horizon",
@@ -80,7 +80,7 @@ def add_calibrate_parser(sub) -> None:
         "--quick",
         action="store_true",
         help="SUMO mesoscopic, demand x0.95 over half the time, first 1500 trips per run (about half a minute; "
-        "for tests); with --network: 25-minute runs at demand x0.6 and x0.9, x0.75 held out",
+        "for tests); with --network: every run 15 minutes long",
     )
     p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
     p.add_argument(
@@ -321,12 +321,10 @@ def _calibrate_network(args) -> int:
     if why is not None:
         raise UsageError(why)
     load_scenario(args.network)  # a bad scenario fails now, with its one-line message
-    # --quick: 25 minutes of heavier demand (the paper's initial load makes the regions congest at once)
-    scales = (
-        _scales(args.scales, "--scales") if args.scales is not None else ((0.6, 0.9) if args.quick else DEFAULT_SCALES)
-    )
-    hold = (0.75 if args.quick else DEFAULT_HOLDOUT) if args.holdout_scale is None else args.holdout_scale
-    horizon = 1500.0 if (args.quick and args.horizon is None) else args.horizon
+    # --quick: the same runs, 15 minutes long (the initial load makes the regions congest at once)
+    scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
+    hold = DEFAULT_HOLDOUT if args.holdout_scale is None else args.holdout_scale
+    horizon = 900.0 if (args.quick and args.horizon is None) else args.horizon
     if not (math.isfinite(hold) and 0.0 < hold <= 3.0):
         raise UsageError(f"--holdout-scale: must lie in (0, 3] (got {hold:g})")
     if horizon is not None and not (math.isfinite(horizon) and horizon >= 60):
@@ -374,7 +372,8 @@ def _calibrate_network(args) -> int:
     print(f"held-out NGNC run (demand x {hold:g}): NRMSE of the model against SUMO, calibrated (as the scenario was)")
     for k, v in cmp["nrmse"].items():
         print(f"  {k}: {100 * v:.1f}% ({100 * cmp['nrmse_uncalibrated'][k]:.1f}%)")
-    print(f"wrote {cal['calibrated_scenario']} and {args.out}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
+    shown = args.write_as if args.write_as is not None else f"{args.out.rstrip('/')}/calibrated.toml"
+    print(f"wrote {shown} and {args.out}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
           "model_vs_sumo.png, runs/")  # fmt: skip
     return 0
 

@@ -98,13 +98,14 @@ def _cmd_sumo(args) -> int:
     load_scenario(args.scenario)
     if args.controller_model is not None:
         load_scenario(args.controller_model)
+    # --quick: 20 minutes at a fifth of the demand, a small swarm, the first seed only
     quick = dict(horizon_s=1200.0, particles=8, iterations=4) if args.quick else {}
     study = SumoStudy(
         scenario=args.scenario,
         out=args.out,
         controller_model=args.controller_model,
         demand_scale=scale * (0.2 if args.quick else 1.0),
-        seeds=seeds,
+        seeds=seeds[:1] if args.quick else seeds,
         policies=policies,
         mode=args.sumo_mode or "meso",
         estimator=args.estimator or "measured",

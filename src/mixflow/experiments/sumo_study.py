@@ -251,8 +251,9 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
         rec = np.load(f)["records"]
         acc = np.concatenate([rec[:, g["region_acc"]], rec[:, g["exp_acc"]]], axis=1)
         t = np.arange(1, len(rec) + 1) * ts / 60.0
+        dash = ("-", "--", ":", "-.", (0, (5, 1)))[j % 5]  # policies whose runs coincide stay visible
         for i, ax in enumerate(axes[0]):
-            ax.plot(t, acc[:, i], color=f"C{j}", lw=1.1, label=pol)
+            ax.plot(t, acc[:, i], color=f"C{j}", ls=dash, lw=1.1, label=pol)
     for ax, n in zip(axes[0], names, strict=True):
         ax.set(title=f"{n} in SUMO (seed {seed})", xlabel="time (min)", ylabel="vehicles")
     axes[0, 0].legend(fontsize=7)
