@@ -105,6 +105,13 @@ def test_plant_contract(plant, spec):
     np.testing.assert_array_equal(cum["boundary"], np.round(all_recs[:, g["boundary_flow"]].sum(0) * 10))
     np.testing.assert_array_equal(cum["onramp_out"], np.round(all_recs[:, g["onramp_flow"]].sum(0) * 10))
     assert cum["offramp_out"].sum() > 0 and cum["onramp_in"].sum() > 0
+    # densities in veh/km, as the model records them: summed over a direction's cells times their length
+    # they are the direction's vehicles
+    A = spec.arrays
+    for e, name in enumerate(spec.expressway_names):
+        cells = [c for c in range(len(A.g_exp)) if A.g_exp[c] == e]
+        on_cells = all_recs[:, g["density"]][:, cells].sum(1) * float(A.e_ls[e]) / 1000.0
+        np.testing.assert_allclose(on_cells, all_recs[:, col(spec, f"acc_{name}")], rtol=1e-12)
     assert obs.leg_accumulation.sum() == pytest.approx(obs.region_accumulation.sum())
     assert np.all(all_recs[:, col(spec, "conservation_error_veh")] == 0)
     assert all_recs[:, col(spec, "tts_veh_s")].min() > 0

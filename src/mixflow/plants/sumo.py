@@ -60,7 +60,7 @@ measurements; where a column means something else than in the model, it says her
 * ``share_...``: the realised route shares of the step's departures of each OD pair with
   alternatives; held from the step before where the OD pair had no departure (equal shares at
   first).
-* ``density_E.c``: vehicles on the cell / its length (veh/m, all lanes).
+* ``density_E.c``: vehicles on the cell / its length (veh/km, all lanes, as the model records it).
 * ``tts_veh_s``: the sum over the step's seconds of the vehicles in the network and waiting for
   insertion (veh s), i.e. T_s times their mean over the step.
 * ``conservation_error_veh``: generated - (arrived + in the network + waiting), counted vehicle
@@ -774,7 +774,7 @@ class SumoSession:
                     self.share[j : j + len(routes)] = c / c.sum()
                 j += len(routes)
             row[g["share"]] = self.share
-            row[g["density"]] = cells / np.asarray(A.e_ls, float)[np.asarray(A.g_exp, np.int64)]
+            row[g["density"]] = cells / np.asarray(A.e_ls, float)[np.asarray(A.g_exp, np.int64)] * 1000.0  # veh/km
             row[g["tts"]] = tts
             row[g["cons_err"]] = err
             row[g["held"]] = 0.0
