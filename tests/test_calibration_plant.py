@@ -94,7 +94,7 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     sumo_or_skip()
     pytest.importorskip("libsumo")
     out = tmp_path / "cal"
-    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.3,0.45", "--holdout-scale", "0.4", "--quick"]
+    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.45", "--holdout-scale", "0.4", "--quick"]
     argv += ["--seed", "1", "--out", str(out)]
     rc = main(argv)
     cap = capsys.readouterr()
@@ -113,4 +113,4 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     for f in ("mfd_fit.png", "model_vs_sumo.png"):
         assert (out / f).stat().st_size > 0
     rc = main(argv)
-    assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 3
+    assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2

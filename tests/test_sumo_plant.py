@@ -217,7 +217,7 @@ def test_cli_run_on_sumo(tmp_path, capsys):
     assert "SUMO (meso, seed 3)" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("estimator", ["measured", "detector"])
+@pytest.mark.parametrize("estimator", ["detector"])  # "measured", the default, runs in the reproduce test below
 def test_cli_mpc_closed_loop_on_sumo(tmp_path, capsys, estimator):
     """CGC planned on the model, applied to SUMO, its state estimated from SUMO's measurements."""
     _sumo_or_skip()

@@ -111,6 +111,7 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
             res = run_policy(spec, policy, plant=plant, progress=False)
         name = f"sumo-{policy_name}-s{seed}"
     summary = res.summary()
+    summary["expressway_density_veh_km"] = _densities(spec, res.records)
     summary["run"] = name
     summary["fingerprint"] = fp
     summary["wall_s"] = time.perf_counter() - t0
@@ -120,6 +121,19 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
             np.savez_compressed(fh, records=res.records, controls=res.controls)
     write_json(rdir / "summary.json", summary)  # last: marks the run finished
     return name, summary
+
+
+def _densities(spec, records: np.ndarray) -> dict:
+    """Per expressway direction: the mean cell density and its 99th percentile over cells and steps (veh/km)."""
+    from mixflow.model.records import record_layout
+
+    g = record_layout(spec)[0]
+    k = records[:, g["density"]]
+    out = {}
+    for e, name in enumerate(spec.expressway_names):
+        ke = k[:, np.asarray(spec.arrays.g_exp) == e]
+        out[name] = {"mean": float(ke.mean()), "p99": float(np.percentile(ke, 99)), "max": float(ke.max())}
+    return out
 
 
 def _worker_init() -> None:
@@ -173,6 +187,7 @@ def _row(s: dict) -> dict:
     return {
         "tts_veh_h": s["tts_veh_h"],
         **{f"acc_{k}": v for k, v in acc.items() if k != "total"},
+        **{f"k99_{k}": v["p99"] for k, v in s.get("expressway_density_veh_km", {}).items()},
         "trips_completed": su.get("trips_completed"),
         "teleports": su.get("teleports"),
         "never_inserted": su.get("never_inserted"),
@@ -190,7 +205,8 @@ def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
         f"Plant: `{study.scenario}`'s network in SUMO; controller's model: "
         f"`{study.controller_model or study.scenario}`; "
         f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}. Accumulations are run means "
-        "(veh); TTS in veh h counts the vehicles waiting for insertion.",
+        "(veh); k99: the 99th percentile of the expressway's cell densities over the run (veh/km, all lanes); TTS in "
+        "veh h counts the vehicles waiting for insertion.",
         "",
     ]
     ngnc = [summaries.get(f"sumo-ngnc-s{s}") for s in study.seeds]
