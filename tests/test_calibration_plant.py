@@ -110,6 +110,10 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
         tl = cal["trip_lengths_m"][r.name]["interior_interior"]
         assert r.trip_lengths_m.interior_interior == pytest.approx(tl["measured_m"], abs=0.1)
         assert 1000 < tl["measured_m"] < 4000  # a trip across a 2 km x 2 km grid
+    assert (
+        not (out / "INCOMPLETE").exists()
+        and "calibrated.toml" in json.loads((out / "manifest.json").read_text())["files"]
+    )
     for f in ("mfd_fit.png", "model_vs_sumo.png"):
         assert (out / f).stat().st_size > 0
     rc = main(argv)

@@ -288,6 +288,10 @@ def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
     assert s["sumo-cgc-s0"]["plant"] == "sumo" and s["sumo-cgc-s0"]["mpc"]["estimator"] == "measured"
     md = (out / "sumo-tables.md").read_text()
     assert "| cgc | SUMO (mean) |" in md and "| | model |" in md and (out / "sumo_accumulation.png").exists()
+    assert (
+        not (out / "INCOMPLETE").exists()
+        and "sumo-tables.md" in json.loads((out / "manifest.json").read_text())["files"]
+    )
     capsys.readouterr()
     assert main(argv) == 0
     assert "0 runs to do, 4 finished before" in capsys.readouterr().out

@@ -280,6 +280,13 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     jobs = [(f"fit-x{s:g}", scaled_scenario(base, s, opts.horizon_s), opts.seed + i) for i, s in enumerate(opts.scales)]
     hold = (f"holdout-x{opts.holdout_scale:g}", scaled_scenario(base, opts.holdout_scale, opts.horizon_s))
     jobs.append((hold[0], hold[1], opts.seed + 1000))
+    for name in (*_OUTPUTS, "manifest.json"):
+        (out / name).unlink(missing_ok=True)
+    write_text(
+        out / "INCOMPLETE",
+        "mixflow calibrate --network is writing this folder; if it is not running any more, run the same command "
+        "again to finish it (finished runs are kept).\n",
+    )
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
         f"x {opts.holdout_scale:g} held out")  # fmt: skip
     with ThreadPoolExecutor(max_workers=max(1, opts.jobs)) as ex:
@@ -332,7 +339,15 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     }
     write_json(out / "calibration.json", cal)
     _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
+    from mixflow.outdir import command_line, write_manifest
+
+    files = list(_OUTPUTS) + ([target.name] if target.parent == out else [])
+    write_manifest(out, command=command_line(), files=files, extra={"runs": [r["name"] for r in results]})
+    (out / "INCOMPLETE").unlink()
     return cal
+
+
+_OUTPUTS = ("calibration.json", "model_vs_sumo.json", "mfd_fit.png", "model_vs_sumo.png")
 
 
 def _check_scenario(data: dict) -> list[str]:

@@ -142,8 +142,6 @@ def _worker_init() -> None:
 
 def run_sumo_study(study: SumoStudy, log=print) -> dict:
     """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
-    import multiprocessing
-
     out = Path(study.out)
     plant_data = _data(study.scenario, study.demand_scale, study.horizon_s, study)
     model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
@@ -163,6 +161,31 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
                     continue
             todo.append((plant_data, model_data, pol, seed, sd, str(out), fp))
     log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
+    from mixflow.outdir import locked, prepare_resumable
+
+    with locked(out):
+        prepare_resumable(out)
+        _run(todo, summaries, study, out, log, plant_data)
+    return summaries
+
+
+_OUTPUTS = ("sumo-tables.md", "sumo-tables.csv", "summaries.json", "sumo_accumulation.png")
+
+
+def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
+    import multiprocessing
+    import os
+
+    from mixflow.io import write_json, write_text
+    from mixflow.outdir import command_line, write_manifest
+
+    for name in (*_OUTPUTS, "manifest.json"):
+        (out / name).unlink(missing_ok=True)
+    write_text(
+        out / "INCOMPLETE",
+        f"mixflow reproduce --plant sumo (pid {os.getpid()}) is writing this folder; if it is not running any more, "
+        "run the same command again to finish it (finished runs are kept).\n",
+    )
     if todo:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=max(1, study.jobs), mp_context=ctx, initializer=_worker_init) as ex:
@@ -171,14 +194,13 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
                 name, s = fut.result()
                 summaries[name] = s
                 log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
-    from mixflow.io import write_json, write_text
-
     write_json(out / "summaries.json", summaries)
     md, csv = sumo_tables(summaries, study)
     write_text(out / "sumo-tables.md", md)
     write_text(out / "sumo-tables.csv", csv)
     _figure(out, study, plant_data)
-    return summaries
+    write_manifest(out, command=command_line(), files=list(_OUTPUTS), extra={"runs": sorted(summaries)})
+    (out / "INCOMPLETE").unlink()
 
 
 def _row(s: dict) -> dict:
