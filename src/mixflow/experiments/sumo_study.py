@@ -224,8 +224,8 @@ def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
     md = [
         f"# The case study in SUMO ({study.mode}), demand x {study.demand_scale:g}",
         "",
-        f"Plant: `{study.scenario}`'s network in SUMO; controller's model: "
-        f"`{study.controller_model or study.scenario}`; "
+        f"Plant: `{_shown(study.scenario)}`'s network in SUMO; controller's model: "
+        f"`{_shown(study.controller_model or study.scenario)}`; "
         f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}. Accumulations are run means "
         "(veh); k99: the 99th percentile of the expressway's cell densities over the run (veh/km, all lanes); TTS in "
         "veh h counts the vehicles waiting for insertion.",
@@ -259,6 +259,14 @@ def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
             md.append("| | model | " + " | ".join(_fmt(row.get(k)) for k in cols) + f" | {g} |")
             lines_csv.append(f"{pol},model,," + ",".join(_csv(row.get(k)) for k in cols))
     return "\n".join(md) + "\n", "\n".join(lines_csv) + "\n"
+
+
+def _shown(path: str) -> str:
+    """``path`` relative to the working directory where it lies under it (tables name no machine paths)."""
+    try:
+        return Path(path).resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return str(path)
 
 
 def _fmt(v) -> str:
