@@ -40,10 +40,8 @@ __all__ = [
 
 
 class StateEstimator(Protocol):
-    """Turns a plant's observation into a state of the controller's model (one row)."""
-
-    def reset(self) -> None:
-        """Forget what was seen before (a new run starts)."""
+    """Turns a plant's observation into a state of the controller's model (one row). An estimator that
+    remembers what it saw may also have ``reset()``, which the MPC calls when a run starts."""
 
     def estimate(self, model: NetworkSpec, obs: Observation) -> State: ...
 

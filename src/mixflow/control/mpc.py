@@ -109,7 +109,8 @@ class MPCPolicy(BasePolicy):
         self.solve_s: list[float] = []
         self.nfev = 0
         self.iterations: list[int] = []
-        self.estimator.reset()
+        if hasattr(self.estimator, "reset"):  # an estimator that remembers (optional)
+            self.estimator.reset()
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
         return np.ones(len(spec.od_pairs), bool)
