@@ -276,16 +276,18 @@ def test_cli_refuses_what_the_sumo_plant_cannot_do(tmp_path, capsys, argv, words
 
 
 def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
-    """`mixflow reproduce --plant sumo --quick`: each policy in SUMO beside the model plant; a rerun redoes nothing."""
+    """`mixflow reproduce --plant sumo --quick`: each policy in SUMO beside the model plant (CGC, with the MPC's
+    state measured in SUMO, and PI perimeter control); a rerun redoes nothing."""
     _sumo_or_skip()
     out = tmp_path / "rs"
-    argv = ["reproduce", "--plant", "sumo", "--quick", "--seeds", "0", "--policies", "ngnc,cgc", "--out", str(out)]
+    argv = ["reproduce", "--plant", "sumo", "--quick", "--policies", "perimeter,cgc", "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     s = json.loads((out / "summaries.json").read_text())
-    assert set(s) == {"model-ngnc", "sumo-ngnc-s0", "model-cgc", "sumo-cgc-s0"}
-    assert all(s[k]["conservation_error_veh"] == 0 for k in ("sumo-ngnc-s0", "sumo-cgc-s0"))  # counted vehicles
-    assert all(abs(s[k]["conservation_error_veh"]) < 1e-6 for k in ("model-ngnc", "model-cgc"))  # floating point
+    assert set(s) == {"model-perimeter", "sumo-perimeter-s0", "model-cgc", "sumo-cgc-s0"}  # --quick: one seed
+    assert all(s[k]["conservation_error_veh"] == 0 for k in ("sumo-perimeter-s0", "sumo-cgc-s0"))  # counted
+    assert all(abs(s[k]["conservation_error_veh"]) < 1e-6 for k in ("model-perimeter", "model-cgc"))  # floating point
     assert s["sumo-cgc-s0"]["plant"] == "sumo" and s["sumo-cgc-s0"]["mpc"]["estimator"] == "measured"
+    assert s["sumo-cgc-s0"]["mpc"]["decisions"] == 15  # --quick: 15 minutes
     md = (out / "sumo-tables.md").read_text()
     assert "| cgc | SUMO (mean) |" in md and "| | model |" in md and (out / "sumo_accumulation.png").exists()
     assert (

@@ -98,8 +98,8 @@ def _cmd_sumo(args) -> int:
     load_scenario(args.scenario)
     if args.controller_model is not None:
         load_scenario(args.controller_model)
-    # --quick: 20 minutes at a fifth of the demand, a small swarm, the first seed only
-    quick = dict(horizon_s=1200.0, particles=8, iterations=4) if args.quick else {}
+    # --quick: 15 minutes at a fifth of the demand, a small swarm, the first seed only
+    quick = dict(horizon_s=900.0, particles=8, iterations=4) if args.quick else {}
     study = SumoStudy(
         scenario=args.scenario,
         out=args.out,
