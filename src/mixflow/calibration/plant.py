@@ -43,7 +43,6 @@ import json
 import time
 import warnings
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -122,8 +121,19 @@ def _series(spec, records: np.ndarray) -> dict:
     }
 
 
-def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) -> dict:
-    """One NGNC run of the SUMO plant with measurements, written to ``folder/NAME.json``."""
+def _finished(path: Path, fp: str) -> dict | None:
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except ValueError:  # damaged: run it again
+            return None
+        if old.get("fingerprint") == fp:
+            return old
+    return None
+
+
+def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, fp: str) -> dict:
+    """Worker: one NGNC run of the SUMO plant with measurements, written to ``folder/NAME.json``."""
     from mixflow.io import write_json
     from mixflow.loop import run_policy
     from mixflow.model.spec import compile_spec
@@ -131,12 +141,6 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) ->
     from mixflow.scenario import parse_scenario
 
     path = folder / f"{name}.json"
-    fp = _fingerprint(data, seed=seed, mode=mode, kind="sumo", format=FORMAT)
-    if path.exists():
-        old = json.loads(path.read_text())
-        if old.get("fingerprint") == fp:
-            log(f"  {name}: done before, kept")
-            return old
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -162,11 +166,49 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, log) ->
         "wall_s": time.perf_counter() - t0,
     }
     write_json(path, out)
-    log(
-        f"  {name}: {st['vehicles_generated']} vehicles, {st['trips_completed']} trips completed, "
-        f"{st['teleports']} teleports, {out['wall_s']:.0f} s"
-    )
     return out
+
+
+def _worker_init() -> None:
+    from mixflow import procs
+
+    procs.worker_init()
+
+
+def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log) -> list[dict]:
+    """The runs ``jobs`` [(name, scenario data, seed)], the finished ones read back, the others in worker processes
+    that end with this one (and their SUMO children with them)."""
+    import multiprocessing
+    from concurrent.futures import as_completed
+
+    from mixflow import procs
+
+    results: dict[str, dict] = {}
+    todo = []
+    for name, d, seed in jobs:
+        fp = _fingerprint(d, seed=seed, mode=mode, kind="sumo", format=FORMAT)
+        old = _finished(runs_dir / f"{name}.json", fp)
+        if old is not None:
+            log(f"  {name}: done before, kept")
+            results[name] = old
+        else:
+            todo.append((d, name, seed, mode, runs_dir, fp))
+    if todo:
+
+        def submit(pool):
+            return [pool.submit(_sumo_run, *t) for t in todo]
+
+        ctx = multiprocessing.get_context("spawn")
+        with procs.worker_pool(min(n_jobs, len(todo)), submit, mp_context=ctx, initializer=_worker_init) as (_, futs):
+            for f in as_completed(futs):
+                r = f.result()
+                st = r["sumo"]
+                log(
+                    f"  {r['name']}: {st['vehicles_generated']} vehicles, {st['trips_completed']} trips completed, "
+                    f"{st['teleports']} teleports, {r['wall_s']:.0f} s"
+                )
+                results[r["name"]] = r
+    return [results[name] for name, _, _ in jobs]
 
 
 def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
@@ -289,9 +331,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     )
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
         f"x {opts.holdout_scale:g} held out")  # fmt: skip
-    with ThreadPoolExecutor(max_workers=max(1, opts.jobs)) as ex:
-        futures = [ex.submit(_sumo_run, d, name, seed, opts.mode, runs_dir, log) for name, d, seed in jobs]
-        results = [f.result() for f in futures]
+    results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log)
     fit_runs, held = results[:-1], results[-1]
     fit = _fit(base, fit_runs, opts)
     points = fit.pop("points")

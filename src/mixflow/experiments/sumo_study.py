@@ -21,7 +21,7 @@ import hashlib
 import json
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -187,10 +187,19 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
         "run the same command again to finish it (finished runs are kept).\n",
     )
     if todo:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=max(1, study.jobs), mp_context=ctx, initializer=_worker_init) as ex:
-            futs = [ex.submit(_one, *t) for t in todo]
-            for fut in futs:
+        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker (each starts its own SUMO)
+
+        def submit(pool):
+            return [pool.submit(_one, *t) for t in todo]
+
+        # workers (and their SUMO children) end with this process, Ctrl-C included
+        with procs.worker_pool(
+            min(max(1, study.jobs), len(todo)), submit, mp_context=ctx, initializer=_worker_init
+        ) as (
+            _,
+            futs,
+        ):
+            for fut in as_completed(futs):
                 name, s = fut.result()
                 summaries[name] = s
                 log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
