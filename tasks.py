@@ -9,8 +9,9 @@
 
 Each creates ./.venv on first use (and again when pyproject.toml changes) and installs
 mixflow into it with what that job needs: the case study and the benchmark need mixflow
-alone; the tests need the test tools, gymnasium and Eclipse SUMO (the extras ``dev``, ``rl`` and
-``sumo``: the suite runs the SUMO calibration and checks the environment); ``calibrate`` needs
+alone; the tests need the test tools, gymnasium, Eclipse SUMO and Dask (the extras ``dev``, ``rl``,
+``sumo`` and ``distributed``: the suite runs the SUMO calibration, checks the environment and sweeps
+on a Dask cluster); ``calibrate`` needs
 SUMO. Extras installed once are kept.
 """
 
@@ -36,8 +37,8 @@ EXTRAS = {
     "case-study": (),
     "bench": (),
     "calibrate": ("sumo",),
-    "test": ("dev", "rl", "sumo"),
-    "venv": ("dev", "rl", "sumo"),
+    "test": ("dev", "rl", "sumo", "distributed"),
+    "venv": ("dev", "rl", "sumo", "distributed"),
 }
 
 

@@ -342,6 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_reproduce_parser(sub)
     _add_allow_large(sub.choices["reproduce"])
+    from mixflow.cli.sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
+
     from mixflow.cli.calibrate import add_calibrate_parser
 
     add_calibrate_parser(sub)

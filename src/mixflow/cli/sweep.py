@@ -1,0 +1,105 @@
+"""``mixflow sweep``: closed-loop runs over a grid of settings (mixflow.experiments.sweep)."""
+
+from __future__ import annotations
+
+import tomllib
+
+__all__ = ["add_sweep_parser"]
+
+
+def add_sweep_parser(sub) -> None:
+    from mixflow.experiments import sweep as _sweep
+
+    p = sub.add_parser(
+        "sweep",
+        help="closed-loop runs over a grid of settings, on a process pool or a Dask cluster",
+        description=_sweep.__doc__.split("\n\n")[1],
+    )
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--policy", required=True, metavar="P[,P...]", help="policies, comma-separated")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,...",
+        help="a scenario key (dotted: behaviour.compliance, regions.SR1.critical_accumulation_veh, control.mpc."
+        "particles, plant.sumo.gate_cycle_s) or demand.scale, and its values; repeatable",
+    )
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds 0 .. N-1 per combination (default 1)")
+    p.add_argument("--plant", choices=("model", "sumo"), default="model", help="what the runs control (default model)")
+    p.add_argument("--sumo-mode", choices=("meso", "micro"), default=None, help="with --plant sumo (default meso)")
+    p.add_argument(
+        "--executor",
+        default="processes",
+        metavar="processes|dask|tcp://HOST:PORT",
+        help="a local process pool (default), a local Dask cluster, or an existing Dask scheduler",
+    )
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="workers (default 2)")
+    p.add_argument("--out", required=True, help="output directory (resumable)")
+    p.set_defaults(func=_cmd)
+
+
+def _value(text: str):
+    """A TOML value: 0.5, 3, true, "name"; a bare word is a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def _cmd(args) -> int:
+    from mixflow.control.policy import POLICIES
+    from mixflow.errors import UsageError
+    from mixflow.experiments.sweep import SweepSpec, run_sweep
+    from mixflow.scenario import load_scenario
+
+    policies = tuple(dict.fromkeys(x.strip() for x in args.policy.split(",") if x.strip()))
+    bad = [p for p in policies if p not in POLICIES]
+    if not policies or bad:
+        raise UsageError(f"--policy: unknown policy {bad[0] if bad else ''!r} (known: {', '.join(POLICIES)})")
+    grid = []
+    for item in args.grid:
+        key, sep, vals = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not vals.strip():
+            raise UsageError(f"--grid {item!r}: expected KEY=V1,V2,..., e.g. behaviour.compliance=0,0.5,1")
+        if key in [k for k, _ in grid]:
+            raise UsageError(f"--grid {key}: given twice")
+        grid.append((key, tuple(_value(v.strip()) for v in vals.split(","))))
+    if args.seeds < 1:
+        raise UsageError(f"--seeds: must be at least 1 (got {args.seeds})")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    ex = args.executor
+    if ex not in ("processes", "dask") and not ex.startswith("tcp://"):
+        raise UsageError(f"--executor: {ex!r} is not processes, dask or tcp://HOST:PORT")
+    if ex != "processes":
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            raise UsageError(f"--executor {ex}: needs Dask: pip install -e '.[distributed]' (the optional extra)")
+    if args.sumo_mode is not None and args.plant != "sumo":
+        raise UsageError("--sumo-mode: only with --plant sumo")
+    if args.plant == "sumo":
+        from mixflow.plants.sumo import libsumo_missing
+
+        why = libsumo_missing()
+        if why is not None:
+            raise UsageError(why)
+    load_scenario(args.scenario)  # a bad base scenario fails now, with its one-line message
+    spec = SweepSpec(
+        scenario=args.scenario,
+        out=args.out,
+        policies=policies,
+        grid=tuple(grid),
+        seeds=args.seeds,
+        plant=args.plant,
+        sumo_mode=args.sumo_mode or "meso",
+        executor=ex,
+        jobs=args.jobs,
+    )
+    rows = run_sweep(spec, log=lambda s: print(s, flush=True))
+    failed = [r for r in rows if r.get("error")]
+    if failed:
+        print(f"sweep: {len(failed)} of {len(rows)} runs failed (their error is in runs.csv)")
+    return 0

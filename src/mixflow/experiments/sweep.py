@@ -1,0 +1,329 @@
+"""``mixflow sweep``: closed-loop runs over a grid of scenario settings, on a process pool or a Dask cluster.
+
+A sweep is every combination of the ``--grid`` values, for every policy and seed: one run each. A grid key
+is a dotted path into the scenario (``behaviour.compliance``, ``control.mpc.particles``,
+``regions.SR1.critical_accumulation_veh``, ``expressways.E12.cells``, ``plant.sumo.signal_cycle_s``: the
+scenario's own keys, a region or expressway named by its ``name``), or ``demand.scale`` (every OD rate times
+the value). Every run's scenario is validated as a scenario file is: a bad key or value makes that run
+fail, recorded with its error, and the sweep goes on.
+
+Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
+plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically
+(workers return results; they write nothing, so that workers on other machines need no shared disk), and a
+rerun skips the runs already there. At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
+installed) holds a row per run in grid order, and ``sweep_KEY.png`` a figure per swept key.
+
+Executors: ``processes`` (the default: a local process pool, nothing to install), ``dask`` (a local
+``dask.distributed`` cluster; the optional extra ``distributed``) or ``tcp://HOST:PORT`` (an existing Dask
+scheduler). On Dask a worker that dies has its runs recomputed elsewhere; on the process pool a dying worker
+ends the sweep, and a rerun finishes what is missing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import socket
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["SweepSpec", "Case", "cases", "apply_setting", "run_case", "run_sweep", "EXECUTORS"]
+
+EXECUTORS = ("processes", "dask")  # or tcp://HOST:PORT
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    scenario: str
+    out: str
+    policies: tuple[str, ...]
+    grid: tuple[tuple[str, tuple], ...]  # (key, values), in the order given
+    seeds: int = 1
+    plant: str = "model"
+    sumo_mode: str = "meso"
+    executor: str = "processes"
+    jobs: int = 2
+
+
+@dataclass(frozen=True)
+class Case:
+    policy: str
+    seed: int
+    params: tuple[tuple[str, object], ...]
+    data: dict
+    fingerprint: str
+
+
+def apply_setting(data: dict, key: str, value) -> None:
+    """Set the dotted ``key`` of the scenario dict ``data`` to ``value`` (in place); KeyError with the reason."""
+    if key == "demand.scale":
+        for d in data["demand"]:
+            for k in ("rate_veh_s", "rates_veh_s"):
+                if d.get(k) is not None:
+                    d[k] = [x * float(value) for x in d[k]] if isinstance(d[k], list) else d[k] * float(value)
+        return
+    parts = key.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        if isinstance(node, list):  # a list of named tables: regions, expressways
+            named = [x for x in node if isinstance(x, dict) and x.get("name") == part]
+            if not named:
+                raise KeyError(f"{'.'.join(parts[:i])} has no entry named {part!r}")
+            node = named[0]
+        elif isinstance(node, dict):
+            node = node.setdefault(part, {})
+        else:
+            raise KeyError(f"{'.'.join(parts[: i + 1])} is a value, not a table")
+    if not isinstance(node, dict):
+        raise KeyError(f"{'.'.join(parts[:-1])} is not a table")
+    node[parts[-1]] = value
+
+
+def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, params=()) -> str:
+    from mixflow._version import __version__
+
+    blob = json.dumps(
+        {
+            "scenario": data,
+            "params": [list(p) for p in params],  # two settings that fail alike are still two runs
+            "policy": policy,
+            "seed": seed,
+            "plant": plant,
+            "mode": mode,
+            "version": __version__,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def cases(spec: SweepSpec, base: dict) -> list[Case]:
+    """Every run of the sweep, in grid order (the first key slowest), then policy, then seed."""
+    keys = [k for k, _ in spec.grid]
+    out = []
+    for combo in itertools.product(*[vals for _, vals in spec.grid]) if spec.grid else [()]:
+        for policy in spec.policies:
+            for seed in range(spec.seeds):
+                d = json.loads(json.dumps(base))
+                err = None
+                for k, v in zip(keys, combo, strict=True):
+                    try:
+                        apply_setting(d, k, v)
+                    except KeyError as exc:
+                        err = f"{k}: {exc.args[0]}"
+                d.setdefault("control", {}).setdefault("mpc", {})["seed"] = seed
+                if err is not None:
+                    d = {"__error__": err}
+                params = tuple(zip(keys, combo, strict=True))
+                fp = _fingerprint(d, policy, seed, spec.plant, spec.sumo_mode, params)
+                out.append(Case(policy, seed, params, d, fp))
+    return out
+
+
+def run_case(data: dict, policy: str, seed: int, plant: str, mode: str) -> dict:
+    """Worker: one closed-loop run; its figures, or its error. Never raises for a bad scenario or run."""
+    t0 = time.perf_counter()
+    row = {"host": socket.gethostname(), "error": ""}
+    try:
+        if "__error__" in data:
+            raise ValueError(data["__error__"])
+        from mixflow.loop import run_policy
+        from mixflow.model.spec import compile_spec
+        from mixflow.scenario import parse_scenario
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            spec = compile_spec(parse_scenario(data, source="the sweep's scenario"))
+        from mixflow.control.factory import make_policy
+
+        pol = make_policy(spec, policy)
+        if hasattr(pol, "parallel"):
+            pol.parallel = False  # one thread per run: runs in parallel use the cores
+        if plant == "sumo":
+            from mixflow.control.estimation import make_estimator
+            from mixflow.plants.sumo import SumoPlant
+
+            if policy in ("cgc", "ncgc"):
+                pol = make_policy(spec, policy, estimator=make_estimator("measured"))
+                pol.parallel = False
+            with SumoPlant(spec, mode=mode, seed=seed) as p:
+                res = run_policy(spec, pol, plant=p, progress=False)
+        else:
+            res = run_policy(spec, pol, progress=False)
+        s = res.summary()
+        row["tts_veh_h"] = float(s["tts_veh_h"])
+        for k, v in s["avg_accumulation"].items():
+            row[f"avg_acc_{k}"] = float(v)
+        row["conservation_error_veh"] = float(s["conservation_error_veh"])
+        if "sumo" in s:
+            for k in ("trips_completed", "teleports", "never_inserted"):
+                row[k] = s["sumo"][k]
+    except Exception as exc:  # noqa: BLE001 - a failing run is recorded, not fatal
+        row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _warm_up(base: dict) -> None:
+    import numpy as np
+
+    from mixflow.model.simulate import simulate
+    from mixflow.model.spec import compile_spec
+    from mixflow.model.state import initial_state
+    from mixflow.scenario import parse_scenario
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spec = compile_spec(parse_scenario(json.loads(json.dumps(base))))
+    simulate(spec, initial_state(spec), controls=np.ones(spec.n_controls), n_steps=1, record=True, parallel=False)
+
+
+def _worker_init() -> None:
+    from mixflow import procs
+
+    procs.worker_init()
+
+
+def _executor(spec: SweepSpec):
+    """A context manager yielding (submit(fn, *args) -> future, what it is)."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def processes(todo_n: int):
+        import multiprocessing
+
+        from mixflow import procs
+
+        ctx = multiprocessing.get_context("spawn")
+        holder = {}
+
+        def submit_all(pool):
+            holder["pool"] = pool
+            return []
+
+        with procs.worker_pool(max(1, min(spec.jobs, todo_n)), submit_all, mp_context=ctx, initializer=_worker_init):
+            yield holder["pool"].submit
+
+    @contextlib.contextmanager
+    def dask(address: str | None):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise RuntimeError(
+                "--executor dask needs Dask: pip install -e '.[distributed]' (the optional extra distributed)"
+            ) from None
+        if address is None:
+            with (
+                warnings.catch_warnings(),
+                LocalCluster(
+                    n_workers=spec.jobs, threads_per_worker=1, processes=True, dashboard_address=None
+                ) as cluster,
+                Client(cluster) as client,
+            ):
+                yield client.get_executor().submit
+        else:
+            with Client(address, timeout="20s") as client:
+                yield client.get_executor().submit
+
+    if spec.executor == "processes":
+        return processes
+    if spec.executor == "dask":
+        return lambda n: dask(None)
+    return lambda n: dask(spec.executor)
+
+
+def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
+    """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
+    from concurrent.futures import as_completed
+
+    from mixflow.io import write_json
+    from mixflow.outdir import locked, prepare_resumable
+    from mixflow.scenario import load_scenario, scenario_to_dict
+
+    base = scenario_to_dict(load_scenario(spec.scenario))
+    out = Path(spec.out)
+    all_cases = cases(spec, base)
+    rows: dict[str, dict] = {}
+    with locked(out):
+        prepare_resumable(out)
+        runs = out / "runs"
+        runs.mkdir(exist_ok=True)
+        todo = []
+        for c in all_cases:
+            f = runs / f"{c.fingerprint}.json"
+            if f.exists():
+                try:
+                    rows[c.fingerprint] = json.loads(f.read_text())
+                    continue
+                except ValueError:
+                    pass
+            todo.append(c)
+        log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do "
+            f"({spec.executor}, {spec.jobs} workers)")  # fmt: skip
+        t0 = time.perf_counter()
+        if todo and spec.executor in ("processes", "dask"):
+            _warm_up(base)  # compile the model once here: local workers load it from numba's cache
+        if todo:
+            with _executor(spec)(len(todo)) as submit:
+                futs = {submit(run_case, c.data, c.policy, c.seed, spec.plant, spec.sumo_mode): c for c in todo}
+                for n, fut in enumerate(as_completed(futs), 1):
+                    c = futs[fut]
+                    row = {
+                        "policy": c.policy,
+                        "seed": c.seed,
+                        "plant": spec.plant,
+                        **{k: v for k, v in c.params},
+                        **fut.result(),
+                        "fingerprint": c.fingerprint,
+                    }
+                    write_json(runs / f"{c.fingerprint}.json", row)
+                    rows[c.fingerprint] = row
+                    what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
+                    log(f"  [{n}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, {row['wall_s']:.1f} s")
+        wall = time.perf_counter() - t0
+        ordered = [rows[c.fingerprint] for c in all_cases]
+        _write_table(out, ordered)
+        _figures(out, spec, ordered)
+    log(f"sweep: {len(todo)} runs in {wall:.1f} s; wrote {spec.out}/runs.csv")
+    return ordered
+
+
+def _write_table(out: Path, rows: list[dict]) -> None:
+    import importlib.util
+
+    import pandas as pd
+
+    from mixflow.io import atomic_path, write_text
+
+    df = pd.DataFrame(rows)
+    write_text(out / "runs.csv", df.to_csv(index=False))
+    if importlib.util.find_spec("pyarrow") is not None:
+        with atomic_path(out / "runs.parquet") as tmp:
+            df.to_parquet(tmp, index=False)
+
+
+def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> None:
+    import pandas as pd
+
+    from mixflow.plotting import _plt, save_figure
+
+    df = pd.DataFrame(rows)
+    if "tts_veh_h" not in df:
+        return
+    df = df[df["error"] == ""]
+    plt = _plt()
+    for key, _ in spec.grid:
+        if key not in df or df[key].nunique() < 1:
+            continue
+        fig, ax = plt.subplots(figsize=(5, 3.4))
+        for pol, g in df.groupby("policy", sort=False):
+            m = g.groupby(key, sort=True)["tts_veh_h"].mean()
+            ax.plot(list(m.index), list(m.values), "o-", label=pol)
+        ax.set(xlabel=key, ylabel="TTS (veh h), mean over the other keys and seeds")
+        ax.legend(fontsize=8)
+        save_figure(fig, out / f"sweep_{key.replace('.', '_').replace(':', '_')}.png")
+    del pd

@@ -1,0 +1,177 @@
+"""`mixflow sweep` (mixflow.experiments.sweep): grids of closed-loop runs, resumable, failures recorded."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from mixflow.cli import main
+from mixflow.experiments.sweep import apply_setting
+from mixflow.loop import run_policy
+from mixflow.model.spec import compile_spec
+from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+
+from .conftest import PAPER, two_regions
+
+
+def test_apply_setting_by_hand():
+    d = two_regions()
+    apply_setting(d, "behaviour.compliance", 0.25)
+    apply_setting(d, "regions.B.critical_accumulation_veh", 999.0)  # a region named by its name
+    apply_setting(d, "control.mpc.particles", 7)  # a table the scenario leaves out is made
+    rates = [x["rates_veh_s"] for x in d["demand"]]
+    apply_setting(d, "demand.scale", 0.5)
+    assert d["behaviour"]["compliance"] == 0.25 and d["control"]["mpc"]["particles"] == 7
+    assert d["regions"][1]["name"] == "B" and d["regions"][1]["critical_accumulation_veh"] == 999.0
+    assert [x["rates_veh_s"] for x in d["demand"]] == [[r * 0.5 for r in rr] for rr in rates]
+    with pytest.raises(KeyError, match="no entry named 'Z'"):
+        apply_setting(d, "regions.Z.xi", 1.0)
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, capsys):
+    out = tmp_path / "sw"
+    argv = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,1.0"]
+    argv += ["--grid", "behaviour.compliance=0.5,2", "--jobs", "2", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    rows = _rows(out / "runs.csv")
+    assert [(float(r["demand.scale"]), float(r["behaviour.compliance"])) for r in rows] == [
+        (0.8, 0.5),
+        (0.8, 2.0),
+        (1.0, 0.5),
+        (1.0, 2.0),
+    ]  # grid order, the first key slowest
+    bad = [r for r in rows if r["error"]]
+    assert len(bad) == 2 and all("compliance" in r["error"] for r in bad)  # epsilon = 2 is refused, recorded
+    # the figures are those of a direct run of the same scenario
+    d = scenario_to_dict(load_scenario(PAPER))
+    apply_setting(d, "demand.scale", 0.8)
+    apply_setting(d, "behaviour.compliance", 0.5)
+    direct = run_policy(compile_spec(parse_scenario(d)), "ngnc", progress=False).summary()
+    assert float(rows[0]["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
+    assert abs(float(rows[0]["conservation_error_veh"])) < 1e-6
+    assert (out / "sweep_demand_scale.png").exists() and (out / "sweep_behaviour_compliance.png").exists()
+    capsys.readouterr()
+    # a rerun does nothing; a lost run file is run again, alone
+    assert main(argv) == 0
+    assert "4 finished before, 0 to do" in capsys.readouterr().out
+    (out / "runs" / f"{rows[2]['fingerprint']}.json").unlink()
+    assert main(argv) == 0
+    assert "3 finished before, 1 to do" in capsys.readouterr().out
+    again = _rows(out / "runs.csv")
+    assert again[2]["tts_veh_h"] == rows[2]["tts_veh_h"]
+    assert json.loads((out / "runs" / f"{rows[2]['fingerprint']}.json").read_text())["error"] == ""
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--grid", "behaviour.compliance"], ["--grid", "KEY=V1,V2"]),
+        (["--grid", "demand.scale=1", "--grid", "demand.scale=2"], ["given twice"]),
+        (["--executor", "ray"], ["--executor"]),
+        (["--seeds", "0"], ["--seeds"]),
+    ],
+)
+def test_sweep_bad_options_are_one_line(tmp_path, capsys, extra, words):
+    rc = main(["sweep", str(PAPER), "--policy", "ngnc", *extra, "--out", str(tmp_path / "sw")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip().count("\n") == 0, err
+    for w in words:
+        assert w in err
+
+
+SMALL = ["--policy", "ngnc,perimeter", "--grid", "demand.scale=0.8,1.0", "--grid", "behaviour.compliance=0,0.5"]
+SAME = ("policy", "seed", "plant", "demand.scale", "behaviour.compliance", "error", "tts_veh_h", "avg_acc_total")
+
+
+def _figures(path):
+    return [tuple(r[k] for k in SAME) for r in _rows(path)]
+
+
+def test_dask_local_cluster_gives_the_process_pools_numbers(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    a, b = tmp_path / "pool", tmp_path / "dask"
+    assert main(["sweep", str(PAPER), *SMALL, "--out", str(a)]) == 0, capsys.readouterr().err
+    assert main(["sweep", str(PAPER), *SMALL, "--executor", "dask", "--out", str(b)]) == 0, capsys.readouterr().err
+    assert _figures(a / "runs.csv") == _figures(b / "runs.csv") and len(_figures(a / "runs.csv")) == 8
+
+
+def test_dask_scheduler_over_tcp(tmp_path, capsys):
+    """`dask scheduler` and `dask worker` on loopback, as the README starts them; the sweep joins them."""
+    pytest.importorskip("distributed")
+    import os
+    import shutil
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    dask = shutil.which("dask", path=os.path.dirname(sys.executable))
+    if dask is None:
+        pytest.skip("no dask command")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        ),  # fmt: skip
+    ]
+    try:
+        time.sleep(2.0)
+        procs.append(
+            subprocess.Popen(
+                [dask, "worker", addr, "--nthreads", "1", "--no-dashboard"],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )  # fmt: skip
+        )
+        out = tmp_path / "tcp"
+        rc = main(["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,1.0"]
+                  + ["--executor", addr, "--out", str(out)])  # fmt: skip
+        assert rc == 0, capsys.readouterr().err
+        rows = _rows(out / "runs.csv")
+        assert [r["error"] for r in rows] == ["", ""] and float(rows[1]["tts_veh_h"]) > float(rows[0]["tts_veh_h"])
+    finally:
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(timeout=30)
+
+
+def test_a_killed_sweep_rerun_finishes_only_what_is_missing(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "k"
+    cmd = [sys.executable, "-m", "mixflow.cli", "sweep", str(PAPER), "--policy", "ngnc"]
+    cmd += ["--grid", "demand.scale=0.6,0.7,0.8,0.9,1.0,1.1", "--jobs", "1", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    t0 = time.time()
+    while time.time() - t0 < 120 and len(list((out / "runs").glob("*.json"))) < 2:
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=30)
+    done = len(list((out / "runs").glob("*.json")))
+    assert 2 <= done < 6
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"{done} finished before, {6 - done} to do" in r.stdout
+    rows = _rows(out / "runs.csv")
+    assert len(rows) == 6 and all(x["error"] == "" for x in rows)
+    assert len({x["fingerprint"] for x in rows}) == 6  # nothing lost, nothing twice
