@@ -175,3 +175,30 @@ def test_a_killed_sweep_rerun_finishes_only_what_is_missing(tmp_path):
     rows = _rows(out / "runs.csv")
     assert len(rows) == 6 and all(x["error"] == "" for x in rows)
     assert len({x["fingerprint"] for x in rows}) == 6  # nothing lost, nothing twice
+
+
+def test_plant_only_and_controller_only_keys(tmp_path, capsys):
+    """plant:KEY changes what is controlled, controller:KEY what the controller believes; checked against
+    direct runs with the plant and the controller's model built by hand."""
+    import tomli_w
+
+    from mixflow.control.factory import make_policy
+
+    path = tmp_path / "two.toml"
+    path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    out = tmp_path / "sw"
+    argv = ["sweep", str(path), "--policy", "ngnc,perimeter", "--grid", "plant:demand.scale=1.5"]
+    argv += ["--grid", "controller:regions.B.critical_accumulation_veh=300", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    rows = {r["policy"]: r for r in _rows(out / "runs.csv")}
+    plant = two_regions()
+    apply_setting(plant, "demand.scale", 1.5)
+    believed = two_regions()
+    apply_setting(believed, "regions.B.critical_accumulation_veh", 300.0)
+    p_spec, m_spec = compile_spec(parse_scenario(plant)), compile_spec(parse_scenario(believed))
+    ngnc = run_policy(p_spec, "ngnc", progress=False).summary()
+    told = run_policy(p_spec, make_policy(p_spec, "perimeter", model=m_spec), progress=False).summary()
+    own = run_policy(p_spec, "perimeter", progress=False).summary()
+    assert float(rows["ngnc"]["tts_veh_h"]) == pytest.approx(ngnc["tts_veh_h"], rel=1e-12)
+    assert float(rows["perimeter"]["tts_veh_h"]) == pytest.approx(told["tts_veh_h"], rel=1e-12)
+    assert told["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the belief made a difference

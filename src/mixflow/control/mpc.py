@@ -88,6 +88,7 @@ class MPCPolicy(BasePolicy):
         self.mode = mode
         self.config = config
         self.model = model or spec
+        self.own_model = model is not None and model is not spec  # then its behaviour is what the MPC assumes
         self.estimator = estimator or ModelStateEstimator()
         self.optimiser = optimiser or optimiser_for(config)
         self.parallel = parallel
@@ -101,6 +102,10 @@ class MPCPolicy(BasePolicy):
 
     # ------------------------------------------------------------------ policy interface
     def reset(self, spec: NetworkSpec, *, mu_per_s: float, compliance: float) -> None:
+        """A new run: the travellers' logit mu and compliance are the plant's (as ``run_policy`` says them),
+        unless the MPC was given a model of its own, whose behaviour is then what it assumes."""
+        if self.own_model:
+            mu_per_s, compliance = self.model.mu_per_s, self.model.compliance
         self.mu = float(mu_per_s)
         self.eps = float(compliance)
         root = np.random.default_rng(self.config.seed)

@@ -4,8 +4,12 @@ A sweep is every combination of the ``--grid`` values, for every policy and seed
 is a dotted path into the scenario (``behaviour.compliance``, ``control.mpc.particles``,
 ``regions.SR1.critical_accumulation_veh``, ``expressways.E12.cells``, ``plant.sumo.signal_cycle_s``: the
 scenario's own keys, a region or expressway named by its ``name``), or ``demand.scale`` (every OD rate times
-the value). Every run's scenario is validated as a scenario file is: a bad key or value makes that run
-fail, recorded with its error, and the sweep goes on.
+the value). ``plant:KEY`` changes the plant alone and ``controller:KEY`` the controller's model alone (the
+MPC predicts with it, assuming its behaviour; ALINEA and PI take their set-points from it): the controller's
+model made to differ from the plant, e.g. ``plant:demand.scale`` (demand the controller does not expect),
+``controller:behaviour.compliance`` (a compliance other than the travellers'),
+``plant:regions.SR1.critical_accumulation_veh`` (an MFD off). Every run's scenario is validated as a
+scenario file is: a bad key or value makes that run fail, recorded with its error, and the sweep goes on.
 
 Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
 plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically
@@ -53,8 +57,12 @@ class Case:
     policy: str
     seed: int
     params: tuple[tuple[str, object], ...]
-    data: dict
+    data: dict  # the plant's scenario
+    model_data: dict | None  # the controller's, where a plant: or controller: key made them differ
     fingerprint: str
+
+
+PLANT_ONLY, CONTROLLER_ONLY = "plant:", "controller:"
 
 
 def apply_setting(data: dict, key: str, value) -> None:
@@ -102,30 +110,44 @@ def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, para
 
 
 def cases(spec: SweepSpec, base: dict) -> list[Case]:
-    """Every run of the sweep, in grid order (the first key slowest), then policy, then seed."""
+    """Every run of the sweep, in grid order (the first key slowest), then policy, then seed. A key
+    ``plant:KEY`` changes only the plant's scenario, ``controller:KEY`` only the controller's model."""
     keys = [k for k, _ in spec.grid]
     out = []
     for combo in itertools.product(*[vals for _, vals in spec.grid]) if spec.grid else [()]:
         for policy in spec.policies:
             for seed in range(spec.seeds):
                 d = json.loads(json.dumps(base))
+                m = json.loads(json.dumps(base))
+                split = False
                 err = None
                 for k, v in zip(keys, combo, strict=True):
+                    targets = [d, m]
+                    key = k
+                    if k.startswith(PLANT_ONLY):
+                        targets, key, split = [d], k[len(PLANT_ONLY) :], True
+                    elif k.startswith(CONTROLLER_ONLY):
+                        targets, key, split = [m], k[len(CONTROLLER_ONLY) :], True
                     try:
-                        apply_setting(d, k, v)
+                        for t in targets:
+                            apply_setting(t, key, v)
                     except KeyError as exc:
                         err = f"{k}: {exc.args[0]}"
-                d.setdefault("control", {}).setdefault("mpc", {})["seed"] = seed
+                for t in (d, m):
+                    t.setdefault("control", {}).setdefault("mpc", {})["seed"] = seed
                 if err is not None:
-                    d = {"__error__": err}
+                    d, m, split = {"__error__": err}, None, False
                 params = tuple(zip(keys, combo, strict=True))
-                fp = _fingerprint(d, policy, seed, spec.plant, spec.sumo_mode, params)
-                out.append(Case(policy, seed, params, d, fp))
+                model = m if split else None
+                fp = _fingerprint({"plant": d, "controller": model}, policy, seed, spec.plant, spec.sumo_mode, params)
+                out.append(Case(policy, seed, params, d, model, fp))
     return out
 
 
-def run_case(data: dict, policy: str, seed: int, plant: str, mode: str) -> dict:
-    """Worker: one closed-loop run; its figures, or its error. Never raises for a bad scenario or run."""
+def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant: str, mode: str) -> dict:
+    """Worker: one closed-loop run of ``policy`` on the plant of scenario ``data``, the controller knowing the
+    network as ``model_data`` says (None: as the plant is); its figures, or its error. Never raises for a bad
+    scenario or run."""
     t0 = time.perf_counter()
     row = {"host": socket.gethostname(), "error": ""}
     try:
@@ -137,19 +159,23 @@ def run_case(data: dict, policy: str, seed: int, plant: str, mode: str) -> dict:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            spec = compile_spec(parse_scenario(data, source="the sweep's scenario"))
+            spec = compile_spec(parse_scenario(data, source="the plant's scenario"))
+            model = None
+            if model_data is not None:
+                model = compile_spec(parse_scenario(model_data, source="the controller's scenario"))
         from mixflow.control.factory import make_policy
 
-        pol = make_policy(spec, policy)
+        est = None
+        if plant == "sumo" and policy in ("cgc", "ncgc"):
+            from mixflow.control.estimation import make_estimator
+
+            est = make_estimator("measured")
+        pol = make_policy(spec, policy, model=model, estimator=est)
         if hasattr(pol, "parallel"):
             pol.parallel = False  # one thread per run: runs in parallel use the cores
         if plant == "sumo":
-            from mixflow.control.estimation import make_estimator
             from mixflow.plants.sumo import SumoPlant
 
-            if policy in ("cgc", "ncgc"):
-                pol = make_policy(spec, policy, estimator=make_estimator("measured"))
-                pol.parallel = False
             with SumoPlant(spec, mode=mode, seed=seed) as p:
                 res = run_policy(spec, pol, plant=p, progress=False)
         else:
@@ -269,7 +295,10 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             _warm_up(base)  # compile the model once here: local workers load it from numba's cache
         if todo:
             with _executor(spec)(len(todo)) as submit:
-                futs = {submit(run_case, c.data, c.policy, c.seed, spec.plant, spec.sumo_mode): c for c in todo}
+                futs = {
+                    submit(run_case, c.data, c.model_data, c.policy, c.seed, spec.plant, spec.sumo_mode): c
+                    for c in todo
+                }
                 for n, fut in enumerate(as_completed(futs), 1):
                     c = futs[fut]
                     row = {
