@@ -158,15 +158,7 @@ class DetectorStateEstimator:
                 lg = A.y_first_leg[routes[0]]
                 if lg >= 0:
                     starts[A.leg_region[lg]] += rate[di]
-            st = state_from_totals(
-                model,
-                self._n,
-                np.asarray(obs.cell_density, float),
-                np.asarray(obs.onramp_density, float),
-                np.asarray(obs.offramp_density, float),
-                step=obs.step,
-            )
-            ends = _internal_completions(model, st)
+            ends = _internal_completions(model, _with_regions(model, self._n, obs))
             net += dt * (starts - ends)
         self._n = np.maximum(self._n + net, 0.0)
         self._counts = {k: np.asarray(v, float).copy() for k, v in counts.items()}
@@ -174,14 +166,19 @@ class DetectorStateEstimator:
         true = np.asarray(obs.region_accumulation, float)
         if true.sum() > 0:
             self._err.append(float(np.abs(self._n - true).sum() / true.sum()))
-        return state_from_totals(
-            model,
-            self._n,
-            np.asarray(obs.cell_density, float),
-            np.asarray(obs.onramp_density, float),
-            np.asarray(obs.offramp_density, float),
-            step=obs.step,
-        )
+        return _with_regions(model, self._n, obs)
+
+
+def _with_regions(model: NetworkSpec, n: np.ndarray, obs: Observation) -> State:
+    """The model state with region accumulations ``n`` and the observed cells and ramps (no origin queues)."""
+    return state_from_totals(
+        model,
+        n,
+        np.asarray(obs.cell_density, float),
+        np.asarray(obs.onramp_density, float),
+        np.asarray(obs.offramp_density, float),
+        step=obs.step,
+    )
 
 
 def _internal_completions(model: NetworkSpec, st: State) -> np.ndarray:
