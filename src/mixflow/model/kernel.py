@@ -27,6 +27,7 @@ from numba import njit, prange
 from mixflow.model import equations as _eq
 from mixflow.model.pipeline import KernelCompiler
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
+from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, REGION, ROUTE, SLOT, KernelTables
 
 __all__ = ["rollout_serial", "rollout_parallel"]
 
@@ -156,9 +157,9 @@ def _fifo(demand, supply):
 @njit(inline="always")
 def _work(S, n_onramp_cls, n_offramp_cls):
     """Allocate one particle's work arrays (once: nothing is allocated inside the step loop)."""
-    nR, nLeg, nB = S.r_vf.shape[0], S.leg_region.shape[0], S.b_from.shape[0]
-    nE, nC, nS = S.e_first.shape[0], S.g_exp.shape[0], S.s_cell.shape[0]
-    nOn, nOff, nY = S.o_exp.shape[0], S.f_exp.shape[0], S.y_first_leg.shape[0]
+    nR, nLeg, nB = S.region.shape[0], S.leg.shape[0], S.boundary.shape[0]
+    nE, nC, nS = S.exp.shape[0], S.cell.shape[0], S.slot.shape[0]
+    nOn, nOff, nY = S.onramp.shape[0], S.offramp.shape[0], S.route.shape[0]
     e = np.empty
     reg = RegionWork(e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR), e(nR))
     leg = LegWork(e(nLeg), e(nLeg), e(nLeg))
@@ -167,7 +168,7 @@ def _work(S, n_onramp_cls, n_offramp_cls):
     slot = SlotWork(e(nS), e(nS))
     onr = OnrampWork(e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e(nOn), e((nOn, n_onramp_cls)))
     offr = OfframpWork(e(nOff), e(nOff), e(nOff), e(nOff), e((nOff, n_offramp_cls)))
-    route = RouteWork(e(nY), e(nY), e(nY), e(nY), e(nY), e(S.d_routes.shape[1]))
+    route = RouteWork(e(nY), e(nY), e(nY), e(nY), e(nY), e(S.max_routes))
     exw = ExpresswayWork(e(nE), e(nE))
     return reg, leg, bnd, cell, slot, onr, offr, route, exw
 
@@ -179,9 +180,10 @@ def _region_speeds(S, n, reg):
     for r in range(reg.acc.shape[0]):
         reg.acc[r] = 0.0
     for lg in range(n.shape[0]):
-        reg.acc[S.leg_region[lg]] += n[lg]
+        reg.acc[S.leg[lg].region] += n[lg]
     for r in range(reg.acc.shape[0]):
-        v = _v(reg.acc[r], S.r_vf[r], S.r_ncr[r], S.r_xi[r], S.r_gamma[r])
+        R = S.region[r]
+        v = _v(reg.acc[r], R.vf, R.ncr, R.xi, R.gamma)
         reg.speed[r] = v
         reg.inv_speed[r] = 1.0 / v
 
@@ -190,18 +192,20 @@ def _region_speeds(S, n, reg):
 def _mainline_cells(S, slot, cell):
     """Eqs. (1), (3), (12): each mainline cell's density, sending flow (the merge bottleneck's
     capacity drop at on-ramp cells) and receiving flow; eqs. (11), (24): its travel time."""
-    for e in range(S.e_first.shape[0]):
-        vf, w, kj, c1, ls = S.e_vf1[e], S.e_w1[e], S.e_kj1[e], S.e_c1[e], S.e_ls[e]
+    for e in range(S.exp.shape[0]):
+        x = S.exp[e]
+        vf, w, kj, c1, ls = x.vf1, x.w1, x.kj1, x.c1, x.ls
         inv_vf = 1.0 / vf
-        bottleneck = S.e_bn[e] == 1
-        for g in range(S.e_first[e], S.e_last[e] + 1):
+        bottleneck = x.bottleneck == 1
+        for g in range(x.first, x.end):
+            c = S.cell[g]
             K = 0.0
-            for sl in range(S.g_slot0[g], S.g_slot1[g]):
+            for sl in range(c.slot0, c.slot1):
                 K += slot.density[sl]
             cell.total[g] = K
             cap = c1
-            if bottleneck and S.g_onramp[g] >= 0:
-                cap = _mcap(K, S.e_cb[e], S.e_kcb[e], kj, S.e_lam[e])
+            if bottleneck and c.onramp >= 0:
+                cap = _mcap(K, x.cb, x.kcb, kj, x.lam)
             cell.sending[g] = _send(K, vf, cap)
             delta = _recv(K, w, kj, c1)
             cell.receiving[g] = delta
@@ -221,19 +225,19 @@ def _ramp_cells(S, Kon, Koff, onr, offr):
         for j in range(Kon.shape[1]):
             K += Kon[o, j]
         onr.total[o] = K
-        e = S.o_exp[o]
-        onr.sending[o] = _send(K, S.e_vf2[e], S.e_c2[e])
-        onr.receiving[o] = _recv(K, S.e_w2[e], S.e_kj2[e], S.e_c2[e])
-        onr.tt[o] = _ctt(S.e_lr[e], K, 1.0 / S.e_vf2[e], S.e_w2[e], S.e_kj2[e])
+        rp = S.onramp[o]
+        onr.sending[o] = _send(K, rp.vf, rp.c)
+        onr.receiving[o] = _recv(K, rp.w, rp.kj, rp.c)
+        onr.tt[o] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
     for f in range(offr.total.shape[0]):
         K = 0.0
         for j in range(Koff.shape[1]):
             K += Koff[f, j]
         offr.total[f] = K
-        e = S.f_exp[f]
-        offr.sending[f] = _send(K, S.e_vf2[e], S.e_c2[e])
-        offr.receiving[f] = _recv(K, S.e_w2[e], S.e_kj2[e], S.e_c2[e])
-        offr.tt[f] = _ctt(S.e_lr[e], K, 1.0 / S.e_vf2[e], S.e_w2[e], S.e_kj2[e])
+        rp = S.offramp[f]
+        offr.sending[f] = _send(K, rp.vf, rp.c)
+        offr.receiving[f] = _recv(K, rp.w, rp.kj, rp.c)
+        offr.tt[f] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
 
 
 # ---------------------------------------------------------------- III-B: what the region exits admit
@@ -246,13 +250,14 @@ def _leg_exit_demand(S, n, reg, leg, bnd, onr):
     for o in range(onr.demand.shape[0]):
         onr.demand[o] = 0.0
     for lg in range(n.shape[0]):
-        m = n[lg] * reg.speed[S.leg_region[lg]] * S.leg_inv_atl[lg]
+        L = S.leg[lg]
+        m = n[lg] * reg.speed[L.region] * L.inv_atl
         leg.demand[lg] = m
-        end = S.leg_end[lg]
+        end = L.end
         if end == LEG_END_BOUNDARY:
-            bnd.demand[S.leg_exit[lg]] += m
+            bnd.demand[L.exit] += m
         elif end == LEG_END_ONRAMP:
-            onr.demand[S.leg_exit[lg]] += m
+            onr.demand[L.exit] += m
 
 
 @njit(inline="always")
@@ -265,22 +270,23 @@ def _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr):
     for o in range(onr.demand.shape[0]):
         onr.admitted[o] = _fifo(onr.demand[o], onr.receiving[o])
     for r in range(reg.acc.shape[0]):
-        reg.receiving[r] = _rrecv(reg.acc[r], S.r_cmax[r], S.r_nmax[r])
+        reg.receiving[r] = _rrecv(reg.acc[r], S.region[r].cmax, S.region[r].nmax)
         reg.entering[r] = 0.0
         reg.inflow[r] = 0.0
     for b in range(bnd.demand.shape[0]):
         bnd.demand[b] *= ctrl[u0 + b]
-        reg.entering[S.b_to[b]] += bnd.demand[b]
+        reg.entering[S.boundary[b].to] += bnd.demand[b]
     for f in range(offr.sending.shape[0]):
-        reg.entering[S.f_region[f]] += offr.sending[f]
+        reg.entering[S.offramp[f].region] += offr.sending[f]
     for r in range(reg.acc.shape[0]):
         reg.psi[r] = _fifo(reg.entering[r], reg.receiving[r])
     for b in range(bnd.demand.shape[0]):
-        psi = reg.psi[S.b_to[b]]
+        to = S.boundary[b].to
+        psi = reg.psi[to]
         bnd.admitted[b] = ctrl[u0 + b] * psi
-        reg.inflow[S.b_to[b]] += bnd.demand[b] * psi
+        reg.inflow[to] += bnd.demand[b] * psi
     for f in range(offr.sending.shape[0]):  # eq. (7): the off-ramp's outflow, by class
-        r = S.f_region[f]
+        r = S.offramp[f].region
         if offr.total[f] > 0.0:
             ratio = offr.sending[f] * reg.psi[r] / offr.total[f]
             for j in range(Koff.shape[1]):
@@ -290,11 +296,11 @@ def _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr):
             for j in range(Koff.shape[1]):
                 offr.cls_flow[f, j] = 0.0
     for lg in range(leg.phi.shape[0]):
-        end = S.leg_end[lg]
-        if end == LEG_END_BOUNDARY:
-            leg.phi[lg] = bnd.admitted[S.leg_exit[lg]]
-        elif end == LEG_END_ONRAMP:
-            leg.phi[lg] = onr.admitted[S.leg_exit[lg]]
+        L = S.leg[lg]
+        if L.end == LEG_END_BOUNDARY:
+            leg.phi[lg] = bnd.admitted[L.exit]
+        elif L.end == LEG_END_ONRAMP:
+            leg.phi[lg] = onr.admitted[L.exit]
         else:
             leg.phi[lg] = 1.0
 
@@ -306,24 +312,25 @@ def _route_times(S, reg, leg, cell, onr, offr, route):
     takes ATL / v (21), or ATL / (v phi) in the queue-aware reading (docs/model.md); an expressway
     leg its on-ramp (22), its mainline cells (24, a sum over cells) and its off-ramp (23)."""
     queue_aware = S.tt_queue_aware == 1
-    for d in range(S.d_nroutes.shape[0]):
-        if S.d_nroutes[d] == 1:
+    for d in range(S.od.shape[0]):
+        od = S.od[d]
+        if od.nroutes == 1:
             continue
-        y0 = S.d_route0[d]
-        for y in range(y0, y0 + S.d_nroutes[d]):
+        for y in range(od.route0, od.route0 + od.nroutes):
+            rt = S.route[y]
             t = 0.0
-            l0 = S.y_leg0[y]
-            for lg in range(l0, l0 + S.y_nlegs[y]):
+            for lg in range(rt.leg0, rt.leg0 + rt.nlegs):
+                L = S.leg[lg]
                 if queue_aware:  # the leg's vehicles leave at phi of the MFD rate: ATL / (v phi)
-                    t += S.leg_atl[lg] * reg.inv_speed[S.leg_region[lg]] / max(leg.phi[lg], _PHI_MIN)
+                    t += L.atl * reg.inv_speed[L.region] / max(leg.phi[lg], _PHI_MIN)
                 else:  # (21)
-                    t += S.leg_atl[lg] * reg.inv_speed[S.leg_region[lg]]
-            if S.y_exp[y] >= 0:
-                t += cell.tt_cum[S.y_exp_b[y] + 1] - cell.tt_cum[S.y_exp_a[y]]
-                if S.y_onramp[y] >= 0:
-                    t += onr.tt[S.y_onramp[y]]
-                if S.y_offramp[y] >= 0:
-                    t += offr.tt[S.y_offramp[y]]
+                    t += L.atl * reg.inv_speed[L.region]
+            if rt.exp >= 0:
+                t += cell.tt_cum[rt.exp_b + 1] - cell.tt_cum[rt.exp_a]
+                if rt.onramp >= 0:
+                    t += onr.tt[rt.onramp]
+                if rt.offramp >= 0:
+                    t += offr.tt[rt.offramp]
             route.time[y] = t
 
 
@@ -333,9 +340,9 @@ def _route_choice(S, ctrl, dem_k, mu, eps, route):
     guidance variables, the actual choice theta + eps (theta-hat - theta) (33), the split q (34)."""
     g0 = S.ctrl_g_start
     w = route.weight
-    for d in range(S.d_nroutes.shape[0]):
-        m = S.d_nroutes[d]
-        y0 = S.d_route0[d]
+    for d in range(S.od.shape[0]):
+        m = int(S.od[d].nroutes)
+        y0 = int(S.od[d].route0)
         if m == 1:
             route.share[y0] = 1.0
             route.q[y0] = dem_k[d]
@@ -351,7 +358,7 @@ def _route_choice(S, ctrl, dem_k, mu, eps, route):
             w[jj] = z
             zs += z
         rest = 1.0
-        goff = g0 + S.d_goff[d]
+        goff = g0 + S.od[d].goff
         for jj in range(m):
             if jj < m - 1:
                 hat = rest * ctrl[goff + jj]
@@ -371,11 +378,11 @@ def _time_spent(S, n, queue, cell, onr, offr):
     for lg in range(n.shape[0]):
         inside += n[lg]
     for g in range(cell.total.shape[0]):
-        inside += cell.total[g] * S.e_ls[S.g_exp[g]]
+        inside += cell.total[g] * S.cell[g].ls
     for o in range(onr.total.shape[0]):
-        inside += onr.total[o] * S.e_lr[S.o_exp[o]]
+        inside += onr.total[o] * S.onramp[o].lr
     for f in range(offr.total.shape[0]):
-        inside += offr.total[f] * S.e_lr[S.f_exp[f]]
+        inside += offr.total[f] * S.offramp[f].lr
     queued = 0.0
     for y in range(queue.shape[0]):
         queued += queue[y]
@@ -399,7 +406,7 @@ def _onramp_merge(S, ctrl, Kon, onr, cell):
     sends is taken off the room its cell leaves the upstream cell, eq. (8)."""
     eta0 = S.ctrl_eta_start
     for o in range(onr.total.shape[0]):
-        g = S.o_cell[o]
+        g = S.onramp[o].cell
         Q = min(onr.sending[o], cell.receiving[g]) * ctrl[eta0 + o]
         onr.flow[o] = Q
         cell.room[g] -= Q
@@ -413,10 +420,12 @@ def _mainline_flows(S, slot, cell, offr):
     """Eqs. (1), (8) with FIFO diverges: a cell sends sigma, shared by class in proportion to
     density; if the next cell's room (8) or its off-ramp's receiving flow cannot take its part,
     every class of the cell is held back by the same factor (first in, first out)."""
-    for e in range(S.e_first.shape[0]):
-        last = S.e_last[e]
-        for g in range(S.e_first[e], last + 1):
-            s0, s1 = S.g_slot0[g], S.g_slot1[g]
+    for e in range(S.exp.shape[0]):
+        x = S.exp[e]
+        last = x.last
+        for g in range(x.first, x.end):
+            c = S.cell[g]
+            s0, s1 = c.slot0, c.slot1
             if cell.total[g] <= 0.0:
                 for sl in range(s0, s1):
                     slot.flow[sl] = 0.0
@@ -427,14 +436,14 @@ def _mainline_flows(S, slot, cell, offr):
             for sl in range(s0, s1):
                 q = ratio * slot.density[sl]
                 slot.flow[sl] = q
-                if S.s_offramp_cls[sl] >= 0:
+                if S.slot[sl].offramp_cls >= 0:
                     leaving += q
                 else:
                     going_on += q
             p = 1.0
             if g != last:
                 p = min(p, _fifo(going_on, cell.room[g + 1]))
-            f = S.g_offramp[g]
+            f = c.offramp
             if f >= 0:
                 p = min(p, _fifo(leaving, offr.receiving[f]))
             if p < 1.0:
@@ -449,12 +458,13 @@ def _upstream_entry(S, queue, cell, route, exw):
     ts = S.ts
     for y in range(route.entry.shape[0]):
         route.entry[y] = 0.0
-    for e in range(S.e_first.shape[0]):
-        y0, y1 = S.e_orig_route0[e], S.e_orig_route1[e]
+    for e in range(S.exp.shape[0]):
+        x = S.exp[e]
+        y0, y1 = x.orig_route0, x.orig_route1
         want = 0.0
         for y in range(y0, y1):
             want += queue[y] / ts
-        a = _fifo(want, cell.room[S.e_first[e]])
+        a = _fifo(want, cell.room[x.first])
         exw.entry_share[e] = a
         for y in range(y0, y1):
             route.entry[y] = queue[y] / ts * a
@@ -469,15 +479,15 @@ def _origin_admission(S, queue, reg, route):
     for r in range(reg.acc.shape[0]):
         reg.origin_want[r] = 0.0
     for y in range(queue.shape[0]):
-        lg = S.y_first_leg[y]
+        lg = S.route[y].first_leg
         if lg >= 0:
-            reg.origin_want[S.leg_region[lg]] += queue[y] / ts
+            reg.origin_want[S.leg[lg].region] += queue[y] / ts
     for r in range(reg.acc.shape[0]):
-        space = max(S.r_nmax[r] - reg.acc[r] - ts * reg.inflow[r], 0.0) / ts
+        space = max(S.region[r].nmax - reg.acc[r] - ts * reg.inflow[r], 0.0) / ts
         reg.alpha[r] = _fifo(reg.origin_want[r], space)
     for y in range(queue.shape[0]):
-        lg = S.y_first_leg[y]
-        route.admit[y] = queue[y] / ts * reg.alpha[S.leg_region[lg]] if lg >= 0 else route.entry[y]
+        lg = S.route[y].first_leg
+        route.admit[y] = queue[y] / ts * reg.alpha[S.leg[lg].region] if lg >= 0 else route.entry[y]
 
 
 # ---------------------------------------------------------------- the updates
@@ -492,27 +502,29 @@ def _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, offr, route, exw):
     for lg in range(n.shape[0]):
         leg.dn[lg] = 0.0
     for lg in range(n.shape[0]):
+        L = S.leg[lg]
         out = leg.demand[lg]
-        end = S.leg_end[lg]
+        end = L.end
         if end == LEG_END_COMPLETE:
             done += out
         elif end == LEG_END_BOUNDARY:
-            out *= bnd.admitted[S.leg_exit[lg]]
-            leg.dn[S.leg_next[lg]] += out
+            out *= bnd.admitted[L.exit]
+            leg.dn[L.next] += out
         else:
-            o = S.leg_exit[lg]
+            o = L.exit
             out *= onr.admitted[o]
-            Kon[o, S.leg_onramp_cls[lg]] += out * ts / S.e_lr[S.o_exp[o]]  # (6) inflow
+            Kon[o, L.onramp_cls] += out * ts / S.onramp[o].lr  # (6) inflow
         leg.dn[lg] -= out
     for y in range(queue.shape[0]):
-        lg = S.y_first_leg[y]
+        rt = S.route[y]
+        lg = rt.first_leg
         if lg >= 0:
             leg.dn[lg] += route.admit[y]
-            queue[y] *= 1.0 - reg.alpha[S.leg_region[lg]]  # exactly empty when all is admitted
-        elif S.y_origin_exp[y] >= 0:
-            queue[y] *= 1.0 - exw.entry_share[S.y_origin_exp[y]]
-    for f in range(S.f_exp.shape[0]):
-        for j in range(S.f_ncls[f]):
+            queue[y] *= 1.0 - reg.alpha[S.leg[lg].region]  # exactly empty when all is admitted
+        elif rt.origin_exp >= 0:
+            queue[y] *= 1.0 - exw.entry_share[rt.origin_exp]
+    for f in range(S.offramp.shape[0]):
+        for j in range(S.offramp[f].ncls):
             leg.dn[S.f_cls_leg[f, j]] += offr.cls_flow[f, j]
     for lg in range(n.shape[0]):
         n[lg] += ts * leg.dn[lg]  # (18)
@@ -525,40 +537,44 @@ def _update_expressway(S, Kon, Koff, slot, onr, offr, route, exw, done):
     discharge (7), metered on-ramp outflow merging into its cell (6), (10), cell to cell and cell
     to off-ramp (10), (7), upstream entry (9). Returns what left the network (veh/s)."""
     ts = S.ts
-    for f in range(S.f_exp.shape[0]):
-        lr = S.e_lr[S.f_exp[f]]
-        for j in range(S.f_ncls[f]):
+    for f in range(S.offramp.shape[0]):
+        lr = S.offramp[f].lr
+        for j in range(S.offramp[f].ncls):
             Koff[f, j] -= offr.cls_flow[f, j] * ts / lr  # (7) outflow
-    for o in range(S.o_exp.shape[0]):
-        e = S.o_exp[o]
-        for j in range(S.o_ncls[o]):
+    for o in range(S.onramp.shape[0]):
+        rp = S.onramp[o]
+        for j in range(rp.ncls):
             q = onr.cls_flow[o, j]
-            Kon[o, j] -= q * ts / S.e_lr[e]  # (6) metered outflow
-            slot.density[S.o_cls_slot[o, j]] += q * ts / S.e_ls[e]  # (10) merge inflow
+            Kon[o, j] -= q * ts / rp.lr  # (6) metered outflow
+            slot.density[S.o_cls_slot[o, j]] += q * ts / rp.ls  # (10) merge inflow
     exited = done
-    for e in range(S.e_first.shape[0]):
-        gl = S.e_last[e]
+    for e in range(S.exp.shape[0]):
+        c = S.cell[S.exp[e].last]
         s = 0.0
-        for sl in range(S.g_slot0[gl], S.g_slot1[gl]):
+        for sl in range(c.slot0, c.slot1):
             s += slot.flow[sl]
         exw.outflow[e] = s
         exited += s
-    for e in range(S.e_first.shape[0]):
-        fac = ts / S.e_ls[e]
-        lr = S.e_lr[e]
-        for g in range(S.e_first[e], S.e_last[e] + 1):
-            f = S.g_offramp[g]
-            for sl in range(S.g_slot0[g], S.g_slot1[g]):
+    for e in range(S.exp.shape[0]):
+        x = S.exp[e]
+        fac = ts / x.ls
+        lr = x.lr
+        for g in range(x.first, x.end):
+            c = S.cell[g]
+            f = c.offramp
+            for sl in range(c.slot0, c.slot1):
                 q = slot.flow[sl]
                 slot.density[sl] -= q * fac
-                j = S.s_offramp_cls[sl]
+                j = S.slot[sl].offramp_cls
+                nxt = S.slot[sl].next
                 if j >= 0:
                     Koff[f, j] += q * ts / lr  # (7) inflow
-                elif S.s_next[sl] >= 0:
-                    slot.density[S.s_next[sl]] += q * fac  # (10)
-    for e in range(S.e_first.shape[0]):
-        for y in range(S.e_orig_route0[e], S.e_orig_route1[e]):
-            slot.density[S.y_first_slot[y]] += route.entry[y] * ts / S.e_ls[e]  # (9), (10)
+                elif nxt >= 0:
+                    slot.density[nxt] += q * fac  # (10)
+    for e in range(S.exp.shape[0]):
+        x = S.exp[e]
+        for y in range(x.orig_route0, x.orig_route1):
+            slot.density[S.route[y].first_slot] += route.entry[y] * ts / x.ls  # (9), (10)
     return exited
 
 
@@ -572,29 +588,29 @@ def _record_state(S, ro, rk, n, queue, reg, leg, cell, onr, offr, route, tts_k):
     for r in range(reg.acc.shape[0]):
         rk[ro.region_acc + r] = reg.acc[r]
     for g in range(cell.total.shape[0]):
-        e = S.g_exp[g]
-        rk[ro.exp_acc + e] += cell.total[g] * S.e_ls[e]
+        rk[ro.exp_acc + S.cell[g].exp] += cell.total[g] * S.cell[g].ls
         rk[ro.density + g] = cell.total[g] * 1000.0
     for o in range(onr.total.shape[0]):
-        rk[ro.ramp_acc + S.o_exp[o]] += onr.total[o] * S.e_lr[S.o_exp[o]]
+        rk[ro.ramp_acc + S.onramp[o].exp] += onr.total[o] * S.onramp[o].lr
     for f in range(offr.total.shape[0]):
-        rk[ro.ramp_acc + S.f_exp[f]] += offr.total[f] * S.e_lr[S.f_exp[f]]
+        rk[ro.ramp_acc + S.offramp[f].exp] += offr.total[f] * S.offramp[f].lr
     for y in range(queue.shape[0]):
-        rk[ro.queue + S.y_origin_node[y]] += queue[y]
+        rk[ro.queue + S.route[y].origin_node] += queue[y]
     i = ro.share
-    for d in range(S.d_nroutes.shape[0]):
-        if S.d_nroutes[d] > 1:
-            for y in range(S.d_route0[d], S.d_route0[d] + S.d_nroutes[d]):
+    for d in range(S.od.shape[0]):
+        od = S.od[d]
+        if od.nroutes > 1:
+            for y in range(od.route0, od.route0 + od.nroutes):
                 rk[i] = route.share[y]
                 i += 1
     rk[ro.tts] = tts_k
     n_onramps = onr.total.shape[0]
     for lg in range(n.shape[0]):
-        end = S.leg_end[lg]
-        if end == LEG_END_ONRAMP:
-            rk[ro.held + S.leg_exit[lg]] += n[lg] * (1.0 - leg.phi[lg])
-        elif end == LEG_END_BOUNDARY:
-            rk[ro.held + n_onramps + S.leg_exit[lg]] += n[lg] * (1.0 - leg.phi[lg])
+        L = S.leg[lg]
+        if L.end == LEG_END_ONRAMP:
+            rk[ro.held + L.exit] += n[lg] * (1.0 - leg.phi[lg])
+        elif L.end == LEG_END_BOUNDARY:
+            rk[ro.held + n_onramps + L.exit] += n[lg] * (1.0 - leg.phi[lg])
 
 
 @njit(inline="always")
@@ -602,19 +618,20 @@ def _record_flows(S, ro, rk, leg, bnd, onr, exw):
     """The record's flows during [k, k+1): per region its trips completed and M (14)-(15) and F
     (16)-(17), per boundary direction and on-ramp what crossed, per direction its outflow."""
     for lg in range(leg.demand.shape[0]):
+        L = S.leg[lg]
         out = leg.demand[lg]
-        end = S.leg_end[lg]
-        r = S.leg_region[lg]
+        end = L.end
+        r = L.region
         if end == LEG_END_COMPLETE:
             rk[ro.region_done + r] += out
             rk[ro.region_M + r] += out
         elif end == LEG_END_BOUNDARY:
-            b = S.leg_exit[lg]
+            b = L.exit
             out *= bnd.admitted[b]
             rk[ro.region_M + r] += out
             rk[ro.boundary_flow + b] += out
         else:
-            out *= onr.admitted[S.leg_exit[lg]]
+            out *= onr.admitted[L.exit]
             rk[ro.region_F + r] += out
     for o in range(onr.flow.shape[0]):
         rk[ro.onramp_flow + o] = onr.flow[o]
@@ -629,13 +646,13 @@ def _conservation_error(S, n, Kon, Koff, queue, cum, slot):
     for lg in range(n.shape[0]):
         inside += n[lg]
     for sl in range(slot.density.shape[0]):
-        inside += slot.density[sl] * S.e_ls[S.g_exp[S.s_cell[sl]]]
+        inside += slot.density[sl] * S.cell[S.slot[sl].cell].ls
     for o in range(Kon.shape[0]):
-        lr = S.e_lr[S.o_exp[o]]
+        lr = S.onramp[o].lr
         for j in range(Kon.shape[1]):
             inside += Kon[o, j] * lr
     for f in range(Koff.shape[0]):
-        lr = S.e_lr[S.f_exp[f]]
+        lr = S.offramp[f].lr
         for j in range(Koff.shape[1]):
             inside += Koff[f, j] * lr
     queued = 0.0
@@ -683,8 +700,8 @@ def _one(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, re
     """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
     # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
     reg, leg, bnd, cell, slot, onr, offr, route, exw = _work(S, Kon.shape[1], Koff.shape[1])
-    for sl in range(S.s_cell.shape[0]):  # gather the dense state into slots
-        slot.density[sl] = K[S.s_cell[sl], S.s_cls[sl]]
+    for sl in range(S.slot.shape[0]):  # gather the dense state into slots
+        slot.density[sl] = K[S.slot[sl].cell, S.slot[sl].cls]
     n_ctrl_steps = ctrl.shape[0]
     tts = 0.0
     maxerr = 0.0
@@ -698,14 +715,26 @@ def _one(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, re
         tts += tts_k
         if not abs(err) <= maxerr and maxerr == maxerr:  # NaN sticks: it must not pass as 0
             maxerr = abs(err)
-    for sl in range(S.s_cell.shape[0]):  # scatter the slots back into the dense state
-        K[S.s_cell[sl], S.s_cls[sl]] = slot.density[sl]
+    for sl in range(S.slot.shape[0]):  # scatter the slots back into the dense state
+        K[S.slot[sl].cell, S.slot[sl].cls] = slot.density[sl]
     return tts, maxerr
 
 
+@njit(inline="always")
+def _records(T):
+    """The tables of :func:`mixflow.model.tables.kernel_arguments` with their bytes viewed as records again."""
+    return KernelTables(
+        T.ts, T.tt_queue_aware, T.ctrl_u_start, T.ctrl_eta_start, T.ctrl_g_start,
+        T.region.view(REGION), T.leg.view(LEG), T.boundary.view(BOUNDARY), T.exp.view(EXPRESSWAY),
+        T.cell.view(CELL), T.slot.view(SLOT), T.onramp.view(RAMP), T.offramp.view(RAMP), T.route.view(ROUTE),
+        T.od.view(OD), T.o_cls_slot, T.f_cls_leg, T.max_routes,
+    )  # fmt: skip
+
+
 @njit(cache=True, error_model="numpy")
-def rollout_serial(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def rollout_serial(T, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance every particle (row) in turn. State arrays are updated in place."""
+    S = _records(T)
     for p in range(n.shape[0]):
         tts[p], err[p] = _one(
             S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]
@@ -713,8 +742,9 @@ def rollout_serial(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, 
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def rollout_parallel(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def rollout_parallel(T, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """As :func:`rollout_serial`, the particles spread over threads."""
+    S = _records(T)
     for p in prange(n.shape[0]):
         tts[p], err[p] = _one(
             S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]

@@ -103,6 +103,7 @@ def simulate(
         return Rollout(st, tts, err, rec if record else None)
 
     from mixflow.model import kernel
+    from mixflow.model.tables import kernel_arguments
 
     st = state.copy()
     offsets = record_offsets(spec)
@@ -113,7 +114,7 @@ def simulate(
         parallel = P >= 8 and (os.cpu_count() or 1) > 1
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
-        spec.arrays,
+        kernel_arguments(spec),
         offsets,
         st.n,
         st.K,
