@@ -31,10 +31,46 @@ __all__ = ["rollout_serial", "rollout_parallel"]
 
 _MIN_SPEED = _eq.MIN_SPEED
 _PHI_MIN = _eq.MIN_ADMITTED
-_send = njit(inline="always")(_eq.ctm_sending)
-_recv = njit(inline="always")(_eq.ctm_receiving)
-_mcap = njit(inline="always")(_eq.merge_capacity)
-_rrecv = njit(inline="always")(_eq.region_receiving)
+
+
+# ---- eqs. (1)-(4), (12), (19) of mixflow.model.equations on scalars. np.minimum / np.maximum compile
+# to three compares and three selects (their NaN rule); these give the same value for every input,
+# NaN included (a NaN first operand is the result, else a NaN second one), in two compares and a select.
+@njit(inline="always")
+def _minimum(a, b):
+    """np.minimum(a, b) on two floats."""
+    return a if a <= b or a != a else b
+
+
+@njit(inline="always")
+def _maximum(a, b):
+    """np.maximum(a, b) on two floats."""
+    return a if a >= b or a != a else b
+
+
+@njit(inline="always")
+def _send(K, vf, cap):
+    """Eqs. (1)-(2), as equations.ctm_sending: min(V_f K, C)."""
+    return _minimum(vf * K, cap)
+
+
+@njit(inline="always")
+def _recv(K, w, kj, cap):
+    """Eqs. (3)-(4), as equations.ctm_receiving: min(w (K_j - K), C)."""
+    return _minimum(w * (kj - K), cap)
+
+
+@njit(inline="always")
+def _mcap(K, cb, kcb, kj, lam):
+    """Eq. (12), as equations.merge_capacity: the merge bottleneck's capacity."""
+    return _minimum(cb, cb * (1.0 - lam * (K - kcb) / (kj - kcb)))
+
+
+@njit(inline="always")
+def _rrecv(n, cmax, nmax):
+    """Eq. (19), as equations.region_receiving: c_max (1 - n / n_max), never below zero."""
+    return _maximum(cmax * (1.0 - n / nmax), 0.0)
+
 
 # ---- work tables of one particle, one record per element of an index space (filled stage by stage
 # within a step); besides them three arrays: tt_cum [g + 1], on_cls [o, j], off_cls [f, j] and weight
