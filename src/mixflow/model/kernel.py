@@ -7,14 +7,16 @@ place, the total time spent per particle and, if asked, a per-step record with t
 layout of :mod:`mixflow.model.records` (written at the named offsets of ``RecordOffsets``).
 
 One step is a sequence of *stages*, in the order of the paper's sections (see :func:`_step`);
-each stage reads the spec ``S`` (:class:`~mixflow.model.spec.SpecArrays`), the particle's state
-and the work arrays of earlier stages, and fills its own. The work arrays are grouped by
-what they index (regions, legs, cells, ...) in the namedtuples below, allocated once per
-particle. Stages are inlined into one compiled ``_one`` per particle, so a batch is still
-one compiled call; ``_one`` is compiled with :class:`~mixflow.model.pipeline.KernelCompiler`,
-which removes the parameter copies that inlining makes (each would cost a reference count per
-array of ``S`` and of the work tuples, every step: see :mod:`mixflow.model.pipeline`).
-The equations are those of :mod:`mixflow.model.equations`, compiled here.
+each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
+index space, ``S.cell[g].slot0``), the particle's state and the work tables of earlier stages, and
+fills its own. The work tables are records by index space too (``cell[g].total``, the dtypes
+below), allocated once per particle; fewer, wider tables keep fewer pointers live in the loops,
+and unsigned index fields skip the negative-index check. Stages are inlined into one compiled
+``_one`` per particle, so a batch is still one compiled call; ``_one`` is compiled with
+:class:`~mixflow.model.pipeline.KernelCompiler`, which removes the parameter copies that inlining
+makes (each would cost a reference count per array passed, every step: see
+:mod:`mixflow.model.pipeline`). The equations are those of :mod:`mixflow.model.equations`,
+compiled here (a few on scalars, as noted where they are).
 """
 
 from __future__ import annotations

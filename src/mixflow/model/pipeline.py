@@ -3,8 +3,8 @@
 Why: numba inlines an ``inline="always"`` function by binding each parameter to the caller's
 argument with a copy, ``param = arg``, and it lowers a copy of a tuple of arrays by taking a
 reference to *every* array in it (an atomic ``NRT_incref`` each, and an ``NRT_decref`` each when
-the copy dies). The kernel passes the spec ``S`` (about 80 arrays) and the work namedtuples to
-every stage of every step, so that is hundreds of atomic reference operations per step unless
+the copy dies). The kernel passed the spec ``S`` (then about 80 arrays) and the work namedtuples to
+every stage of every step, so that was hundreds of atomic reference operations per step unless
 LLVM's reference pruner removes them, which it does only where incref and decref sit in simple
 patterns: in the staged kernel about 160 increfs and 160 decrefs per step survived, more than
 half of the compiled time (measured with ``perf``; the old single-function kernel had none).
