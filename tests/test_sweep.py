@@ -28,6 +28,8 @@ def test_apply_setting_by_hand():
     assert [x["rates_veh_s"] for x in d["demand"]] == [[r * 0.5 for r in rr] for rr in rates]
     with pytest.raises(KeyError, match="no entry named 'Z'"):
         apply_setting(d, "regions.Z.xi", 1.0)
+    apply_setting(d, "regions.*.xi", 0.9)  # every region
+    assert [r["xi"] for r in d["regions"]] == [0.9, 0.9]
 
 
 def _rows(path):

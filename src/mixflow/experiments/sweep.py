@@ -2,7 +2,8 @@
 
 A sweep is every combination of the ``--grid`` values, for every policy and seed: one run each. A grid key
 is a dotted path into the scenario (``behaviour.compliance``, ``control.mpc.particles``,
-``regions.SR1.critical_accumulation_veh``, ``expressways.E12.cells``, ``plant.sumo.signal_cycle_s``: the
+``regions.SR1.critical_accumulation_veh`` or ``regions.*.critical_accumulation_veh`` (every region),
+``expressways.E12.cells``, ``plant.sumo.signal_cycle_s``: the
 scenario's own keys, a region or expressway named by its ``name``), or ``demand.scale`` (every OD rate times
 the value). ``plant:KEY`` changes the plant alone and ``controller:KEY`` the controller's model alone (the
 MPC predicts with it, assuming its behaviour; ALINEA and PI take their set-points from it): the controller's
@@ -74,6 +75,16 @@ def apply_setting(data: dict, key: str, value) -> None:
                     d[k] = [x * float(value) for x in d[k]] if isinstance(d[k], list) else d[k] * float(value)
         return
     parts = key.split(".")
+    if "*" in parts[:-1]:  # every entry of a list of named tables: regions.*.xi
+        i = parts.index("*")
+        entries = data
+        for part in parts[:i]:
+            entries = entries.get(part) if isinstance(entries, dict) else None
+        if not isinstance(entries, list):
+            raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
+        for x in entries:
+            apply_setting(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), value)
+        return
     node = data
     for i, part in enumerate(parts[:-1]):
         if isinstance(node, list):  # a list of named tables: regions, expressways
