@@ -90,8 +90,11 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
 
     t0 = time.perf_counter()
     spec = _spec(plant_data, "the plant's scenario")
-    model = _spec(model_data, "the controller's model")
     mpc = policy_name in ("cgc", "ncgc")
+    if mpc and seed is not None:  # on SUMO the MPC's seed is the run's
+        model_data = json.loads(json.dumps(model_data))
+        model_data["control"]["mpc"]["seed"] = seed
+    model = _spec(model_data, "the controller's model")
     if seed is None:  # the model plant: the controller's model as the plant
         policy = make_policy(model, policy_name)
         if hasattr(policy, "parallel"):
@@ -99,10 +102,6 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
         res = run_policy(model, policy, progress=False)
         name = f"model-{policy_name}"
     else:
-        if mpc:
-            model_data = json.loads(json.dumps(model_data))
-            model_data["control"]["mpc"]["seed"] = seed
-            model = _spec(model_data, "the controller's model")
         est = make_estimator(study["estimator"]) if mpc else None
         policy = make_policy(spec, policy_name, model=model, estimator=est)
         if hasattr(policy, "parallel"):

@@ -357,7 +357,7 @@ def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> None:
     df = df[df["error"] == ""]
     plt = _plt()
     for key, _ in spec.grid:
-        if key not in df or df[key].nunique() < 1:
+        if key not in df or df[key].nunique() < 1:  # no successful run to draw
             continue
         fig, ax = plt.subplots(figsize=(5, 3.4))
         for pol, g in df.groupby("policy", sort=False):
@@ -366,4 +366,3 @@ def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> None:
         ax.set(xlabel=key, ylabel="TTS (veh h), mean over the other keys and seeds")
         ax.legend(fontsize=8)
         save_figure(fig, out / f"sweep_{key.replace('.', '_').replace(':', '_')}.png")
-    del pd

@@ -692,20 +692,14 @@ class SumoSession:
         for e, what, i in self._counters:
             cur = set(tc.edge.getLastStepVehicleIDs(e))
             prev = self._prev_ids[e]
-            if what == "boundary":
+            if what in ("boundary", "onramp_in"):  # vehicles entering: each ends its leg in the region it leaves
                 new = cur - prev
                 m = len(new)
-                boundary[i] += m
+                (boundary if what == "boundary" else on_in)[i] += m
                 if self.measure:
+                    left = self._b_from[i] if what == "boundary" else self._o_region[i]
                     for v in new:
-                        self._leg_done_by_id(v, self._b_from[i])
-            elif what == "onramp_in":
-                new = cur - prev
-                m = len(new)
-                on_in[i] += m
-                if self.measure:
-                    for v in new:
-                        self._leg_done_by_id(v, self._o_region[i])
+                        self._leg_done_by_id(v, left)
             elif what == "onramp_out":
                 m = len(prev - cur)
                 on_out[i] += m
