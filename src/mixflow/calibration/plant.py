@@ -169,12 +169,6 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, fp: str
     return out
 
 
-def _worker_init() -> None:
-    from mixflow import procs
-
-    procs.worker_init()
-
-
 def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log) -> list[dict]:
     """The runs ``jobs`` [(name, scenario data, seed)], the finished ones read back, the others in worker processes
     that end with this one (and their SUMO children with them)."""
@@ -199,7 +193,8 @@ def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log) -> list[dict]:
             return [pool.submit(_sumo_run, *t) for t in todo]
 
         ctx = multiprocessing.get_context("spawn")
-        with procs.worker_pool(min(n_jobs, len(todo)), submit, mp_context=ctx, initializer=_worker_init) as (_, futs):
+        n = min(n_jobs, len(todo))
+        with procs.worker_pool(n, submit, mp_context=ctx, initializer=procs.worker_init) as (_, futs):
             for f in as_completed(futs):
                 r = f.result()
                 st = r["sumo"]

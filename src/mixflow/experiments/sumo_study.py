@@ -135,10 +135,6 @@ def _densities(spec, records: np.ndarray) -> dict:
     return out
 
 
-def _worker_init() -> None:
-    procs.worker_init()
-
-
 def run_sumo_study(study: SumoStudy, log=print) -> dict:
     """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
     out = Path(study.out)
@@ -193,7 +189,7 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
 
         # workers (and their SUMO children) end with this process, Ctrl-C included
         with procs.worker_pool(
-            min(max(1, study.jobs), len(todo)), submit, mp_context=ctx, initializer=_worker_init
+            min(max(1, study.jobs), len(todo)), submit, mp_context=ctx, initializer=procs.worker_init
         ) as (
             _,
             futs,

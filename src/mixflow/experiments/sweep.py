@@ -219,12 +219,6 @@ def _warm_up(base: dict) -> None:
     simulate(spec, initial_state(spec), controls=np.ones(spec.n_controls), n_steps=1, record=True, parallel=False)
 
 
-def _worker_init() -> None:
-    from mixflow import procs
-
-    procs.worker_init()
-
-
 def _executor(spec: SweepSpec):
     """A context manager yielding (submit(fn, *args) -> future, what it is)."""
     import contextlib
@@ -242,7 +236,8 @@ def _executor(spec: SweepSpec):
             holder["pool"] = pool
             return []
 
-        with procs.worker_pool(max(1, min(spec.jobs, todo_n)), submit_all, mp_context=ctx, initializer=_worker_init):
+        n = max(1, min(spec.jobs, todo_n))
+        with procs.worker_pool(n, submit_all, mp_context=ctx, initializer=procs.worker_init):
             yield holder["pool"].submit
 
     @contextlib.contextmanager
