@@ -122,3 +122,35 @@ def test_estimators_by_name():
     assert make_estimator("measured").name == "measured" and make_estimator("detector").name == "detector"
     with pytest.raises(ValueError, match="estimator must be one of"):
         make_estimator("kalman")
+
+
+def test_noisy_observation_scales_each_total_and_what_it_covers_alike(loaded):
+    """Measurement noise: each total gets its own factor; the legs, classes and routes under it get the
+    same one, so the noisy exact state still adds up to the noisy totals. No noise: the observation itself."""
+    from mixflow.control.estimation import noisy_observation
+
+    spec, obs = loaded
+    A = spec.arrays
+    assert noisy_observation(spec, obs, 0.0, np.random.default_rng(0)) is obs
+    noisy = noisy_observation(spec, obs, 0.2, np.random.default_rng(0))
+    again = noisy_observation(spec, obs, 0.2, np.random.default_rng(0))
+    np.testing.assert_array_equal(noisy.cell_density, again.cell_density)  # seeded
+    st = noisy.state
+    np.testing.assert_allclose(st.region_accumulation(spec)[0], noisy.region_accumulation, rtol=1e-12)
+    np.testing.assert_allclose(st.n[0], noisy.leg_accumulation, rtol=1e-12)
+    np.testing.assert_allclose(st.K[0].sum(1), noisy.cell_density, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(st.Kon[0].sum(1), noisy.onramp_density, rtol=1e-12, atol=1e-15)
+    by_origin = np.zeros(len(spec.origin_nodes))
+    np.add.at(by_origin, A.y_origin_node, st.queue[0])
+    np.testing.assert_allclose(by_origin, noisy.origin_queue, rtol=1e-12, atol=1e-12)
+    # a cell's composition is kept: each class scaled by the cell's one factor
+    i = int(np.argmax(obs.cell_density))
+    ratio = st.K[0, i] / np.where(obs.state.K[0, i] > 0, obs.state.K[0, i], np.nan)
+    r = ratio[np.isfinite(ratio)]
+    assert r.size and np.allclose(r, r[0], rtol=1e-12) and r[0] != 1.0
+    for a in (noisy.region_accumulation, noisy.cell_density, noisy.origin_queue):
+        assert np.all(a >= 0)
+    # the factors have mean 1 and sd cv (many draws of one cell's)
+    rng = np.random.default_rng(1)
+    f = [noisy_observation(spec, obs, 0.1, rng).cell_density[i] / obs.cell_density[i] for _ in range(2000)]
+    assert abs(np.mean(f) - 1.0) < 0.01 and abs(np.std(f) - 0.1) < 0.01

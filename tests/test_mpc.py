@@ -190,3 +190,16 @@ def test_cost_to_go_by_hand():
     c = int(np.flatnonzero(A.c_route[0] == y)[0])
     st.K[0, 0, c] = 1e-6  # 2e-4 veh in cell 1 of 10 (200 m, 20 m/s): 10 cells x 10 s to go
     assert cost_to_go(spec, st)[0] == pytest.approx(1e-6 * 200.0 * 100.0, rel=1e-9)
+
+
+def test_measurement_noise_is_seeded_and_changes_decisions():
+    d = two_regions(horizon=1200.0)
+    d["control"] = {"mpc": {**FAST, "measurement": {"noise_cv": 0.3}}}
+    spec = build(d)
+    a = run_policy(spec, "cgc", progress=False)
+    b = run_policy(spec, "cgc", progress=False)
+    np.testing.assert_array_equal(a.controls, b.controls)
+    assert a.summary()["mpc"]["measurement"] == {"noise_cv": 0.3}
+    perfect = run_policy(small(horizon=1200.0), "cgc", progress=False)
+    assert not np.array_equal(a.controls, perfect.controls)
+    assert a.conservation_error_veh < 1e-6  # the plant is untouched by what the controller misreads

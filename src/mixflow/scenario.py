@@ -232,6 +232,14 @@ class Forecast(_Model):
     noise_cv: NonNeg = 0.0  # coefficient of variation of a multiplicative noise, per OD and step
 
 
+class Measurement(_Model):
+    """How well the MPC measures the state it starts each decision from (perfect by default)."""
+
+    # coefficient of variation of a multiplicative noise on every measured total (region accumulations,
+    # cell and ramp densities, origin queues), drawn per decision: control/estimation.noisy_observation
+    noise_cv: NonNeg = 0.0
+
+
 class MPCConfig(_Model):
     """Model predictive control solved by particle swarm optimisation (Section V-B)."""
 
@@ -250,6 +258,7 @@ class MPCConfig(_Model):
     optimiser: Annotated[str, Field(pattern=r"^(pso|cmaes|de)$")] = "pso"  # control/optimisers.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
     forecast: Forecast = Forecast()
+    measurement: Measurement = Measurement()
 
     @model_validator(mode="after")
     def _horizons(self) -> MPCConfig:

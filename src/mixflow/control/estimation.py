@@ -20,6 +20,7 @@ an estimator builds it from what the plant measures (:class:`mixflow.plants.base
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "MeasuredStateEstimator",
     "DetectorStateEstimator",
     "make_estimator",
+    "noisy_observation",
 ]
 
 
@@ -195,6 +197,50 @@ def _internal_completions(model: NetworkSpec, st: State) -> np.ndarray:
         v = eq.mfd_speed(nr[r], A.r_vf[r], A.r_ncr[r], A.r_xi[r], A.r_gamma[r])
         out[r] += eq.leg_outflow_demand(n[lg], v, A.leg_atl[lg])
     return out
+
+
+def noisy_observation(model: NetworkSpec, obs: Observation, cv: float, rng: np.random.Generator) -> Observation:
+    """``obs`` as imperfect sensors would report it: every measured total -- each region's accumulation,
+    each mainline cell's and ramp cell's density, each origin queue -- times its own factor
+    max(0, 1 + cv N(0, 1)), drawn from ``rng`` (``[control.mpc.measurement] noise_cv``). What a total
+    covers is scaled with it, the composition kept: a region's legs, a cell's classes, an origin's
+    routes (so an exact state, where the observation has one, stays consistent with its totals).
+    The flows and counts are left as they are; ``cv = 0`` returns ``obs`` itself."""
+    if cv <= 0:
+        return obs
+    A = model.arrays
+
+    def factors(n: int) -> np.ndarray:
+        return np.maximum(1.0 + cv * rng.standard_normal(n), 0.0)
+
+    f_reg = factors(len(A.r_vf))
+    f_cell = factors(len(A.g_exp))
+    f_on = factors(len(A.o_exp))
+    f_off = factors(len(A.f_exp))
+    f_orig = factors(len(model.origin_nodes))
+    leg_f = f_reg[np.asarray(A.leg_region, np.int64)]
+    route_origin = np.array([model.origin_nodes.index(rt.origin) for rt in model.routes], np.int64)
+    state = obs.state
+    if state is not None:
+        state = type(state)(
+            state.n * leg_f,
+            state.K * f_cell[None, :, None],
+            state.Kon * f_on[None, :, None],
+            state.Koff * f_off[None, :, None],
+            state.queue * f_orig[route_origin],
+            state.cum.copy(),
+        )
+    legs = obs.leg_accumulation
+    return replace(
+        obs,
+        region_accumulation=np.asarray(obs.region_accumulation, float) * f_reg,
+        leg_accumulation=None if legs is None else np.asarray(legs, float) * leg_f,
+        cell_density=np.asarray(obs.cell_density, float) * f_cell,
+        onramp_density=np.asarray(obs.onramp_density, float) * f_on,
+        offramp_density=np.asarray(obs.offramp_density, float) * f_off,
+        origin_queue=np.asarray(obs.origin_queue, float) * f_orig,
+        state=state,
+    )
 
 
 ESTIMATORS = ("measured", "detector")

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from mixflow.control.estimation import ModelStateEstimator, StateEstimator
+from mixflow.control.estimation import ModelStateEstimator, StateEstimator, noisy_observation
 from mixflow.control.policy import BasePolicy
 from mixflow.control.problem import MPCProblem, cost_to_go
 from mixflow.control.pso import PSO, PSOOptions
@@ -109,7 +109,8 @@ class MPCPolicy(BasePolicy):
         self.mu = float(mu_per_s)
         self.eps = float(compliance)
         root = np.random.default_rng(self.config.seed)
-        self.rng_guidance, self.rng_control, self.rng_forecast = root.spawn(3)
+        # (a fourth stream leaves the first three as they were)
+        self.rng_guidance, self.rng_control, self.rng_forecast, self.rng_measurement = root.spawn(4)
         self.prev: dict[str, np.ndarray] = {}
         self.solve_s: list[float] = []
         self.nfev = 0
@@ -139,6 +140,7 @@ class MPCPolicy(BasePolicy):
                 "optimiser": c.optimiser,
                 "seed": c.seed,
                 "forecast": c.forecast.model_dump(),
+                "measurement": c.measurement.model_dump(),
                 "estimator": getattr(self.estimator, "name", type(self.estimator).__name__),
                 **({"estimation": self.estimator.stats()} if hasattr(self.estimator, "stats") else {}),
             }
@@ -147,6 +149,9 @@ class MPCPolicy(BasePolicy):
     def decide(self, spec: NetworkSpec, obs: Observation, k_ctrl: int) -> np.ndarray:
         if self.warmup_s is None:
             self.warmup_s = self._warm_up()
+        noise = self.config.measurement.noise_cv
+        if noise > 0:
+            obs = noisy_observation(self.model, obs, noise, self.rng_measurement)
         state = self.estimator.estimate(self.model, obs)
         if not all(np.all(np.isfinite(a)) for a in state.arrays()):
             raise NonFiniteError(
