@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -118,3 +119,14 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
         assert (out / f).stat().st_size > 0
     rc = main(argv)
     assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
+    # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
+    # daemonic) give the process pool's runs, count for count
+    if importlib.util.find_spec("distributed") is not None:
+        argv_d = [*argv[:-1], str(tmp_path / "dask"), "--executor", "dask"]
+        assert main(argv_d) == 0, capsys.readouterr().err
+        dask = json.loads((tmp_path / "dask" / "calibration.json").read_text())
+
+        def counts(c):
+            return [(r["name"], r["sumo"]["trips_completed"], r["sumo"]["vehicles_generated"]) for r in c["runs"]]
+
+        assert counts(dask) == counts(cal) and len(counts(cal)) == 2

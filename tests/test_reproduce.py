@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import time
 
@@ -60,6 +61,16 @@ def test_reproduce_quick_and_resume(tmp_path, capsys):
     # a run whose inputs changed is not reused: its fingerprint differs
     meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())
     assert len(meta["fingerprint"]) == 16
+    # reproduce's runs go through the sweep's executors: a Dask LocalCluster gives the pool's numbers
+    if importlib.util.find_spec("distributed") is not None:
+        from mixflow.experiments.casestudy import reproduce
+
+        runs = tuple(r for r in RUNS if r.name in ("ngnc", "cgc"))
+        d = reproduce(str(PAPER), str(tmp_path / "dask"), quick=True, jobs=2, progress=False, runs=runs,
+                      readings=[], executor="dask")  # fmt: skip
+        assert {k: (v["tts_veh_h"], v["avg_accumulation"]) for k, v in d.items()} == {
+            k: (s[k]["tts_veh_h"], s[k]["avg_accumulation"]) for k in ("ngnc", "cgc")
+        }
 
 
 @pytest.mark.slow

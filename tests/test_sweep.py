@@ -204,3 +204,52 @@ def test_plant_only_and_controller_only_keys(tmp_path, capsys):
     assert float(rows["ngnc"]["tts_veh_h"]) == pytest.approx(ngnc["tts_veh_h"], rel=1e-12)
     assert float(rows["perimeter"]["tts_veh_h"]) == pytest.approx(told["tts_veh_h"], rel=1e-12)
     assert told["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the belief made a difference
+
+
+def test_a_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):
+    """SIGKILL to a busy worker of a real LocalCluster after the first run arrives: its runs are recomputed
+    on the other (or its restarted self), every run is in runs.csv once, with a direct run's figures."""
+    pytest.importorskip("distributed")
+    import os
+    import signal
+
+    from distributed import Client, LocalCluster
+
+    from mixflow.experiments.sweep import SweepSpec, run_sweep
+
+    scales = (0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
+    killed = []
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+
+        def log(line):
+            if line.startswith("  [1/") and not killed:
+                pids = client.run(os.getpid)
+                busy = [w for w, keys in client.processing().items() if keys and w in pids]
+                victim = pids[busy[0] if busy else sorted(pids)[0]]
+                os.kill(victim, signal.SIGKILL)
+                killed.append((victim, bool(busy)))
+
+        spec = SweepSpec(
+            scenario=str(PAPER),
+            out=str(tmp_path / "d"),
+            policies=("ngnc",),
+            grid=(("demand.scale", scales),),
+            executor=cluster.scheduler_address,
+            jobs=2,
+        )
+        rows = run_sweep(spec, log=log)
+    assert killed, "no worker was killed"
+    assert len(rows) == len(scales) and [r["error"] for r in rows] == [""] * len(scales)
+    assert len({r["fingerprint"] for r in rows}) == len(scales)
+    assert len(list((tmp_path / "d" / "runs").glob("*.json"))) == len(scales)
+    csv_rows = _rows(tmp_path / "d" / "runs.csv")
+    assert [float(r["demand.scale"]) for r in csv_rows] == list(scales)
+    base = scenario_to_dict(load_scenario(PAPER))
+    for s, r in zip(scales, csv_rows, strict=True):
+        d = json.loads(json.dumps(base))
+        apply_setting(d, "demand.scale", s)
+        direct = run_policy(compile_spec(parse_scenario(d)), "ngnc", progress=False).summary()
+        assert float(r["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)

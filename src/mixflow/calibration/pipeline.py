@@ -61,6 +61,7 @@ class Options:
     out: Path  # made absolute when the options are built: SUMO runs in each run's folder, not in ours
     quick: bool = False
     jobs: int = 2
+    executor: str = "processes"  # mixflow.executors
     shares: tuple[float, ...] = DEFAULT_SHARES
     scenarios: tuple[str, ...] = tuple(s.name for s in LOADING_SCENARIOS)
     first_trips: int | None = None  # default: 6000 (quick: 1500)
@@ -275,7 +276,16 @@ def calibrate(
             + (f"  FLAGGED: {'; '.join(reasons)}" if reasons else "")
         )
 
-    results = run_batch(specs, out / "runs", tools, net_path, jobs=opts.jobs, keep_xml=opts.keep_xml, report=report)
+    results = run_batch(
+        specs,
+        out / "runs",
+        tools,
+        net_path,
+        jobs=opts.jobs,
+        keep_xml=opts.keep_xml,
+        report=report,
+        executor=opts.executor,
+    )
     cal, used = summarise(results, opts)
     cal["runtime_s"] = round(time.monotonic() - t0, 1)
     cal["sumo_version"] = tools.version

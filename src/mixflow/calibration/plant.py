@@ -67,6 +67,7 @@ class PlantCalibrationOptions:
     seed: int = 0
     mode: str = "meso"
     jobs: int = 2
+    executor: str = "processes"  # mixflow.executors
     horizon_s: float | None = None  # None: the scenario's
     n_cr: float | None = None
     free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
@@ -169,7 +170,7 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, fp: str
     return out
 
 
-def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log) -> list[dict]:
+def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log, executor: str = "processes") -> list[dict]:
     """The runs ``jobs`` [(name, scenario data, seed)], the finished ones read back, the others in worker processes
     that end with this one (and their SUMO children with them)."""
     import multiprocessing
@@ -188,13 +189,12 @@ def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log) -> list[dict]:
         else:
             todo.append((d, name, seed, mode, runs_dir, fp))
     if todo:
-
-        def submit(pool):
-            return [pool.submit(_sumo_run, *t) for t in todo]
+        from mixflow.executors import open_executor
 
         ctx = multiprocessing.get_context("spawn")
-        n = min(n_jobs, len(todo))
-        with procs.worker_pool(n, submit, mp_context=ctx, initializer=procs.worker_init) as (_, futs):
+        n = min(n_jobs, len(todo)) if executor == "processes" else n_jobs
+        with open_executor(executor, n, mp_context=ctx, initializer=procs.worker_init) as submit:
+            futs = [submit(_sumo_run, *t) for t in todo]
             for f in as_completed(futs):
                 r = f.result()
                 st = r["sumo"]
@@ -326,7 +326,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     )
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
         f"x {opts.holdout_scale:g} held out")  # fmt: skip
-    results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log)
+    results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log, opts.executor)
     fit_runs, held = results[:-1], results[-1]
     fit = _fit(base, fit_runs, opts)
     points = fit.pop("points")

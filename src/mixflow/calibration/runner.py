@@ -227,8 +227,10 @@ def run_batch(
     jobs: int = 2,
     keep_xml: bool = False,
     report: Callable[[int, int, dict, bool], None] | None = None,
+    executor: str = "processes",
 ) -> list[dict]:
-    """Run every spec not finished yet (``jobs`` at a time); return all results in ``specs`` order.
+    """Run every spec not finished yet (``jobs`` at a time, on ``executor``: mixflow.executors); return all
+    results in ``specs`` order.
 
     ``report(done, total, result, skipped)`` is called once per run as it finishes (or is skipped).
     Failed runs come back as ``{"status": "failed", "error": ..., "log_tail": ...}``.
@@ -249,15 +251,12 @@ def run_batch(
     if todo:
         lengths, arterial, ramps = network_lengths(net_path)
 
-        def submit(pool):
-            return {
-                pool.submit(
-                    _work, (specs[i], runs_dir / run_id(specs[i]), tools, net_path, lengths, arterial, ramps, keep_xml)
-                ): i
-                for i in todo
-            }
+        from mixflow.executors import open_executor
 
-        with procs.worker_pool(max(1, min(jobs, len(todo))), submit, initializer=_worker_init) as (_, futs):
+        n = max(1, min(jobs, len(todo))) if executor == "processes" else jobs
+        with open_executor(executor, n, initializer=_worker_init) as submit:
+            common = (tools, net_path, lengths, arterial, ramps, keep_xml)
+            futs = {submit(_work, (specs[i], runs_dir / run_id(specs[i]), *common)): i for i in todo}
             pending = set(futs)
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)

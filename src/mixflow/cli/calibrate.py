@@ -13,6 +13,7 @@ from pathlib import Path
 
 from mixflow.calibration import sumo as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
+from mixflow.cli.common import add_executor_argument, checked_executor
 
 __all__ = ["add_calibrate_parser", "cmd_calibrate"]
 
@@ -83,6 +84,7 @@ def add_calibrate_parser(sub) -> None:
         "for tests); with --network: every run 15 minutes long",
     )
     p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
+    add_executor_argument(p)
     p.add_argument(
         "--shares",
         default=None,
@@ -189,6 +191,7 @@ def _options(args):
         out_shown=args.out,
         quick=args.quick,
         jobs=args.jobs,
+        executor=checked_executor(args),
         shares=shares,
         scenarios=scen,
         first_trips=args.first_trips,
@@ -346,6 +349,7 @@ def _calibrate_network(args) -> int:
         seed=args.seed,
         mode=args.sumo_mode or "meso",
         jobs=args.jobs,
+        executor=checked_executor(args),
         horizon_s=horizon,
         n_cr=args.n_cr,
         free_shape=args.free_shape,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warnings
 
-__all__ = ["limits_from", "load"]
+__all__ = ["add_executor_argument", "checked_executor", "limits_from", "load"]
 
 
 def limits_from(args):
@@ -31,3 +31,25 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
             warnings.simplefilter("ignore")  # the file's warnings were given once already
             sc = parse_scenario(data, source=f"{path} (with command-line values)", limits=limits)
     return sc, compile_spec(sc, source=path)
+
+
+def add_executor_argument(p) -> None:
+    """``--executor processes|dask|tcp://HOST:PORT`` (mixflow.executors), as every command with many runs has it."""
+    p.add_argument(
+        "--executor",
+        default="processes",
+        metavar="processes|dask|tcp://HOST:PORT",
+        help="where the runs run: a local process pool (default), a local Dask cluster of --jobs workers, or the "
+        "workers of a running Dask scheduler",
+    )
+
+
+def checked_executor(args) -> str:
+    """``args.executor``, or a UsageError naming what is wrong with it (a bad name, Dask missing)."""
+    from mixflow.errors import UsageError
+    from mixflow.executors import executor_problem
+
+    why = executor_problem(args.executor)
+    if why is not None:
+        raise UsageError(f"--executor: {why}")
+    return args.executor

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from mixflow.cli.common import add_executor_argument, checked_executor
 from mixflow.experiments import casestudy as _casestudy
 from mixflow.experiments.casestudy import (
     READING_RUNS,
@@ -31,6 +32,7 @@ def add_reproduce_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="small swarm and short horizons (for tests)")
     p.add_argument("--jobs", type=int, default=None, help="parallel runs (default: 2, or 1 on one core)")
     p.add_argument("--no-progress", action="store_true")
+    add_executor_argument(p)
     p.add_argument(
         "--plant",
         choices=("model", "sumo"),
@@ -110,6 +112,7 @@ def _cmd_sumo(args) -> int:
         mode=args.sumo_mode or "meso",
         estimator=args.estimator or "measured",
         jobs=args.jobs or 2,
+        executor=checked_executor(args),
         **quick,
     )
     t0 = time.perf_counter()
@@ -143,6 +146,7 @@ def _cmd(args) -> int:
         progress=not args.no_progress,
         readings=readings,
         limits=limits_from(args),
+        executor=checked_executor(args),
     )
     md, _, rel = tables(s, flow_key(_scenario_data(args.scenario, args.quick, limits_from(args))))
     print(md)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import tomllib
 
+from mixflow.cli.common import add_executor_argument, checked_executor
+
 __all__ = ["add_sweep_parser"]
 
 
@@ -28,12 +30,7 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds 0 .. N-1 per combination (default 1)")
     p.add_argument("--plant", choices=("model", "sumo"), default="model", help="what the runs control (default model)")
     p.add_argument("--sumo-mode", choices=("meso", "micro"), default=None, help="with --plant sumo (default meso)")
-    p.add_argument(
-        "--executor",
-        default="processes",
-        metavar="processes|dask|tcp://HOST:PORT",
-        help="a local process pool (default), a local Dask cluster, or an existing Dask scheduler",
-    )
+    add_executor_argument(p)
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="workers (default 2)")
     p.add_argument("--out", required=True, help="output directory (resumable)")
     p.set_defaults(func=_cmd)
@@ -70,14 +67,7 @@ def _cmd(args) -> int:
         raise UsageError(f"--seeds: must be at least 1 (got {args.seeds})")
     if args.jobs < 1:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
-    ex = args.executor
-    if ex not in ("processes", "dask") and not ex.startswith("tcp://"):
-        raise UsageError(f"--executor: {ex!r} is not processes, dask or tcp://HOST:PORT")
-    if ex != "processes":
-        import importlib.util
-
-        if importlib.util.find_spec("distributed") is None:
-            raise UsageError(f"--executor {ex}: needs Dask: pip install -e '.[distributed]' (the optional extra)")
+    ex = checked_executor(args)
     if args.sumo_mode is not None and args.plant != "sumo":
         raise UsageError("--sumo-mode: only with --plant sumo")
     if args.plant == "sumo":

@@ -210,6 +210,7 @@ def reproduce(
     runs: tuple[RunSpec, ...] = RUNS,
     readings: list[str] | None = None,
     limits=None,
+    executor: str = "processes",
 ) -> dict:
     """Run (or resume) the case study and write its tables and figures; return the summaries.
 
@@ -217,7 +218,8 @@ def reproduce(
     :func:`default_readings`), each run with :data:`READING_RUNS` and compared with the main
     one in ``readings.md`` / ``readings.json``. The folder is locked while this runs;
     ``INCOMPLETE`` marks it until the tables, figures and ``manifest.json`` (written last) are
-    all there.
+    all there. ``executor`` is where the runs run (:mod:`mixflow.executors`); on ``tcp://`` the workers
+    write their runs under ``out``, which must then be on a disk they share.
     """
     from mixflow.io import write_text
     from mixflow.outdir import locked, prepare_resumable
@@ -240,7 +242,7 @@ def reproduce(
             f"mixflow reproduce (pid {os.getpid()}) is writing this folder; if it is not running any more, run "
             "the same command again to finish it (finished runs are kept).\n",
         )
-        done = _run_all(items, out_p, jobs, progress)
+        done = _run_all(items, out_p, jobs, progress, executor)
         summaries = {run.name: done[run.name] for run in runs}
         by_reading = {Path(scenario).stem: (scenario, data, summaries)}
         for name, (path, d) in others.items():
@@ -256,7 +258,7 @@ def reproduce(
 _OUTPUTS = ("tables.md", "tables.csv", "summaries.json")
 
 
-def _run_all(items, out_p: Path, jobs, progress) -> dict:
+def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") -> dict:
     """Run every (key, scenario data, RunSpec) not finished yet; return the summaries by key."""
     import multiprocessing as mp
 
@@ -280,13 +282,14 @@ def _run_all(items, out_p: Path, jobs, progress) -> dict:
     last_line = 0.0
     tty = sys.stdout.isatty()
 
-    def submit(pool):
-        return {pool.submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
+    from mixflow.executors import open_executor
 
+    n_workers = min(jobs, len(todo)) if executor == "processes" else jobs
     try:
-        with procs.worker_pool(
-            min(jobs, len(todo)), submit, mp_context=ctx, initializer=_worker_init, initargs=(queue,)
-        ) as (_, futs):
+        with open_executor(
+            executor, n_workers, mp_context=ctx, initializer=_worker_init, initargs=(queue,)
+        ) as submit:  # on Dask no progress within a run (the queue stays here): each run's end is reported
+            futs = {submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
             pending = set(futs)
             while pending:
                 done = {f for f in pending if f.done()}

@@ -48,6 +48,7 @@ class SumoStudy:
     particles: int | None = None  # MPC swarm override (quick runs)
     iterations: int | None = None
     jobs: int = 2
+    executor: str = "processes"  # mixflow.executors
 
 
 def _data(path: str, scale: float, horizon_s: float | None, study: SumoStudy) -> dict:
@@ -184,16 +185,12 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
     if todo:
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker (each starts its own SUMO)
 
-        def submit(pool):
-            return [pool.submit(_one, *t) for t in todo]
+        from mixflow.executors import open_executor
 
+        n = min(max(1, study.jobs), len(todo)) if study.executor == "processes" else study.jobs
         # workers (and their SUMO children) end with this process, Ctrl-C included
-        with procs.worker_pool(
-            min(max(1, study.jobs), len(todo)), submit, mp_context=ctx, initializer=procs.worker_init
-        ) as (
-            _,
-            futs,
-        ):
+        with open_executor(study.executor, n, mp_context=ctx, initializer=procs.worker_init) as submit:
+            futs = [submit(_one, *t) for t in todo]
             for fut in as_completed(futs):
                 name, s = fut.result()
                 summaries[name] = s

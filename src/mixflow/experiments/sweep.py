@@ -37,7 +37,7 @@ from pathlib import Path
 
 __all__ = ["SweepSpec", "Case", "cases", "apply_setting", "run_case", "run_sweep", "EXECUTORS"]
 
-EXECUTORS = ("processes", "dask")  # or tcp://HOST:PORT
+from mixflow.executors import EXECUTORS
 
 
 @dataclass(frozen=True)
@@ -219,55 +219,6 @@ def _warm_up(base: dict) -> None:
     simulate(spec, initial_state(spec), controls=np.ones(spec.n_controls), n_steps=1, record=True, parallel=False)
 
 
-def _executor(spec: SweepSpec):
-    """A context manager yielding (submit(fn, *args) -> future, what it is)."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def processes(todo_n: int):
-        import multiprocessing
-
-        from mixflow import procs
-
-        ctx = multiprocessing.get_context("spawn")
-        holder = {}
-
-        def submit_all(pool):
-            holder["pool"] = pool
-            return []
-
-        n = max(1, min(spec.jobs, todo_n))
-        with procs.worker_pool(n, submit_all, mp_context=ctx, initializer=procs.worker_init):
-            yield holder["pool"].submit
-
-    @contextlib.contextmanager
-    def dask(address: str | None):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise RuntimeError(
-                "--executor dask needs Dask: pip install -e '.[distributed]' (the optional extra distributed)"
-            ) from None
-        if address is None:
-            with (
-                warnings.catch_warnings(),
-                LocalCluster(
-                    n_workers=spec.jobs, threads_per_worker=1, processes=True, dashboard_address=None
-                ) as cluster,
-                Client(cluster) as client,
-            ):
-                yield client.get_executor().submit
-        else:
-            with Client(address, timeout="20s") as client:
-                yield client.get_executor().submit
-
-    if spec.executor == "processes":
-        return processes
-    if spec.executor == "dask":
-        return lambda n: dask(None)
-    return lambda n: dask(spec.executor)
-
-
 def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
     from concurrent.futures import as_completed
@@ -300,7 +251,15 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
         if todo and spec.executor in ("processes", "dask"):
             _warm_up(base)  # compile the model once here: local workers load it from numba's cache
         if todo:
-            with _executor(spec)(len(todo)) as submit:
+            import multiprocessing
+
+            from mixflow import procs
+            from mixflow.executors import open_executor
+
+            jobs = min(spec.jobs, len(todo)) if spec.executor == "processes" else spec.jobs
+            with open_executor(
+                spec.executor, jobs, initializer=procs.worker_init, mp_context=multiprocessing.get_context("spawn")
+            ) as submit:
                 futs = {
                     submit(run_case, c.data, c.model_data, c.policy, c.seed, spec.plant, spec.sumo_mode): c
                     for c in todo

@@ -1,0 +1,83 @@
+"""Where a study's runs run: a local process pool, a local Dask cluster, or a Dask scheduler already running.
+
+``mixflow sweep``, ``mixflow reproduce`` (model and SUMO plants) and ``mixflow calibrate`` (the grid's SUMO
+runs and ``--network``) all submit their runs through :func:`open_executor`, so each takes the same
+``--executor`` and ``--jobs``:
+
+* ``processes`` (the default): a ``ProcessPoolExecutor`` of ``jobs`` workers that end with this process and
+  leave Ctrl-C to it (:func:`mixflow.procs.worker_pool`); nothing to install.
+* ``dask``: a local ``dask.distributed`` cluster of ``jobs`` single-threaded worker processes, closed on the
+  way out (the optional extra ``distributed``).
+* ``tcp://HOST:PORT``: the workers of an existing Dask scheduler (``dask scheduler`` / ``dask worker``); they
+  need mixflow installed, and for reproduce and calibrate, whose workers write their run folders, the output
+  folder at the same path (a shared disk). SUMO runs start a child process: start such workers with
+  ``DASK_DISTRIBUTED__WORKER__DAEMON=False``, as the local cluster does.
+
+On Dask a worker that dies has its runs recomputed on another (up to Dask's ``allowed-failures``); on the
+process pool a dying worker ends the study, and the same command run again finishes what is missing.
+The pool's ``initializer`` runs in its workers only: Dask's workers are ended by their own nannies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+
+__all__ = ["EXECUTORS", "executor_problem", "open_executor"]
+
+EXECUTORS = ("processes", "dask")  # or tcp://HOST:PORT
+
+DASK_MISSING = "needs Dask: pip install -e '.[distributed]' (the optional extra distributed)"
+
+
+def executor_problem(name: str) -> str | None:
+    """What is wrong with the executor ``name`` (None: nothing), as a phrase for a one-line message."""
+    if name in EXECUTORS:
+        pass
+    elif name.startswith("tcp://"):
+        host, _, port = name[len("tcp://") :].rpartition(":")
+        if not host or not port.isdigit():
+            return f"{name!r} is not tcp://HOST:PORT"
+    else:
+        return f"{name!r} is not one of {', '.join(EXECUTORS)} or tcp://HOST:PORT"
+    if name != "processes":
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            return f"{name} {DASK_MISSING}"
+    return None
+
+
+@contextlib.contextmanager
+def open_executor(name: str, jobs: int, *, initializer=None, initargs=(), mp_context=None):
+    """A context manager giving ``submit(fn, *args)`` -> a ``concurrent.futures.Future`` on the executor ``name``
+    (see the module docstring); ``jobs`` workers for the local ones."""
+    jobs = max(1, int(jobs))
+    if name == "processes":
+        from mixflow import procs
+
+        holder = {}
+
+        def submit_none(pool):
+            holder["pool"] = pool
+            return []
+
+        with procs.worker_pool(jobs, submit_none, mp_context=mp_context, initializer=initializer, initargs=initargs):
+            yield holder["pool"].submit
+        return
+    try:
+        import dask
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise RuntimeError(f"--executor {name} {DASK_MISSING}") from None
+    if name == "dask":
+        with (
+            warnings.catch_warnings(),
+            dask.config.set({"distributed.worker.daemon": False}),  # a SUMO run starts a child process
+            LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+            Client(cluster) as client,
+        ):
+            yield client.get_executor().submit
+    else:
+        with Client(name, timeout="20s") as client:
+            yield client.get_executor().submit
