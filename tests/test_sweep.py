@@ -102,6 +102,8 @@ def test_dask_local_cluster_gives_the_process_pools_numbers(tmp_path, capsys):
     assert main(["sweep", str(PAPER), *SMALL, "--out", str(a)]) == 0, capsys.readouterr().err
     assert main(["sweep", str(PAPER), *SMALL, "--executor", "dask", "--out", str(b)]) == 0, capsys.readouterr().err
     assert _figures(a / "runs.csv") == _figures(b / "runs.csv") and len(_figures(a / "runs.csv")) == 8
+    md = (b / "sweep_gains.md").read_text()  # two keys: a heat map of PERIMETER against NGNC
+    assert (b / "sweep_gains.png").stat().st_size > 0 and "**PERIMETER vs NGNC**" in md and md.count("\n| 0.8 |") == 1
 
 
 def test_dask_scheduler_over_tcp(tmp_path, capsys):
@@ -253,3 +255,30 @@ def test_a_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):
         apply_setting(d, "demand.scale", s)
         direct = run_policy(compile_spec(parse_scenario(d)), "ngnc", progress=False).summary()
         assert float(r["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
+
+
+def test_gain_tables_by_hand():
+    """Two keys: each policy against the first, and the last against the second; seeds averaged first."""
+    import math
+
+    import pandas as pd
+
+    from mixflow.experiments.sweep import SweepSpec, gain_tables
+
+    grid = (("demand.scale", (0.6, 1.0)), ("behaviour.compliance", (0, 1)))
+    spec = SweepSpec("x.toml", "o", ("ngnc", "ncgc", "cgc"), grid, seeds=2)
+    tts = {"ngnc": 100.0, "ncgc": 90.0, "cgc": 80.0}
+    rows = []
+    for d in (0.6, 1.0):
+        for e in (0, 1):
+            for pol, t in tts.items():
+                for seed, off in ((0, -1.0), (1, 1.0)):  # seeds straddle the value: their mean is it
+                    if (pol, d, e) == ("cgc", 1.0, 1):
+                        continue  # a failed run: no figure
+                    rows.append({"policy": pol, "seed": seed, "demand.scale": d, "behaviour.compliance": e,
+                                 "tts_veh_h": t * d + off * (pol != "ngnc")})  # fmt: skip
+    got = {(p, b): t for p, b, t in gain_tables(spec, pd.DataFrame(rows))}
+    assert list(got) == [("ncgc", "ngnc"), ("cgc", "ngnc"), ("cgc", "ncgc")]
+    assert got[("ncgc", "ngnc")].loc[0.6, 0] == pytest.approx(-10.0)
+    assert got[("cgc", "ncgc")].loc[1.0, 0] == pytest.approx(100 * (80 / 90 - 1))
+    assert math.isnan(got[("cgc", "ngnc")].loc[1.0, 1])

@@ -320,3 +320,69 @@ def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> None:
         ax.set(xlabel=key, ylabel="TTS (veh h), mean over the other keys and seeds")
         ax.legend(fontsize=8)
         save_figure(fig, out / f"sweep_{key.replace('.', '_').replace(':', '_')}.png")
+    if len(spec.grid) == 2 and len(spec.policies) >= 2:
+        _gain_maps(out, spec, df)
+
+
+def gain_tables(spec: SweepSpec, df) -> list[tuple[str, str, object]]:
+    """For a two-key grid: (policy, baseline, table) per comparison -- each policy after the first against the
+    first, and the last against the second where there are three or more (CGC against NCGC in
+    ``--policy ngnc,ncgc,cgc``). A table is the mean TTS change in percent over the seeds, the first key
+    down, the second across (NaN where a run failed)."""
+    import pandas as pd
+
+    (k1, v1), (k2, v2) = spec.grid
+    pols = list(spec.policies)
+    pairs = [(p, pols[0]) for p in pols[1:]]
+    if len(pols) >= 3:
+        pairs.append((pols[-1], pols[1]))
+    mean = df.groupby(["policy", k1, k2])["tts_veh_h"].mean() if len(df) else pd.Series(dtype=float)
+    out = []
+    for pol, base in pairs:
+        t = pd.DataFrame(index=pd.Index(v1, name=k1), columns=pd.Index(v2, name=k2), dtype=float)
+        for a in v1:
+            for b in v2:
+                try:
+                    t.loc[a, b] = 100.0 * (mean[(pol, a, b)] / mean[(base, a, b)] - 1.0)
+                except KeyError:
+                    pass
+        out.append((pol, base, t))
+    return out
+
+
+def _fmt(x) -> str:
+    return f"{x:g}" if isinstance(x, int | float) and not isinstance(x, bool) else str(x)
+
+
+def _gain_maps(out: Path, spec: SweepSpec, df) -> None:
+    """``sweep_gains.png`` (a heat map per comparison of :func:`gain_tables`) and ``sweep_gains.md``."""
+    import numpy as np
+
+    from mixflow.io import write_text
+    from mixflow.plotting import _plt, save_figure
+
+    tables = gain_tables(spec, df)
+    (k1, _), (k2, _) = spec.grid
+    md = [f"TTS change (%), mean over {spec.seeds} seed(s): {k1} down, {k2} across\n"]
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(tables), figsize=(4.2 * len(tables), 3.6), squeeze=False)
+    for ax, (pol, base, t) in zip(axes[0], tables, strict=True):
+        vals = t.to_numpy(float)
+        lim = np.nanmax(np.abs(vals)) if np.isfinite(vals).any() else 1.0
+        im = ax.imshow(vals, cmap="RdBu_r", vmin=-lim, vmax=lim, origin="lower", aspect="auto")
+        ax.set_xticks(range(t.shape[1]), [_fmt(x) for x in t.columns])
+        ax.set_yticks(range(t.shape[0]), [_fmt(x) for x in t.index])
+        for i in range(t.shape[0]):
+            for j in range(t.shape[1]):
+                if np.isfinite(vals[i, j]):
+                    ax.text(j, i, f"{vals[i, j]:+.1f}", ha="center", va="center", fontsize=7)
+        ax.set(xlabel=k2, ylabel=k1, title=f"{pol.upper()} vs {base.upper()}: TTS change (%)")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+        md.append(f"\n**{pol.upper()} vs {base.upper()}**\n")
+        md.append("| " + k1 + " \\ " + k2 + " | " + " | ".join(_fmt(x) for x in t.columns) + " |")
+        md.append("|---" * (t.shape[1] + 1) + "|")
+        for a, row in zip(t.index, vals, strict=True):
+            cells = " | ".join(f"{x:+.1f}" if np.isfinite(x) else "–" for x in row)
+            md.append(f"| {_fmt(a)} | {cells} |")
+    save_figure(fig, out / "sweep_gains.png")
+    write_text(out / "sweep_gains.md", "\n".join(md) + "\n")
