@@ -1,0 +1,100 @@
+"""The robustness table and figure of the README from one-key sweeps of ngnc, ncgc and cgc over seeds.
+
+    python scripts/robustness.py out/robust3-demand out/robust3-compliance out/robust3-mfd out/robust3-noise \
+        --figure docs/img/robustness.png
+
+Each folder is a finished `mixflow sweep ... --policy ngnc,ncgc,cgc --seeds N --grid KEY=V1,V2,...`; every
+value of its key is a row: NGNC's TTS, and NCGC's and CGC's TTS gain over NGNC, the mean over the seeds and
+their range (each seed's gain against NGNC, which has no seed). Prints the Markdown table; writes the figure
+(bars: the mean gain, whiskers: the seeds' range) where asked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+
+def rows_of(folder: Path) -> list[dict]:
+    df = pd.read_csv(folder / "runs.csv", dtype={"error": str}, keep_default_na=False)
+    if (df["error"] != "").any():
+        bad = df[df["error"] != ""].iloc[0]
+        sys.exit(f"{folder}/runs.csv: a run failed: {bad['error']}")
+    keys = [c for c in df.columns if ":" in c or c.startswith(("control.", "behaviour.", "demand.", "regions."))]
+    if len(keys) != 1:
+        sys.exit(f"{folder}/runs.csv: expected one swept key, found {keys}")
+    key = keys[0]
+    out = []
+    for value, g in df.groupby(key, sort=False):
+        ngnc = g[g.policy == "ngnc"]["tts_veh_h"]
+        if ngnc.nunique() != 1:
+            sys.exit(f"{folder}: NGNC differs between seeds at {key} = {value}")
+        base = float(ngnc.iloc[0])
+        row = {"key": key, "value": value, "ngnc": base, "seeds": int(g["seed"].nunique())}
+        for pol in ("ncgc", "cgc"):
+            t = g[g.policy == pol].sort_values("seed")["tts_veh_h"].to_numpy(float)
+            gain = 100.0 * (t / base - 1.0)
+            row[pol] = float(t.mean())
+            row[f"{pol}_gain"] = float(gain.mean())
+            row[f"{pol}_lo"], row[f"{pol}_hi"] = float(gain.min()), float(gain.max())
+        out.append(row)
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| perturbation | NGNC (veh h) | NCGC gain, mean (seeds' range) | CGC gain, mean (seeds' range) |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = [f"`{r['key']} = {r['value']:g}`", f"{r['ngnc']:,.0f}"]
+        for pol in ("ncgc", "cgc"):
+            cells.append(f"{r[pol + '_gain']:+.1f}% ({r[pol + '_lo']:+.1f} … {r[pol + '_hi']:+.1f})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], path: Path) -> None:
+    import numpy as np
+
+    from mixflow.plotting import _plt, save_figure
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    x = np.arange(len(rows))
+    for i, pol in enumerate(("ncgc", "cgc")):
+        m = np.array([r[pol + "_gain"] for r in rows])
+        lo = m - np.array([r[pol + "_lo"] for r in rows])
+        hi = np.array([r[pol + "_hi"] for r in rows]) - m
+        ax.bar(x + (i - 0.5) * 0.38, m, 0.38, yerr=[lo, hi], capsize=3, label=pol.upper())
+    ax.axhline(0, color="k", lw=0.6)
+    short = {
+        "plant:regions.*.critical_accumulation_veh": "plant n_cr",
+        "control.mpc.measurement.noise_cv": "meas. noise",
+        "plant:demand.scale": "plant demand",
+        "controller:behaviour.compliance": "assumed ε",
+    }
+    ax.set_xticks(x, [f"{short.get(r['key'], r['key'])}\n= {r['value']:g}" for r in rows], fontsize=7)
+    ax.set_ylabel("TTS change vs NGNC (%)")
+    ax.set_title(f"Gain over NGNC under each perturbation (bars: mean of {rows[0]['seeds']} seeds, whiskers: range)",
+                 fontsize=9)  # fmt: skip
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("folders", nargs="+", type=Path)
+    ap.add_argument("--figure", type=Path, default=None)
+    args = ap.parse_args()
+    rows = [r for f in args.folders for r in rows_of(f)]
+    print(table(rows))
+    if args.figure is not None:
+        figure(rows, args.figure)
+
+
+if __name__ == "__main__":
+    main()
