@@ -143,7 +143,12 @@ def test_routes_are_numbered_as_guidance_shares(capsys, paper_spec, tmp_path):
     assert main(["routes", str(PAPER)]) == 0
     out = capsys.readouterr().out.splitlines()
     i = out.index("SR1 -> SR2, 2 alternatives")
-    assert out[i + 1 : i + 3] == ["  [0] SR1 -> SR2", "  [1] SR1 -> E12 -> SR2"]
+    # free flow by hand: 2 x 2083 m / 9 m/s = 463 s; 1138 / 9 + 500 m / (40 / 3.6) + 5 cells x 500 / (80 / 3.6)
+    # + 500 / (40 / 3.6) + 1138 / 9 = 455 s
+    assert out[i + 1 : i + 3] == [
+        "  [0] SR1 -> SR2   (463 s at free flow)",
+        "  [1] SR1 -> E12 -> SR2   (455 s at free flow)",
+    ]
     # share [0] is the first route's: guidance 1,0 with epsilon 1 sends every SR1 -> SR2 trip on SR1 -> SR2
     o = tmp_path / "g"
     rc = main(

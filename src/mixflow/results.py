@@ -9,7 +9,11 @@ import numpy as np
 from mixflow.model.records import record_layout
 from mixflow.model.spec import NetworkSpec
 
-__all__ = ["RunResult"]
+__all__ = ["RunResult", "CSV_MAX_COLUMNS", "DETAIL_GROUPS", "load_timeseries"]
+
+# a time series wider than this keeps its per-element detail out of timeseries.csv (in timeseries_detail.npz)
+CSV_MAX_COLUMNS = 500
+DETAIL_GROUPS = ("boundary_flow", "onramp_flow", "share", "density", "held")  # (and the controls)
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,18 +75,54 @@ class RunResult:
         return float(self.group("tts").sum() / 3600.0)
 
     # ----------------------------------------------------------------- tables
+    def table(self) -> tuple[list[str], np.ndarray]:
+        """The time series as (column names, [n_steps, n_columns] array), built in one go: ``time_s``, every
+        record column, each region's completion flow G = M + F, the controls."""
+        _, cols, _ = record_layout(self.spec)
+        names = ["time_s", *cols, *(f"completion_{r}" for r in self.spec.region_names), *self.spec.control_labels]
+        values = np.hstack([self.time_s[:, None], self.records, self.completion_flow(), self.controls])
+        return names, values
+
     def to_pandas(self):
-        """The time series as a DataFrame: ``time_s``, every record column, the controls."""
+        """The time series as a DataFrame (:meth:`table`)."""
         import pandas as pd
 
-        _, cols, _ = record_layout(self.spec)
-        df = pd.DataFrame(self.records, columns=cols)
-        for i, r in enumerate(self.spec.region_names):
-            df[f"completion_{r}"] = self.completion_flow()[:, i]
-        for j, lab in enumerate(self.spec.control_labels):
-            df[lab] = self.controls[:, j]
-        df.insert(0, "time_s", self.time_s)
-        return df
+        names, values = self.table()
+        return pd.DataFrame(values, columns=names)
+
+    def write_timeseries(self, folder, *, max_csv_columns: int = CSV_MAX_COLUMNS) -> list[str]:
+        """Write ``timeseries.csv`` (atomically) into ``folder``; return the files written. A series of more
+        than ``max_csv_columns`` columns (a large network) keeps the per-element groups (:data:`DETAIL_GROUPS`:
+        boundary and on-ramp flows, route shares, cell densities, vehicles held back) and the controls out
+        of the CSV: every column, those included, goes to ``timeseries_detail.npz`` (``columns``, ``values``;
+        :func:`load_timeseries` reads both back as one DataFrame)."""
+        from pathlib import Path
+
+        from mixflow.io import atomic_path, write_text
+
+        folder = Path(folder)
+        names, values = self.table()
+        if len(names) <= max_csv_columns:
+            keep = np.arange(len(names))
+            files = ["timeseries.csv"]
+        else:
+            groups, _, _ = record_layout(self.spec)
+            detail = np.zeros(len(names), bool)
+            for g in DETAIL_GROUPS:
+                sl = groups[g]
+                detail[1 + sl.start : 1 + sl.stop] = True
+            detail[len(names) - len(self.spec.control_labels) :] = True
+            keep = np.flatnonzero(~detail)
+            with atomic_path(folder / "timeseries_detail.npz") as tmp, open(tmp, "wb") as fh:
+                np.savez_compressed(fh, columns=np.array(names), values=values)
+            files = ["timeseries.csv", "timeseries_detail.npz"]
+        header = ",".join(names[i] for i in keep)
+        import io
+
+        buf = io.StringIO()
+        np.savetxt(buf, values[:, keep], fmt="%.6g", delimiter=",", header=header, comments="")
+        write_text(folder / "timeseries.csv", buf.getvalue())
+        return files
 
     def summary(self, *, window_s: tuple[float, float] | None = None) -> dict:
         """Averages over the run (the columns of Tables II and III), TTS and conservation.
@@ -162,3 +202,18 @@ class RunResult:
         from mixflow.plotting import plot_run
 
         return plot_run(self, kind=kind, ax=ax)
+
+
+def load_timeseries(folder):
+    """A run folder's time series as one DataFrame: ``timeseries.csv``, or every column of
+    ``timeseries_detail.npz`` where the run wrote one (a large network: see :meth:`RunResult.write_timeseries`)."""
+    from pathlib import Path
+
+    import pandas as pd
+
+    folder = Path(folder)
+    detail = folder / "timeseries_detail.npz"
+    if detail.exists():
+        with np.load(detail) as z:
+            return pd.DataFrame(z["values"], columns=[str(c) for c in z["columns"]])
+    return pd.read_csv(folder / "timeseries.csv")

@@ -323,6 +323,14 @@ class PlantConfig(_Model):
     sumo: SumoConfig | None = None
 
 
+class RoutesConfig(_Model):
+    """Which of the routes the topology allows each OD pair keeps (model/topology.py): at most ``max_per_od``,
+    the fastest at free flow, none more than ``max_detour`` (relative) slower than the fastest."""
+
+    max_per_od: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 4
+    max_detour: NonNeg = 1.0
+
+
 class Scenario(_Model):
     meta: Meta
     simulation: Simulation
@@ -334,6 +342,7 @@ class Scenario(_Model):
     demand: Annotated[list[Demand], Field(min_length=1)]
     fixed_control: FixedControl = FixedControl()
     control: ControlConfig = ControlConfig()
+    routes: RoutesConfig = RoutesConfig()
     plant: PlantConfig | None = None
 
 

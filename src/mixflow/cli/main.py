@@ -75,9 +75,8 @@ def cmd_run(args) -> int:
     with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder:
         res = run_policy(spec, policy, plant=plant, progress=not args.no_progress)
         d = folder.path
-        files = ["timeseries.csv", "summary.json", "scenario.resolved.toml"]
         summary = res.summary()
-        write_text(d / "timeseries.csv", res.to_pandas().to_csv(index=False, float_format="%.6g"))
+        files = [*res.write_timeseries(d), "summary.json", "scenario.resolved.toml"]
         write_text(d / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov))
         if not args.no_plots:
             for kind in ("overview", "density", "mfd") if spec.expressway_names else ("overview", "mfd"):
@@ -173,26 +172,57 @@ def _print_summary(s: dict, out: Path, files: list[str]) -> None:
 
 
 def cmd_routes(args) -> int:
-    from mixflow.model.topology import enumerate_routes, od_routes
+    from mixflow.model.topology import choose_routes, od_routes
     from mixflow.scenario import load_scenario
 
     sc = load_scenario(args.scenario, limits=limits_from(args))
-    routes = enumerate_routes(sc)
+    chosen = choose_routes(sc)
+    routes = list(chosen.routes)
     if args.json:
         print(json.dumps([list(r.nodes) for r in routes]))
         return 0
-    with_demand = {(d.origin, d.destination) for d in sc.demand}
-    by_od = od_routes(routes)
+    time_of = dict(zip(routes, chosen.times, strict=True))
+    cut: dict[tuple[str, str], list] = {}
+    for rt, t, why in chosen.cut:
+        cut.setdefault((rt.origin, rt.destination), []).append((rt, t, why))
+    kmax, detour = chosen.bounds
     print(
-        f"{len(routes)} routes in {args.scenario}, by OD pair; [j] is the route's place in guidance shares "
-        "(--set guidance.O:D=S0,S1,... and [fixed_control] guidance)"
+        f"{len(routes)} routes in {args.scenario} for its {len(od_routes(routes))} OD pairs with demand, at most "
+        f"{kmax} per pair within {detour:g} (relative) of the fastest at free flow ([routes] max_per_od, max_detour); "
+        "[j] is the route's place in guidance shares (--set guidance.O:D=S0,S1,... and [fixed_control] guidance)"
     )
-    for (o, d), rts in by_od.items():
-        note = "" if (o, d) in with_demand else "   (no demand)"
+    for (o, d), rts in od_routes(routes).items():
         alt = f", {len(rts)} alternatives" if len(rts) > 1 else ""
-        print(f"{o} -> {d}{alt}{note}")
+        print(f"{o} -> {d}{alt}")
         for j, r in enumerate(rts):
-            print(f"  [{j}] {' -> '.join(r.nodes)}")
+            print(f"  [{j}] {' -> '.join(r.nodes)}   ({time_of[r]:.0f} s at free flow)")
+        for r, t, why in cut.get((o, d), []):
+            print(f"  cut: {' -> '.join(r.nodes)}   ({t:.0f} s: {why})")
+    if chosen.cut:
+        print(f"{len(chosen.cut)} routes cut; routes slower still were not enumerated")
+    return 0
+
+
+def cmd_generate(args) -> int:
+    import tomli_w
+
+    from mixflow.generate import generate
+    from mixflow.io import write_text
+    from mixflow.scenario import parse_scenario
+
+    if args.seed < 0:
+        raise UsageError(f"--seed: must be non-negative (got {args.seed})")
+    try:
+        data = generate(args.layout, args.k, seed=args.seed)
+    except ValueError as exc:
+        raise UsageError(f"generate {args.layout} {args.k}: {exc}") from None
+    out = Path(args.out)
+    if out.is_dir():
+        raise UsageError(f"{out}: --out: is a directory, not a file")
+    parse_scenario(data, source=str(out), limits=limits_from(args))  # validated like any scenario file
+    header = f"# {data['meta']['description']}\n# (mixflow.generate explains every value)\n\n"
+    write_text(out, header + tomli_w.dumps(data))
+    print(f"wrote {out}: {args.k} regions, {len(data['boundaries'])} boundaries, {len(data['demand'])} OD pairs")
     return 0
 
 
@@ -312,14 +342,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser(
         "routes",
-        help="list the routes the topology allows",
-        description="List the routes enumerated from SCENARIO's topology, by OD pair, numbered in the order "
-        "guidance shares use.",
+        help="list the routes each OD pair keeps, and those cut",
+        description="List the routes of SCENARIO's OD pairs with demand, numbered in the order guidance shares "
+        "use, with their free-flow times, and the routes the [routes] bounds cut, with the reason.",
     )
     q.add_argument("scenario")
     q.add_argument("--json", action="store_true", help="print a JSON list of node-name lists")
     _add_allow_large(q)
     q.set_defaults(func=cmd_routes)
+
+    g = sub.add_parser(
+        "generate",
+        help="write a synthetic scenario: K regions in a row or on a grid",
+        description="Write a scenario of K regions in a row, or on a sqrt(K) x sqrt(K) grid, with an expressway pair "
+        "through all of them and an off- and an on-ramp in each, and demand between all pairs (mixflow.generate).",
+    )
+    g.add_argument("layout", choices=("row", "grid"))
+    g.add_argument("k", type=int, metavar="K", help="number of regions (a square for grid)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the drawn parameters and demand (default 0)")
+    g.add_argument("--out", required=True, metavar="FILE", help="the scenario file to write (TOML)")
+    _add_allow_large(g)
+    g.set_defaults(func=cmd_generate)
 
     c = sub.add_parser("check", help="validate a scenario file", description="Validate SCENARIO and compile it.")
     c.add_argument("scenario")

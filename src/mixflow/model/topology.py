@@ -15,6 +15,17 @@ The rules of Section II-A, generalised to any topology:
 
 For the paper's two regions and bidirectional expressway this yields the 20 routes
 of Table I (rule 2 is why there is no SR1 -> SR2 -> E21).
+
+On a larger network the allowed routes grow exponentially (a grid of 4 x 4 regions has
+375,058), so :func:`enumerate_routes` keeps a bounded set per OD pair (``[routes]`` of the
+scenario): the ``max_per_od`` fastest by free-flow time among those at most ``max_detour``
+(relative) slower than the fastest. It finds them by a best-first search over partial routes,
+in the order of their free-flow time, that drops a partial route once no destination it could
+still reach would keep it (a lower bound of the time left from each place to each destination,
+from a Dijkstra search without the rules above). :func:`all_routes` is the exhaustive
+enumeration, kept as the reference the bounded search is tested against. Free-flow time: a
+region leg takes its trip length over the region's v_f (ATL / v_f, eq. (21) at n = 0), a ramp
+its length over its free-flow speed, the mainline L_s / V_f per cell driven (eqs. (22)-(24)).
 """
 
 from __future__ import annotations
@@ -25,7 +36,18 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from mixflow.scenario import Scenario
 
-__all__ = ["RegionLeg", "ExpresswayLeg", "Route", "enumerate_routes", "od_routes", "routes_with_demand"]
+__all__ = [
+    "RegionLeg",
+    "ExpresswayLeg",
+    "Route",
+    "RouteChoiceSet",
+    "all_routes",
+    "choose_routes",
+    "enumerate_routes",
+    "free_flow_time",
+    "od_routes",
+    "routes_with_demand",
+]
 
 
 @dataclass(frozen=True)
@@ -69,8 +91,9 @@ class Route:
         return "->".join(self.nodes)
 
 
-def enumerate_routes(sc: Scenario) -> list[Route]:
-    """All routes allowed by the rules above, ordered by origin, destination, length."""
+def all_routes(sc: Scenario) -> list[Route]:
+    """Every route the rules above allow (exhaustive: exponential on large networks), ordered by origin,
+    destination, length."""
     region_names = [r.name for r in sc.regions]
     exp_names = [e.name for e in sc.expressways]
     adj: dict[str, list[str]] = {r: [] for r in region_names}
@@ -126,9 +149,239 @@ def enumerate_routes(sc: Scenario) -> list[Route]:
     for e in exp_names:
         exp_walk(e, 1, False, set(), [e], [])
 
-    order = {n: i for i, n in enumerate(region_names + exp_names)}
-    found.sort(key=lambda rt: (order[rt.origin], order[rt.destination], len(rt.nodes), [order[n] for n in rt.nodes]))
-    return found
+    return _sorted(sc, found)
+
+
+def _sorted(sc: Scenario, routes: list[Route]) -> list[Route]:
+    """The order of `mixflow routes` and of the guidance shares: origin, destination, length, nodes."""
+    order = {n: i for i, n in enumerate([r.name for r in sc.regions] + [e.name for e in sc.expressways])}
+    return sorted(
+        routes, key=lambda rt: (order[rt.origin], order[rt.destination], len(rt.nodes), [order[n] for n in rt.nodes])
+    )
+
+
+# ------------------------------------------------------------------------------------------ bounded route sets
+def _speeds(sc: Scenario):
+    regions = {r.name: r for r in sc.regions}
+    exps = {e.name: e for e in sc.expressways}
+
+    def region_leg(region: str, start: str, end: str) -> float:
+        r = regions[region]
+        tl = getattr(r.trip_lengths_m, f"{start}_{end}", None)
+        return (tl or 0.0) / r.free_flow_speed_m_s  # a missing trip length is reported when the spec is compiled
+
+    def ramp(e: str) -> float:
+        x = exps[e]
+        return x.ramps.length_m / (x.ramps.free_flow_speed_kmh / 3.6)
+
+    def cells(e: str, a: int, b: int) -> float:
+        x = exps[e]
+        return (b - a + 1) * x.cell_length_m / (x.mainline.free_flow_speed_kmh / 3.6)
+
+    return region_leg, ramp, cells
+
+
+def free_flow_time(sc: Scenario, route: Route) -> float:
+    """The route's travel time at free flow, s (see the module docstring)."""
+    region_leg, ramp, cells = _speeds(sc)
+    t = 0.0
+    for leg in route.legs:
+        if isinstance(leg, RegionLeg):
+            t += region_leg(leg.region, leg.start, leg.end)
+        else:
+            t += cells(leg.expressway, leg.entry_cell, leg.exit_cell)
+            t += ramp(leg.expressway) * (int(leg.from_onramp) + int(leg.to_offramp))
+    return t
+
+
+@dataclass(frozen=True)
+class RouteChoiceSet:
+    """What :func:`choose_routes` kept and cut, per OD pair with demand.
+
+    routes     the kept routes, in the order of :func:`all_routes`
+    times      free-flow time of each kept route, s (same order)
+    cut        [(route, free-flow time, why)] routes the search reached and left out, fastest first
+    bounds     the ``max_per_od`` and ``max_detour`` that were applied
+    """
+
+    routes: tuple[Route, ...]
+    times: tuple[float, ...]
+    cut: tuple[tuple[Route, float, str], ...]
+    bounds: tuple[int, float]
+
+
+def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> RouteChoiceSet:
+    """The bounded route set of the scenario's ``[routes]`` (see the module docstring), for the OD pairs ``ods``
+    (default: those with demand)."""
+    import heapq
+    import math
+
+    cfg = sc.routes
+    kmax, detour = int(cfg.max_per_od), float(cfg.max_detour)
+    if ods is None:
+        ods = {(d.origin, d.destination) for d in sc.demand}
+    region_names = [r.name for r in sc.regions]
+    exp_names = [e.name for e in sc.expressways]
+    adj: dict[str, list[str]] = {r: [] for r in region_names}
+    for b in sc.boundaries:
+        a, c = b.regions
+        adj[a].append(c)
+        adj[c].append(a)
+    for r in adj:
+        adj[r].sort(key=region_names.index)
+    exps = {e.name: e for e in sc.expressways}
+    ramps = {
+        e.name: sorted(
+            [(rp.cell, rp.region, "on") for rp in e.on_ramps] + [(rp.cell, rp.region, "off") for rp in e.off_ramps]
+        )
+        for e in sc.expressways
+    }
+    region_leg, ramp, cells = _speeds(sc)
+
+    # the places a partial route can be: ("R", region, start, start_ref) or ("X", expressway, entry cell, from ramp);
+    # their moves without the rules (for the lower bounds), each (cost, next place or ("END", destination))
+    def moves(place):
+        if place[0] == "R":
+            _, r, start, sref = place
+            yield region_leg(r, start, "interior"), ("END", r)
+            for nb in adj[r]:
+                yield region_leg(r, start, "boundary"), ("R", nb, "boundary", r)
+            if start == "offramp":  # the expressway was used: at most once (rule 1)
+                return
+            for e in exp_names:
+                for cell, reg, kind in ramps[e]:
+                    if kind == "on" and reg == r:
+                        yield region_leg(r, start, "onramp") + ramp(e), ("X", e, cell, True)
+        else:
+            _, e, entry, from_onramp = place
+            L = exps[e].cells
+            a = entry if from_onramp else 0
+            yield cells(e, max(entry, 1), L), ("END", e)
+            for cell, reg, kind in ramps[e]:
+                if kind == "off" and cell > a:
+                    yield cells(e, max(entry, 1), cell) + ramp(e), ("R", reg, "offramp", e)
+
+    places, todo = set(), [("R", r, "interior", None) for r in region_names] + [("X", e, 1, False) for e in exp_names]
+    back: dict = {}
+    while todo:
+        p = todo.pop()
+        if p in places:
+            continue
+        places.add(p)
+        for c, q in moves(p):
+            back.setdefault(q, []).append((c, p))
+            if q[0] != "END" and q not in places:
+                todo.append(q)
+    dests = sorted({d for _, d in ods})
+    h: dict[str, dict] = {}  # h[d][place]: the least free-flow time from place to d, rules ignored
+    for d in dests:
+        dist = {("END", d): 0.0}
+        heap = [(0.0, 0, ("END", d))]
+        n = 0
+        while heap:
+            c, _, q = heapq.heappop(heap)
+            if c > dist.get(q, math.inf):
+                continue
+            for w, p in back.get(q, ()):
+                if c + w < dist.get(p, math.inf):
+                    dist[p] = c + w
+                    n += 1
+                    heapq.heappush(heap, (c + w, n, p))
+        h[d] = dist
+
+    kept: list[tuple[Route, float]] = []
+    cut: list[tuple[Route, float, str]] = []
+    tie = 0
+
+    def open_for(t, place, wanted, count, best) -> bool:
+        """Could a partial route at ``place`` after ``t`` seconds still be kept for some destination?"""
+        for d in wanted:
+            if count[d] >= kmax:
+                continue
+            rest = h[d].get(place)
+            if rest is None:
+                continue
+            limit = best[d] * (1.0 + detour) if d in best else math.inf
+            if t + rest <= limit * (1.0 + 1e-12):
+                return True
+        return False
+
+    def push(heap, t2, place2, nodes2, legs2, visited2, used2) -> None:
+        nonlocal tie
+        tie += 1
+        heapq.heappush(heap, (t2, tie, place2, nodes2, legs2, visited2, used2))
+
+    for origin in sorted({o for o, _ in ods}, key=(region_names + exp_names).index):
+        wanted = {d for o, d in ods if o == origin}
+        best: dict[str, float] = {}
+        count: dict[str, int] = {d: 0 for d in wanted}
+        start = ("R", origin, "interior", None) if origin in adj else ("X", origin, 1, False)
+        # (time, tie, place or None for a finished route, nodes, legs, visited, used_exp)
+        heap = [(0.0, tie, start, (origin,), (), frozenset([origin]) if origin in adj else frozenset(), False)]
+
+        while heap:
+            t, _, place, nodes, legs, visited, used = heapq.heappop(heap)
+            if place is None:  # a finished route, popped in the order of its free-flow time
+                rt = Route(nodes, legs)
+                d = rt.destination
+                if d not in wanted:
+                    continue
+                if d not in best:
+                    best[d] = t
+                if count[d] >= kmax:
+                    cut.append((rt, t, f"more than max_per_od = {kmax} routes as fast or faster"))
+                elif t > best[d] * (1.0 + detour) * (1.0 + 1e-12):
+                    cut.append((rt, t, f"{t / best[d] - 1:.0%} slower than the fastest, over max_detour = {detour:g}"))
+                else:
+                    kept.append((rt, t))
+                    count[d] += 1
+                continue
+            if not open_for(t, place, wanted, count, best):
+                continue
+
+            if place[0] == "R":
+                _, region, s0, sref = place
+                push(heap, t + region_leg(region, s0, "interior"), None, nodes,
+                     (*legs, RegionLeg(region, s0, sref, "interior", None)), visited, used)  # fmt: skip
+                for nb in adj[region]:
+                    if nb not in visited:
+                        leg = RegionLeg(region, s0, sref, "boundary", nb)
+                        push(heap, t + region_leg(region, s0, "boundary"), ("R", nb, "boundary", region), (*nodes, nb),
+                             (*legs, leg), visited | {nb}, used)  # fmt: skip
+                if not used:
+                    for e in exp_names:
+                        for cell, reg, kind in ramps[e]:
+                            if kind == "on" and reg == region:
+                                leg = RegionLeg(region, s0, sref, "onramp", e)
+                                push(heap, t + region_leg(region, s0, "onramp") + ramp(e), ("X", e, cell, True),
+                                     (*nodes, e), (*legs, leg), visited, True)  # fmt: skip
+            else:
+                _, e, entry, from_onramp = place
+                L = exps[e].cells
+                a = entry if from_onramp else 0
+                passed = {reg for cell, reg, _ in ramps[e] if a < cell < L + 1}
+                if not (passed & visited):
+                    leg = ExpresswayLeg(e, max(entry, 1), from_onramp, L, False, None)
+                    push(heap, t + cells(e, max(entry, 1), L), None, nodes, (*legs, leg), visited, True)
+                for cell, reg, kind in ramps[e]:
+                    if kind != "off" or cell <= a or reg in visited:
+                        continue
+                    p = {r2 for c2, r2, _ in ramps[e] if a < c2 < cell} - {reg}
+                    if p & visited:
+                        continue
+                    leg = ExpresswayLeg(e, max(entry, 1), from_onramp, cell, True, reg)
+                    push(heap, t + cells(e, max(entry, 1), cell) + ramp(e), ("R", reg, "offramp", e), (*nodes, reg),
+                         (*legs, leg), visited | p | {reg}, True)  # fmt: skip
+    order = {rt: i for i, rt in enumerate(_sorted(sc, [rt for rt, _ in kept]))}
+    kept.sort(key=lambda x: order[x[0]])
+    cut.sort(key=lambda x: ((region_names + exp_names).index(x[0].origin), x[1]))
+    return RouteChoiceSet(tuple(rt for rt, _ in kept), tuple(t for _, t in kept), tuple(cut), (kmax, detour))
+
+
+def enumerate_routes(sc: Scenario) -> list[Route]:
+    """The routes of the OD pairs with demand, at most ``[routes] max_per_od`` per pair within ``max_detour`` of
+    the fastest (:func:`choose_routes`), in the order of :func:`all_routes`."""
+    return list(choose_routes(sc).routes)
 
 
 def od_routes(routes: list[Route]) -> dict[tuple[str, str], list[Route]]:
@@ -139,6 +392,5 @@ def od_routes(routes: list[Route]) -> dict[tuple[str, str], list[Route]]:
 
 
 def routes_with_demand(sc: Scenario) -> list[Route]:
-    """The routes of the OD pairs that have demand, in :func:`enumerate_routes` order."""
-    ods = {(d.origin, d.destination) for d in sc.demand}
-    return [rt for rt in enumerate_routes(sc) if (rt.origin, rt.destination) in ods]
+    """The routes of the OD pairs that have demand, in :func:`all_routes` order (:func:`enumerate_routes`)."""
+    return enumerate_routes(sc)
