@@ -365,7 +365,7 @@ def _gain_maps(out: Path, spec: SweepSpec, df) -> None:
     (k1, _), (k2, _) = spec.grid
     md = [f"TTS change (%), mean over {spec.seeds} seed(s): {k1} down, {k2} across\n"]
     plt = _plt()
-    fig, axes = plt.subplots(1, len(tables), figsize=(4.2 * len(tables), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(tables), figsize=(5.0 * len(tables), 3.6), squeeze=False, layout="constrained")
     for ax, (pol, base, t) in zip(axes[0], tables, strict=True):
         vals = t.to_numpy(float)
         lim = np.nanmax(np.abs(vals)) if np.isfinite(vals).any() else 1.0
