@@ -3,7 +3,8 @@
 For each layout: the routes and controls of the compiled scenario, the model's microseconds per particle-step
 (P = 40 candidate sequences, one thread, 60 steps, median of --repeats), the wall time and peak memory of a
 whole `mixflow run --policy ngnc` command (3 h, plots and files included; a fresh process each), and CGC's
-seconds per decision over the first --decisions decisions (the scenario's MPC settings, one thread).
+seconds per decision over the first --decisions decisions (the scenario's MPC settings, one thread), with
+per-OD guidance and with regional guidance (`[control.mpc] guidance = "regional"`, control/guidance.py).
 
     python benchmarks/bench_scale.py [--sizes row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16]
                                      [--repeats 5] [--decisions 2] [--cgc-max-controls 400] [--json]
@@ -70,7 +71,7 @@ def _per_particle_step(spec, repeats: int, P: int = 40, steps: int = 60) -> floa
     return statistics.median(times) / (P * steps) * 1e6
 
 
-def _cgc_per_decision(data: dict, decisions: int) -> float:
+def _cgc_per_decision(data: dict, decisions: int, guidance: str = "od") -> float:
     from mixflow.control.factory import make_policy
     from mixflow.loop import run_policy
     from mixflow.model.spec import compile_spec
@@ -78,6 +79,7 @@ def _cgc_per_decision(data: dict, decisions: int) -> float:
 
     d = json.loads(json.dumps(data))
     d["simulation"]["horizon_s"] = decisions * d["simulation"]["control_step_s"]
+    d.setdefault("control", {}).setdefault("mpc", {})["guidance"] = guidance
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         spec = compile_spec(parse_scenario(d))
@@ -105,7 +107,7 @@ def main() -> None:
     rows = []
     if not args.json:
         print(f"{'layout':>8} {'routes':>7} {'controls':>9} {'us/particle-step':>17} {'NGNC wall s':>12} "
-              f"{'peak MiB':>9} {'CGC s/decision':>15}")  # fmt: skip
+              f"{'peak MiB':>9} {'CGC s/decision':>15} {'regional':>9}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for item in args.sizes.split(","):
             layout, k = item.split(":")
@@ -117,7 +119,9 @@ def main() -> None:
                 spec = compile_spec(parse_scenario(json.loads(json.dumps(data))))
             us = _per_particle_step(spec, args.repeats)
             wall, mib = _ngnc_command(path, Path(tmp) / f"out-{layout}{k}")
-            cgc = _cgc_per_decision(data, args.decisions) if spec.n_controls <= args.cgc_max_controls else None
+            small = spec.n_controls <= args.cgc_max_controls
+            cgc = _cgc_per_decision(data, args.decisions) if small else None
+            cgc_r = _cgc_per_decision(data, args.decisions, "regional") if small else None
             row = {
                 "layout": f"{layout} {k}",
                 "routes": len(spec.routes),
@@ -126,12 +130,14 @@ def main() -> None:
                 "ngnc_wall_s": round(wall, 2),
                 "ngnc_peak_mib": round(mib, 0),
                 "cgc_s_per_decision": None if cgc is None else round(cgc, 3),
+                "cgc_regional_s_per_decision": None if cgc_r is None else round(cgc_r, 3),
             }
             rows.append(row)
             if not args.json:
                 c = "-" if cgc is None else f"{cgc:.2f}"
+                cr = "-" if cgc_r is None else f"{cgc_r:.2f}"
                 print(f"{row['layout']:>8} {row['routes']:>7} {row['controls']:>9} {us:>17.2f} {wall:>12.2f} "
-                      f"{mib:>9.0f} {c:>15}", flush=True)  # fmt: skip
+                      f"{mib:>9.0f} {c:>15} {cr:>9}", flush=True)  # fmt: skip
     if args.json:
         print(json.dumps(rows))
 

@@ -172,3 +172,82 @@ def test_a_wide_time_series_keeps_its_detail_out_of_the_csv(tmp_path):
     full = load_timeseries(wide)
     assert list(full.columns) == names
     np.testing.assert_array_equal(full.to_numpy(), values)
+
+
+# ------------------------------------------------------------------ regional guidance (control/guidance.py)
+FAST = {"particles": 8, "iterations": 6, "patience": 3, "prediction_steps": 3, "control_steps": 2}
+
+
+def test_regional_guidance_is_the_per_od_guidance_on_the_papers_case():
+    """Every OD pair of the paper's case parts at its origin: each split is one OD pair's, variable for variable."""
+    from mixflow.control.guidance import RegionalGuidance
+    from mixflow.model.spec import compile_spec
+
+    spec = compile_spec(load_scenario(PAPER))
+    rg = RegionalGuidance(spec)
+    sl = spec.control_slices()["guidance"]
+    assert rg.n_variables == sl.stop - sl.start == 6
+    assert rg.labels == ["g[SR1>SR2:SR2]", "g[SR1>E12:E12]", "g[SR2>SR1:SR1]", "g[SR2>E21:E21]",
+                         "g[E12>SR2:SR2]", "g[E21>SR1:SR1]"]  # fmt: skip
+    G = np.random.default_rng(0).uniform(0, 1, (50, 6))
+    np.testing.assert_allclose(rg.od_guidance(G), G, rtol=0, atol=1e-12)
+
+
+def test_regional_route_shares_by_hand():
+    """A generated row of 3: shares sum to 1 per OD pair, and one OD pair's by hand from its branch splits."""
+    from mixflow.control.guidance import RegionalGuidance
+    from mixflow.model.spec import compile_spec
+
+    spec = compile_spec(_scenario("row", 3, seed=2))
+    rg = RegionalGuidance(spec)
+    G = np.random.default_rng(1).uniform(0, 1, rg.n_variables)
+    th = rg.route_shares(G)
+    opt = rg.option_shares(G)
+    k = 0
+    for _, m in rg._od_sizes:
+        t = th[k : k + m]
+        assert np.all(t >= 0) and t.sum() == pytest.approx(1.0, abs=1e-12)
+        k += m
+    # R1 -> R3: its routes part at R1 (towards R2 or onto E_fwd); those via R2 part again there
+    d = spec.od_pairs.index(("R1", "R3"))
+    routes = [spec.routes[y].nodes for y in spec.od_route_index[d]]
+    k = sum(m for dd, m in rg._od_sizes if dd < d)
+    share = dict(zip(routes, th[k : k + len(routes)], strict=True))
+
+    def split(node, nxt, among):
+        g = rg.groups.index((node, "R3"))
+        o0 = sum(len(o) for o in rg.options[:g])
+        s = {b: opt[o0 + rg.options[g].index(b)] for b in among}
+        return s[nxt] / sum(s.values())
+
+    for r in routes:  # the product along the route of the split at every node where this OD pair's routes part
+        want = 1.0
+        for i in range(len(r) - 1):
+            after = tuple(dict.fromkeys(x[i + 1] for x in routes if x[: i + 1] == r[: i + 1] and len(x) > i + 1))
+            if len(after) > 1:
+                want *= split(r[i], r[i + 1], after)
+        assert share[r] == pytest.approx(want, rel=1e-12)
+    assert len(routes) == 4
+
+
+def test_an_mpc_with_regional_guidance_decides_fewer_variables_and_runs():
+    from mixflow.loop import run_policy
+    from mixflow.model.spec import compile_spec
+
+    data = generate("grid", 4, seed=0)
+    data["simulation"]["horizon_s"] = 600.0
+    out = {}
+    for mode in ("od", "regional"):
+        d = json.loads(json.dumps(data))
+        d["control"] = {"mpc": {**FAST, "guidance": mode}}
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            spec = compile_spec(parse_scenario(d))
+        res = run_policy(spec, "cgc", progress=False)
+        s = res.summary()
+        assert np.all(np.isfinite(res.controls)) and abs(s["conservation_error_veh"]) < 1e-6
+        assert np.all((res.controls >= 0) & (res.controls <= 1))
+        out[mode] = s["mpc"]["decision_variables"]
+    assert out["regional"] < out["od"] == spec.n_controls

@@ -93,10 +93,19 @@ class MPCPolicy(BasePolicy):
         self.optimiser = optimiser or optimiser_for(config)
         self.parallel = parallel
         sl = self.model.control_slices()
+        # the MPC decides a *decision vector*: the control vector itself ("od" guidance), or its flow controls
+        # followed by regional guidance splits, mapped to the control vector's per-OD guidance (control/guidance.py)
         self.idx_control = np.r_[sl["perimeter"].start : sl["metering"].stop].astype(int)
-        self.idx_guidance = (
-            np.r_[sl["guidance"]].astype(int) if sl["guidance"].stop > sl["guidance"].start else np.zeros(0, int)
-        )
+        self.regional = None
+        n_guidance = sl["guidance"].stop - sl["guidance"].start
+        if config.guidance == "regional" and n_guidance:
+            from mixflow.control.guidance import RegionalGuidance
+
+            self.regional = RegionalGuidance(self.model)
+            n_guidance = self.regional.n_variables
+        self.n_decision = len(self.idx_control) + n_guidance
+        self.idx_guidance = np.arange(len(self.idx_control), self.n_decision, dtype=int)
+        self._g_slice = sl["guidance"]
         self.warmup_s = None  # the model is compiled before the first decision, outside its clock
         self.reset(spec, mu_per_s=self.model.mu_per_s, compliance=self.model.compliance)
 
@@ -138,6 +147,8 @@ class MPCPolicy(BasePolicy):
                 "particles": c.particles,
                 "max_iterations": c.iterations,
                 "optimiser": c.optimiser,
+                "guidance": c.guidance,
+                "decision_variables": int(self.n_decision),
                 "seed": c.seed,
                 "forecast": c.forecast.model_dump(),
                 "measurement": c.measurement.model_dump(),
@@ -165,16 +176,27 @@ class MPCPolicy(BasePolicy):
         self._do_nothing = self._no_control(state)
         pose = _Poser(self, state, dem, k_ctrl)
         if self.mode == "cgc":
-            ctrl = self._cgc(pose, np.full(n_od, self.eps))
+            dec = self._cgc(pose, np.full(n_od, self.eps))
         else:
-            ctrl = self._ncgc(pose, np.full(n_od, self.eps))
+            dec = self._ncgc(pose, np.full(n_od, self.eps))
         self.solve_s.append(time.perf_counter() - t0)
-        return ctrl
+        return self.to_controls(dec)
+
+    def to_controls(self, D: np.ndarray) -> np.ndarray:
+        """Decision vectors [..., n_decision] -> control vectors [..., n_controls] (the identity for "od" guidance)."""
+        if self.regional is None:
+            return np.asarray(D, float)
+        D = np.asarray(D, float)
+        nf = len(self.idx_control)
+        out = np.empty(D.shape[:-1] + (self.model.n_controls,))
+        out[..., :nf] = D[..., :nf]
+        out[..., self._g_slice] = self.regional.od_guidance(D[..., nf:])
+        return out
 
     # ------------------------------------------------------------------ strategies
     def _ncgc(self, pose, eps_od) -> np.ndarray:
-        ctrl = np.ones(self.model.n_controls)
-        ones = np.ones(self.model.n_controls)
+        ctrl = np.ones(self.n_decision)
+        ones = np.ones(self.n_decision)
         # (40): guidance with u = eta = 1, the compliance known
         if len(self.idx_guidance) and self.eps > 0:
             ctrl[self.idx_guidance] = self._search(
@@ -188,15 +210,14 @@ class MPCPolicy(BasePolicy):
         return ctrl
 
     def _cgc(self, pose, eps_od) -> np.ndarray:
-        model = self.model
-        ctrl = np.ones(model.n_controls)
+        ctrl = np.ones(self.n_decision)
         idx = np.r_[self.idx_control, self.idx_guidance] if self.eps > 0 else self.idx_control
         extra = []
         if self.config.search in ("blocks", "alternate") and self.eps > 0 and len(self.idx_guidance):
             # cooperative block sweep: guidance knowing the current flow control, then flow control
             # knowing that guidance; the joint search starts from their result
             prev = self.prev.get("joint")
-            base = np.ones(model.n_controls)
+            base = np.ones(self.n_decision)
             if prev is not None:
                 base[idx] = np.concatenate([prev[1:], prev[-1:]])[0]
             xg = self._search("g_block", pose(self.idx_guidance, base, eps_od), self.rng_guidance)
@@ -212,7 +233,7 @@ class MPCPolicy(BasePolicy):
             self.prev["joint"] = both
             x = both[0]
         else:
-            x = self._search("joint", pose(idx, np.ones(model.n_controls), eps_od), self.rng_guidance, extra)[0]
+            x = self._search("joint", pose(idx, np.ones(self.n_decision), eps_od), self.rng_guidance, extra)[0]
         ctrl[idx] = x
         return ctrl
 
@@ -258,17 +279,18 @@ class MPCPolicy(BasePolicy):
         return np.ascontiguousarray(dem)
 
     def _no_control(self, state: State) -> np.ndarray:
-        """ "Do nothing": u = eta = 1 and guidance reproducing the current logit split (route choice's times)."""
+        """ "Do nothing": u = eta = 1 and guidance reproducing the current logit split (route choice's times), as
+        a decision vector (regional splits: the split each OD pair's logit shares imply, averaged over them)."""
         from mixflow.model.controls import shares_to_guidance
 
-        c = np.ones(self.model.n_controls)
+        c = np.ones(self.n_decision)
         if len(self.idx_guidance):
             T = route_times(self.model, state)[0]
-            g = []
-            for routes in self.model.od_route_index:
-                if len(routes) > 1:
-                    g.extend(shares_to_guidance(eq.logit_shares(T[list(routes)], self.mu)))
-            c[self.idx_guidance] = g
+            shares = [eq.logit_shares(T[list(r)], self.mu) for r in self.model.od_route_index if len(r) > 1]
+            if self.regional is None:
+                c[self.idx_guidance] = np.concatenate([shares_to_guidance(x) for x in shares])
+            else:
+                c[self.idx_guidance] = self.regional.from_route_shares(shares)
         return c
 
 
@@ -288,6 +310,7 @@ class _Poser:
             compliance=compliance,
             variables=np.asarray(variables, int),
             base=np.asarray(base, float),
+            to_controls=None if p.regional is None else p.to_controls,
             moves=p.config.control_steps,
             terminal_cost=p.config.terminal_cost,
             parallel=p.parallel,

@@ -33,8 +33,10 @@ class MPCProblem:
     demand       [N_p T_c / T_s, n_od] the forecast demand over the horizon
     mu_per_s     the logit's mu the prediction assumes
     compliance   [n_od] the compliance the prediction assumes per OD pair (0: guidance unseen)
-    variables    indices into the control vector that the problem decides
-    base         [n_controls] the values of all other controls
+    variables    indices into the decision vector that the problem decides
+    base         [n_decision] the values of all other decision variables
+    to_controls  decision vectors [..., n_decision] -> control vectors [..., n_controls]; None: the decision
+                 vector is the control vector (per-OD guidance; regional guidance maps, control/guidance.py)
     moves        N_c: the control moves; the last holds to the end of the horizon
     """
 
@@ -49,6 +51,7 @@ class MPCProblem:
     terminal_cost: bool = False
     parallel: bool | None = None
     decision: int = 0  # the decision's index, for messages
+    to_controls: object = None
 
     @property
     def dims(self) -> int:
@@ -66,9 +69,9 @@ class MPCProblem:
         """[P, moves, n_controls]: the full control sequences of the candidates ``X`` (P, dims)."""
         X = np.atleast_2d(X)
         P, nv = X.shape[0], len(self.variables)
-        ctrl = np.broadcast_to(self.base, (P, self.moves, self.model.n_controls)).copy()
-        ctrl[:, :, self.variables] = X.reshape(P, self.moves, nv)
-        return ctrl
+        dec = np.broadcast_to(self.base, (P, self.moves, len(self.base))).copy()
+        dec[:, :, self.variables] = X.reshape(P, self.moves, nv)
+        return dec if self.to_controls is None else self.to_controls(dec)
 
     def objective(self, X: np.ndarray) -> np.ndarray:
         """(P,) veh s: the predicted TTS of every candidate, in one batched model call."""
