@@ -91,9 +91,9 @@ class Route:
         return "->".join(self.nodes)
 
 
-def all_routes(sc: Scenario) -> list[Route]:
-    """Every route the rules above allow (exhaustive: exponential on large networks), ordered by origin,
-    destination, length."""
+def _graph(sc: Scenario):
+    """(region names, expressway names, each region's neighbours in region order, expressways by name,
+    each expressway's ramps as sorted (cell, region, "on" | "off"))."""
     region_names = [r.name for r in sc.regions]
     exp_names = [e.name for e in sc.expressways]
     adj: dict[str, list[str]] = {r: [] for r in region_names}
@@ -110,6 +110,13 @@ def all_routes(sc: Scenario) -> list[Route]:
         )
         for e in sc.expressways
     }
+    return region_names, exp_names, adj, exps, ramps
+
+
+def all_routes(sc: Scenario) -> list[Route]:
+    """Every route the rules above allow (exhaustive: exponential on large networks), ordered by origin,
+    destination, length."""
+    region_names, exp_names, adj, exps, ramps = _graph(sc)
     found: list[Route] = []
 
     def passed(e: str, a: float, b: float) -> set[str]:
@@ -220,22 +227,7 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
     kmax, detour = int(cfg.max_per_od), float(cfg.max_detour)
     if ods is None:
         ods = {(d.origin, d.destination) for d in sc.demand}
-    region_names = [r.name for r in sc.regions]
-    exp_names = [e.name for e in sc.expressways]
-    adj: dict[str, list[str]] = {r: [] for r in region_names}
-    for b in sc.boundaries:
-        a, c = b.regions
-        adj[a].append(c)
-        adj[c].append(a)
-    for r in adj:
-        adj[r].sort(key=region_names.index)
-    exps = {e.name: e for e in sc.expressways}
-    ramps = {
-        e.name: sorted(
-            [(rp.cell, rp.region, "on") for rp in e.on_ramps] + [(rp.cell, rp.region, "off") for rp in e.off_ramps]
-        )
-        for e in sc.expressways
-    }
+    region_names, exp_names, adj, exps, ramps = _graph(sc)
     region_leg, ramp, cells = _speeds(sc)
 
     # the places a partial route can be: ("R", region, start, start_ref) or ("X", expressway, entry cell, from ramp);
