@@ -128,6 +128,23 @@ def test_generate_bad_arguments_are_one_line(tmp_path, capsys, argv, words):
     assert not (tmp_path / "x.toml").exists()
 
 
+def test_a_route_search_past_its_budget_is_one_line(tmp_path, capsys, monkeypatch):
+    """A network whose bounded route search would take minutes is refused, naming [routes] and what to lower."""
+    import tomli_w
+
+    from mixflow.model import topology
+
+    assert main(["generate", "row", "3", "--out", "/proc/x.toml"]) == 2  # an unwritable --out: one line
+    assert "--out: cannot write it" in capsys.readouterr().err
+    path = tmp_path / "g.toml"
+    path.write_bytes(tomli_w.dumps(generate("grid", 4, seed=0)).encode())
+    monkeypatch.setattr(topology, "MAX_PARTIAL_ROUTES", 50)
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and f"{path}: routes: the route search passed 50 partial routes" in err
+    assert "lower max_detour" in err
+
+
 def test_routes_shows_what_was_cut_and_why(tmp_path, capsys):
     import tomli_w
 

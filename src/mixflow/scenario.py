@@ -488,9 +488,12 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", limits=None) -> Sc
     if problems:  # what the size is without the routes (a lower bound) is worth saying too
         problems += [p for p in scenario_problems(sc, [], limits) if p not in problems]
     else:
-        from mixflow.model.topology import od_routes, routes_with_demand
+        from mixflow.model.topology import RouteSearchTooLarge, od_routes, routes_with_demand
 
-        routes = routes_with_demand(sc)
+        try:
+            routes = routes_with_demand(sc)
+        except RouteSearchTooLarge as exc:
+            raise ScenarioError(source, "routes", str(exc)) from None
         problems = _route_problems(sc, od_routes(routes), source) + scenario_problems(sc, routes, limits)
     if problems:
         raise ScenarioError(source, problems=_capped(problems))

@@ -221,7 +221,10 @@ def cmd_generate(args) -> int:
         raise UsageError(f"{out}: --out: is a directory, not a file")
     parse_scenario(data, source=str(out), limits=limits_from(args))  # validated like any scenario file
     header = f"# {data['meta']['description']}\n# (mixflow.generate explains every value)\n\n"
-    write_text(out, header + tomli_w.dumps(data))
+    try:
+        write_text(out, header + tomli_w.dumps(data))
+    except OSError as exc:
+        raise UsageError(f"{out}: --out: cannot write it ({exc.strerror or exc})") from None
     print(f"wrote {out}: {args.k} regions, {len(data['boundaries'])} boundaries, {len(data['demand'])} OD pairs")
     return 0
 

@@ -217,6 +217,15 @@ class RouteChoiceSet:
     bounds: tuple[int, float]
 
 
+# the most partial routes one search may expand: a 4 x 4 grid of `mixflow generate` needs about 57,000; a
+# network past this would take minutes and gigabytes, and is refused with a message saying what to lower
+MAX_PARTIAL_ROUTES = 500_000
+
+
+class RouteSearchTooLarge(ValueError):
+    """The bounded route search passed :data:`MAX_PARTIAL_ROUTES`."""
+
+
 def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> RouteChoiceSet:
     """The bounded route set of the scenario's ``[routes]`` (see the module docstring), for the OD pairs ``ods``
     (default: those with demand)."""
@@ -284,6 +293,7 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
     kept: list[tuple[Route, float]] = []
     cut: list[tuple[Route, float, str]] = []
     tie = 0
+    expanded = 0
 
     def open_for(t, place, wanted, count, best) -> bool:
         """Could a partial route at ``place`` after ``t`` seconds still be kept for some destination?"""
@@ -313,6 +323,12 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
 
         while heap:
             t, _, place, nodes, legs, visited, used = heapq.heappop(heap)
+            expanded += 1
+            if expanded > MAX_PARTIAL_ROUTES:
+                raise RouteSearchTooLarge(
+                    f"the route search passed {MAX_PARTIAL_ROUTES:,} partial routes from {origin} (max_per_od = "
+                    f"{kmax}, max_detour = {detour:g}); lower max_detour (or max_per_od) for a network this large"
+                )
             if place is None:  # a finished route, popped in the order of its free-flow time
                 rt = Route(nodes, legs)
                 d = rt.destination
