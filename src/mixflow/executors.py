@@ -49,11 +49,14 @@ def executor_problem(name: str) -> str | None:
 
 
 @contextlib.contextmanager
-def open_executor(name: str, jobs: int, *, initializer=None, initargs=(), mp_context=None):
+def open_executor(name: str, jobs: int, *, tasks: int | None = None, initializer=None, initargs=(), mp_context=None):
     """A context manager giving ``submit(fn, *args)`` -> a ``concurrent.futures.Future`` on the executor ``name``
-    (see the module docstring); ``jobs`` workers for the local ones."""
+    (see the module docstring); ``jobs`` workers for the local ones. The process pool starts no more workers
+    than the ``tasks`` to come (a Dask cluster keeps its ``jobs``: a dead worker's runs need another)."""
     jobs = max(1, int(jobs))
     if name == "processes":
+        if tasks is not None:
+            jobs = max(1, min(jobs, int(tasks)))
         from mixflow import procs
 
         holder = {}

@@ -137,7 +137,10 @@ def generate(layout: str, k: int, seed: int = 0) -> dict:
         sc = parse_scenario({**data, "demand": [one]})
     nodes = names + [fwd, back]
     pairs = [(o, d) for o in nodes for d in nodes]
-    reachable = {(r.origin, r.destination) for r in choose_routes(sc, set(pairs)).routes}
+    # the routes of every pair (a pair without one gets no demand); they are the scenario's routes, the same
+    # bounded search over the same network and pairs, so the trip lengths they use are those it needs
+    routes = choose_routes(sc, set(pairs)).routes
+    reachable = {(r.origin, r.destination) for r in routes}
 
     def hops(a: str, b: str) -> int:
         (ra, ca), (rb, cb) = pos.get(a, (0, 0)), pos.get(b, (0, 0))
@@ -154,14 +157,7 @@ def generate(layout: str, k: int, seed: int = 0) -> dict:
                 {"origin": o, "destination": d, "profile": "trapezoid", "rate_veh_s": round(float(x), 4)}
             )
     # keep the trip lengths some kept route uses (a region at the end of the row is never driven through)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        used = {
-            (leg.region, leg.trip_length_key)
-            for rt in choose_routes(parse_scenario(data)).routes
-            for leg in rt.legs
-            if isinstance(leg, RegionLeg)
-        }
+    used = {(leg.region, leg.trip_length_key) for rt in routes for leg in rt.legs if isinstance(leg, RegionLeg)}
     for r in regions:
         r["trip_lengths_m"] = {key: v for key, v in r["trip_lengths_m"].items() if (r["name"], key) in used}
     return data

@@ -96,6 +96,7 @@ class RunResult:
         boundary and on-ramp flows, route shares, cell densities, vehicles held back) and the controls out
         of the CSV: every column, those included, goes to ``timeseries_detail.npz`` (``columns``, ``values``;
         :func:`load_timeseries` reads both back as one DataFrame)."""
+        import io
         from pathlib import Path
 
         from mixflow.io import atomic_path, write_text
@@ -117,8 +118,6 @@ class RunResult:
                 np.savez_compressed(fh, columns=np.array(names), values=values)
             files = ["timeseries.csv", "timeseries_detail.npz"]
         header = ",".join(names[i] for i in keep)
-        import io
-
         buf = io.StringIO()
         np.savetxt(buf, values[:, keep], fmt="%.6g", delimiter=",", header=header, comments="")
         write_text(folder / "timeseries.csv", buf.getvalue())

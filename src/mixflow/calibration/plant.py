@@ -192,8 +192,7 @@ def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log, executor: str = 
         from mixflow.executors import open_executor
 
         ctx = multiprocessing.get_context("spawn")
-        n = min(n_jobs, len(todo)) if executor == "processes" else n_jobs
-        with open_executor(executor, n, mp_context=ctx, initializer=procs.worker_init) as submit:
+        with open_executor(executor, n_jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init) as submit:
             futs = [submit(_sumo_run, *t) for t in todo]
             for f in as_completed(futs):
                 r = f.result()

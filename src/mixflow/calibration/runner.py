@@ -253,8 +253,7 @@ def run_batch(
 
         from mixflow.executors import open_executor
 
-        n = max(1, min(jobs, len(todo))) if executor == "processes" else jobs
-        with open_executor(executor, n, initializer=_worker_init) as submit:
+        with open_executor(executor, jobs, tasks=len(todo), initializer=_worker_init) as submit:
             common = (tools, net_path, lengths, arterial, ramps, keep_xml)
             futs = {submit(_work, (specs[i], runs_dir / run_id(specs[i]), *common)): i for i in todo}
             pending = set(futs)

@@ -219,7 +219,6 @@ def noisy_observation(model: NetworkSpec, obs: Observation, cv: float, rng: np.r
     f_off = factors(len(A.f_exp))
     f_orig = factors(len(model.origin_nodes))
     leg_f = f_reg[np.asarray(A.leg_region, np.int64)]
-    route_origin = np.array([model.origin_nodes.index(rt.origin) for rt in model.routes], np.int64)
     state = obs.state
     if state is not None:
         state = type(state)(
@@ -227,7 +226,7 @@ def noisy_observation(model: NetworkSpec, obs: Observation, cv: float, rng: np.r
             state.K * f_cell[None, :, None],
             state.Kon * f_on[None, :, None],
             state.Koff * f_off[None, :, None],
-            state.queue * f_orig[route_origin],
+            state.queue * f_orig[np.asarray(A.y_origin_node, np.int64)],
             state.cum.copy(),
         )
     legs = obs.leg_accumulation

@@ -284,10 +284,9 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
 
     from mixflow.executors import open_executor
 
-    n_workers = min(jobs, len(todo)) if executor == "processes" else jobs
     try:
         with open_executor(
-            executor, n_workers, mp_context=ctx, initializer=_worker_init, initargs=(queue,)
+            executor, jobs, tasks=len(todo), mp_context=ctx, initializer=_worker_init, initargs=(queue,)
         ) as submit:  # on Dask no progress within a run (the queue stays here): each run's end is reported
             futs = {submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
             pending = set(futs)

@@ -187,9 +187,10 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
 
         from mixflow.executors import open_executor
 
-        n = min(max(1, study.jobs), len(todo)) if study.executor == "processes" else study.jobs
         # workers (and their SUMO children) end with this process, Ctrl-C included
-        with open_executor(study.executor, n, mp_context=ctx, initializer=procs.worker_init) as submit:
+        with open_executor(
+            study.executor, study.jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init
+        ) as submit:
             futs = [submit(_one, *t) for t in todo]
             for fut in as_completed(futs):
                 name, s = fut.result()

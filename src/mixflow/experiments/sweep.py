@@ -256,9 +256,12 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             from mixflow import procs
             from mixflow.executors import open_executor
 
-            jobs = min(spec.jobs, len(todo)) if spec.executor == "processes" else spec.jobs
             with open_executor(
-                spec.executor, jobs, initializer=procs.worker_init, mp_context=multiprocessing.get_context("spawn")
+                spec.executor,
+                spec.jobs,
+                tasks=len(todo),
+                initializer=procs.worker_init,
+                mp_context=multiprocessing.get_context("spawn"),
             ) as submit:
                 futs = {
                     submit(run_case, c.data, c.model_data, c.policy, c.seed, spec.plant, spec.sumo_mode): c
