@@ -34,7 +34,6 @@ class ModelPlant(PlantBase):
         self.spec = spec
         self._initial = state
         self.mu_per_s = spec.mu_per_s if mu_per_s is None else float(mu_per_s)
-        self._route_origin = np.array([spec.origin_nodes.index(rt.origin) for rt in spec.routes], int)
         self.compliance = spec.compliance if compliance is None else float(compliance)
         self.reset()
 
@@ -98,7 +97,7 @@ class ModelPlant(PlantBase):
                 for g in ("region_M", "region_F", "boundary_flow", "onramp_flow", "exp_out")
             }
         queue_by_origin = np.zeros(len(spec.origin_nodes))
-        np.add.at(queue_by_origin, self._route_origin, st.queue[0])
+        np.add.at(queue_by_origin, np.asarray(A.y_origin_node, np.int64), st.queue[0])
         return Observation(
             time_s=self._step * float(A.ts),
             step=self._step,
