@@ -30,6 +30,18 @@ def test_apply_setting_by_hand():
         apply_setting(d, "regions.Z.xi", 1.0)
     apply_setting(d, "regions.*.xi", 0.9)  # every region
     assert [r["xi"] for r in d["regions"]] == [0.9, 0.9]
+    # KEY*: the value there times the factor, each region its own
+    before = [r["critical_accumulation_veh"] for r in d["regions"]]
+    apply_setting(d, "regions.*.critical_accumulation_veh*", 0.85)
+    assert [r["critical_accumulation_veh"] for r in d["regions"]] == [x * 0.85 for x in before]
+    apply_setting(d, "behaviour.compliance*", 2)
+    assert d["behaviour"]["compliance"] == 0.5
+    with pytest.raises(KeyError, match="no value to scale"):
+        apply_setting(d, "regions.A.no_such_key*", 2.0)
+    with pytest.raises(KeyError, match="not a number"):
+        apply_setting(d, "regions.A.name*", 2.0)
+    with pytest.raises(KeyError, match="factor must be a number"):
+        apply_setting(d, "regions.A.xi*", "two")
 
 
 def _rows(path):
@@ -206,6 +218,81 @@ def test_plant_only_and_controller_only_keys(tmp_path, capsys):
     assert float(rows["ngnc"]["tts_veh_h"]) == pytest.approx(ngnc["tts_veh_h"], rel=1e-12)
     assert float(rows["perimeter"]["tts_veh_h"]) == pytest.approx(told["tts_veh_h"], rel=1e-12)
     assert told["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the belief made a difference
+
+
+def test_controller_model_file_and_demand_scale(tmp_path, capsys):
+    """--controller-model: the controller's model from another file (controller:KEY changes it, a plain key
+    both); --demand-scale: demand and initial load of both before the grid. Checked against a direct run."""
+    import tomli_w
+
+    from mixflow.calibration.plant import scaled_scenario
+    from mixflow.control.factory import make_policy
+
+    plant_path, model_path = tmp_path / "plant.toml", tmp_path / "model.toml"
+    plant_path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    believed = two_regions()
+    believed["regions"][1]["critical_accumulation_veh"] = 250.0  # what calibration might have said
+    model_path.write_bytes(tomli_w.dumps(believed).encode())
+    out = tmp_path / "sw"
+    argv = ["sweep", str(plant_path), "--policy", "perimeter", "--controller-model", str(model_path)]
+    argv += ["--demand-scale", "1.5", "--grid", "controller:regions.*.critical_accumulation_veh*=1.2"]
+    argv += ["--grid", "behaviour.compliance=0.25", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    (row,) = _rows(out / "runs.csv")
+    plant = scaled_scenario(two_regions(), 1.5)
+    model = scaled_scenario(believed, 1.5)
+    for r in model["regions"]:
+        r["critical_accumulation_veh"] *= 1.2
+    for d in (plant, model):
+        d["behaviour"]["compliance"] = 0.25
+    p_spec, m_spec = compile_spec(parse_scenario(plant)), compile_spec(parse_scenario(model))
+    direct = run_policy(p_spec, make_policy(p_spec, "perimeter", model=m_spec), progress=False).summary()
+    own = run_policy(p_spec, "perimeter", progress=False).summary()
+    assert float(row["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
+    assert direct["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the model file made a difference
+    # a model of another network, or an impossible scale: one line, status 2
+    other = two_regions()
+    other["expressways"][0]["cells"] = 13
+    model_path.write_bytes(tomli_w.dumps(other).encode())
+    for extra, words in (
+        (["--controller-model", str(model_path)], ["--controller-model", "expressway cells differ"]),
+        (["--demand-scale", "0"], ["--demand-scale", "(0, 3]"]),
+    ):
+        rc = main(["sweep", str(plant_path), "--policy", "ngnc", *extra, "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.strip().count("\n") == 0, err
+        assert all(w in err for w in words), err
+
+
+def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):
+    """--plant sumo --controller-model: the MPC plans on the calibrated model (n_cr 15% off here) against SUMO;
+    the row is a direct closed loop's, SUMO's count is exact."""
+    pytest.importorskip("libsumo")
+    from mixflow.plants.sumo import libsumo_missing
+
+    if libsumo_missing() is not None:
+        pytest.skip(libsumo_missing())
+    from mixflow.experiments.sweep import run_case
+
+    calibrated = PAPER.parent / "paper-sumo-meso.toml"
+    out = tmp_path / "sw"
+    argv = ["sweep", str(PAPER), "--plant", "sumo", "--controller-model", str(calibrated), "--demand-scale", "0.4"]
+    argv += ["--policy", "ngnc,cgc", "--grid", "simulation.horizon_s=600", "--grid", "control.mpc.particles=4"]
+    argv += ["--grid", "controller:regions.*.critical_accumulation_veh*=0.85", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    rows = {r["policy"]: r for r in _rows(out / "runs.csv")}
+    assert [rows[p]["error"] for p in ("ngnc", "cgc")] == ["", ""]
+    assert all(rows[p]["plant"] == "sumo" and float(rows[p]["conservation_error_veh"]) == 0 for p in rows)
+    from mixflow.experiments.sweep import _base
+
+    plant, model = _base(str(PAPER), 0.4), _base(str(calibrated), 0.4)
+    for d in (plant, model):
+        d["simulation"]["horizon_s"] = 600
+        d["control"]["mpc"].update(particles=4, seed=0)
+    for r in model["regions"]:
+        r["critical_accumulation_veh"] *= 0.85
+    direct = run_case(plant, model, "cgc", 0, "sumo", "meso")
+    assert direct["error"] == "" and float(rows["cgc"]["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
 
 
 def test_a_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import warnings
 
-__all__ = ["add_executor_argument", "checked_executor", "limits_from", "load"]
+__all__ = ["add_executor_argument", "check_controller_model", "checked_executor", "limits_from", "load"]
 
 
 def limits_from(args):
@@ -53,3 +53,18 @@ def checked_executor(args) -> str:
     if why is not None:
         raise UsageError(f"--executor: {why}")
     return args.executor
+
+
+def check_controller_model(scenario: str, path: str) -> None:
+    """A controller's model that does not describe the scenario's network fails now, in one line."""
+    from mixflow.control.factory import model_mismatch
+    from mixflow.errors import UsageError
+    from mixflow.model.spec import compile_spec
+    from mixflow.scenario import load_scenario
+
+    model = load_scenario(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        why = model_mismatch(compile_spec(load_scenario(scenario)), compile_spec(model))
+    if why is not None:
+        raise UsageError(f"--controller-model {path}: {why} ({scenario})")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mixflow.cli.common import add_executor_argument, checked_executor
+from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor
 from mixflow.experiments import casestudy as _casestudy
 from mixflow.experiments.casestudy import (
     READING_RUNS,
@@ -99,7 +99,7 @@ def _cmd_sumo(args) -> int:
         raise UsageError(f"--policies: unknown policy {bad[0]!r} (have {', '.join(SUMO_POLICIES)})")
     load_scenario(args.scenario)
     if args.controller_model is not None:
-        load_scenario(args.controller_model)
+        check_controller_model(args.scenario, args.controller_model)
     # --quick: 15 minutes at a fifth of the demand, a small swarm, the first seed only
     quick = dict(horizon_s=900.0, particles=8, iterations=4) if args.quick else {}
     study = SumoStudy(

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import tomllib
 
-from mixflow.cli.common import add_executor_argument, checked_executor
+from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor
 
 __all__ = ["add_sweep_parser"]
 
@@ -30,6 +31,20 @@ def add_sweep_parser(sub) -> None:
     p.add_argument("--seeds", type=int, default=1, metavar="N", help="seeds 0 .. N-1 per combination (default 1)")
     p.add_argument("--plant", choices=("model", "sumo"), default="model", help="what the runs control (default model)")
     p.add_argument("--sumo-mode", choices=("meso", "micro"), default=None, help="with --plant sumo (default meso)")
+    p.add_argument(
+        "--controller-model",
+        default=None,
+        metavar="SCENARIO",
+        help="the scenario the controller's model starts from (default: the scenario itself), e.g. the output of "
+        "`mixflow calibrate --network`; controller:KEY changes it",
+    )
+    p.add_argument(
+        "--demand-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="scale the demand and initial load of plant and controller's model before the grid (default 1)",
+    )
     add_executor_argument(p)
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="workers (default 2)")
     p.add_argument("--out", required=True, help="output directory (resumable)")
@@ -77,6 +92,10 @@ def _cmd(args) -> int:
         if why is not None:
             raise UsageError(why)
     load_scenario(args.scenario)  # a bad base scenario fails now, with its one-line message
+    if not (math.isfinite(args.demand_scale) and 0 < args.demand_scale <= 3):
+        raise UsageError(f"--demand-scale: must lie in (0, 3] (got {args.demand_scale:g})")
+    if args.controller_model is not None:
+        check_controller_model(args.scenario, args.controller_model)
     spec = SweepSpec(
         scenario=args.scenario,
         out=args.out,
@@ -87,6 +106,8 @@ def _cmd(args) -> int:
         sumo_mode=args.sumo_mode or "meso",
         executor=ex,
         jobs=args.jobs,
+        controller_model=args.controller_model,
+        demand_scale=args.demand_scale,
     )
     rows = run_sweep(spec, log=lambda s: print(s, flush=True))
     failed = [r for r in rows if r.get("error")]

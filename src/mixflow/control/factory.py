@@ -8,7 +8,7 @@ from mixflow.control.policy import POLICIES, FixedControlPolicy, NoControl, Poli
 from mixflow.errors import ScenarioError
 from mixflow.model.spec import NetworkSpec
 
-__all__ = ["make_policy", "parse_assignments"]
+__all__ = ["make_policy", "model_mismatch", "parse_assignments"]
 
 
 def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict]:
@@ -26,6 +26,25 @@ def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict
         else:
             out[kind][label] = val
     return out
+
+
+def model_mismatch(spec: NetworkSpec, model: NetworkSpec) -> str | None:
+    """Why ``model`` cannot be the controller's model of the plant ``spec`` (None: it can). The controls and
+    the observations are read by position, so both must have the same regions, boundaries, ramps and routes."""
+    for what, a, b in (
+        ("regions", spec.region_names, model.region_names),
+        ("expressways", spec.expressway_names, model.expressway_names),
+        ("boundaries", spec.boundary_labels, model.boundary_labels),
+        ("on-ramps", spec.onramp_labels, model.onramp_labels),
+        ("off-ramps", spec.offramp_labels, model.offramp_labels),
+        ("routes", [r.nodes for r in spec.routes], [r.nodes for r in model.routes]),
+    ):
+        if list(a) != list(b):
+            return f"its {what} differ from the plant's"
+    cells = lambda s: list(s.arrays.e_last - s.arrays.e_first)  # noqa: E731
+    if cells(spec) != cells(model):
+        return "its expressway cells differ from the plant's"
+    return None
 
 
 def make_policy(

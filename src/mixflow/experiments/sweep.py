@@ -51,6 +51,8 @@ class SweepSpec:
     sumo_mode: str = "meso"
     executor: str = "processes"
     jobs: int = 2
+    controller_model: str | None = None  # a scenario file the controller's model starts from (else the scenario)
+    demand_scale: float = 1.0  # every OD rate and initial load of both, before the grid (as ``reproduce``)
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,12 @@ PLANT_ONLY, CONTROLLER_ONLY = "plant:", "controller:"
 
 
 def apply_setting(data: dict, key: str, value) -> None:
-    """Set the dotted ``key`` of the scenario dict ``data`` to ``value`` (in place); KeyError with the reason."""
+    """Set the dotted ``key`` of the scenario dict ``data`` to ``value`` (in place); KeyError with the reason.
+    A key ending in ``*`` multiplies the value there by ``value`` instead (``regions.*.xi*``: every region's
+    xi, each times ``value``)."""
+    if key.endswith("*"):
+        _scale_setting(data, key[:-1], value)
+        return
     if key == "demand.scale":
         for d in data["demand"]:
             for k in ("rate_veh_s", "rates_veh_s"):
@@ -101,6 +108,37 @@ def apply_setting(data: dict, key: str, value) -> None:
     node[parts[-1]] = value
 
 
+def _scale_setting(data: dict, key: str, factor) -> None:
+    """``key`` times ``factor`` (in place), through :func:`apply_setting` so that names and ``*`` resolve alike."""
+    if isinstance(factor, bool) or not isinstance(factor, int | float):
+        raise KeyError(f"a factor must be a number (got {factor!r})")
+    parts = key.split(".")
+    if "*" in parts[:-1]:
+        i = parts.index("*")
+        entries = data
+        for part in parts[:i]:
+            entries = entries.get(part) if isinstance(entries, dict) else None
+        if not isinstance(entries, list):
+            raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
+        for x in entries:
+            _scale_setting(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), factor)
+        return
+    node = data
+    for i, part in enumerate(parts):
+        if isinstance(node, list):
+            named = [x for x in node if isinstance(x, dict) and x.get("name") == part]
+            node = named[0] if named else None
+        elif isinstance(node, dict):
+            node = node.get(part)
+        else:
+            node = None
+        if node is None:
+            raise KeyError(f"{'.'.join(parts[: i + 1])} has no value to scale")
+    if isinstance(node, bool) or not isinstance(node, int | float):
+        raise KeyError(f"{key} is not a number, cannot scale it")
+    apply_setting(data, key, node * float(factor))
+
+
 def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, params=()) -> str:
     from mixflow._version import __version__
 
@@ -120,17 +158,18 @@ def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, para
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def cases(spec: SweepSpec, base: dict) -> list[Case]:
+def cases(spec: SweepSpec, base: dict, model_base: dict | None = None) -> list[Case]:
     """Every run of the sweep, in grid order (the first key slowest), then policy, then seed. A key
-    ``plant:KEY`` changes only the plant's scenario, ``controller:KEY`` only the controller's model."""
+    ``plant:KEY`` changes only the plant's scenario, ``controller:KEY`` only the controller's model, which
+    starts from ``model_base`` where given (``--controller-model``), else from ``base``."""
     keys = [k for k, _ in spec.grid]
     out = []
     for combo in itertools.product(*[vals for _, vals in spec.grid]) if spec.grid else [()]:
         for policy in spec.policies:
             for seed in range(spec.seeds):
                 d = json.loads(json.dumps(base))
-                m = json.loads(json.dumps(base))
-                split = False
+                m = json.loads(json.dumps(base if model_base is None else model_base))
+                split = model_base is not None
                 err = None
                 for k, v in zip(keys, combo, strict=True):
                     targets = [d, m]
@@ -219,17 +258,31 @@ def _warm_up(base: dict) -> None:
     simulate(spec, initial_state(spec), controls=np.ones(spec.n_controls), n_steps=1, record=True, parallel=False)
 
 
+def _base(path: str, scale: float) -> dict:
+    """The scenario file as a dict, its demand and initial load times ``scale`` (as ``reproduce --demand-scale``)."""
+    from mixflow.scenario import load_scenario, scenario_to_dict
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = scenario_to_dict(load_scenario(path))
+    if scale != 1.0:  # untouched otherwise, so that the runs' fingerprints stay what they were
+        from mixflow.calibration.plant import scaled_scenario
+
+        d = scaled_scenario(d, scale)
+    return d
+
+
 def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
     from concurrent.futures import as_completed
 
     from mixflow.io import write_json
     from mixflow.outdir import locked, prepare_resumable
-    from mixflow.scenario import load_scenario, scenario_to_dict
 
-    base = scenario_to_dict(load_scenario(spec.scenario))
+    base = _base(spec.scenario, spec.demand_scale)
+    model_base = None if spec.controller_model is None else _base(spec.controller_model, spec.demand_scale)
     out = Path(spec.out)
-    all_cases = cases(spec, base)
+    all_cases = cases(spec, base, model_base)
     rows: dict[str, dict] = {}
     with locked(out):
         prepare_resumable(out)
