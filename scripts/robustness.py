@@ -4,8 +4,9 @@
         --figure docs/img/robustness.png
 
 Each folder is a finished `mixflow sweep ... --policy ngnc,ncgc,cgc --seeds N --grid KEY=V1,V2,...`; every
-value of its key is a row: NGNC's TTS, and NCGC's and CGC's TTS gain over NGNC, the mean over the seeds and
-their range (each seed's gain against NGNC, which has no seed). Prints the Markdown table; writes the figure
+value of its key is a row: NGNC's TTS (the mean over the seeds), and NCGC's and CGC's TTS gain over NGNC, the
+mean over the seeds and their range (each seed's gain against the NGNC run of its seed: on the model plant
+NGNC has no seed, on SUMO the seed is also SUMO's). Prints the Markdown table; writes the figure
 (bars: the mean gain, whiskers: the seeds' range) where asked.
 """
 
@@ -29,14 +30,15 @@ def rows_of(folder: Path) -> list[dict]:
     key = keys[0]
     out = []
     for value, g in df.groupby(key, sort=False):
-        ngnc = g[g.policy == "ngnc"]["tts_veh_h"]
-        if ngnc.nunique() != 1:
-            sys.exit(f"{folder}: NGNC differs between seeds at {key} = {value}")
-        base = float(ngnc.iloc[0])
-        row = {"key": key, "value": value, "ngnc": base, "seeds": int(g["seed"].nunique())}
+        # each seed's gain against the NGNC run of the same seed: on the model plant NGNC has no seed (all
+        # equal), on SUMO the seed is SUMO's too
+        ngnc = g[g.policy == "ngnc"].set_index("seed")["tts_veh_h"].sort_index()
+        row = {"key": key, "value": value, "ngnc": float(ngnc.mean()), "seeds": int(g["seed"].nunique())}
         for pol in ("ncgc", "cgc"):
-            t = g[g.policy == pol].sort_values("seed")["tts_veh_h"].to_numpy(float)
-            gain = 100.0 * (t / base - 1.0)
+            t = g[g.policy == pol].set_index("seed")["tts_veh_h"].sort_index()
+            if list(t.index) != list(ngnc.index):
+                sys.exit(f"{folder}: {pol} and ngnc ran different seeds at {key} = {value}")
+            gain = 100.0 * (t.to_numpy(float) / ngnc.to_numpy(float) - 1.0)
             row[pol] = float(t.mean())
             row[f"{pol}_gain"] = float(gain.mean())
             row[f"{pol}_lo"], row[f"{pol}_hi"] = float(gain.min()), float(gain.max())
@@ -57,7 +59,7 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def figure(rows: list[dict], path: Path) -> None:
+def figure(rows: list[dict], path: Path, title: str | None = None) -> None:
     import numpy as np
 
     from mixflow.plotting import _plt, save_figure
@@ -76,11 +78,12 @@ def figure(rows: list[dict], path: Path) -> None:
         "control.mpc.measurement.noise_cv": "meas. noise",
         "plant:demand.scale": "plant demand",
         "controller:behaviour.compliance": "assumed ε",
+        "controller:regions.*.critical_accumulation_veh*": "model n_cr ×",
     }
     ax.set_xticks(x, [f"{short.get(r['key'], r['key'])}\n= {r['value']:g}" for r in rows], fontsize=7)
     ax.set_ylabel("TTS change vs NGNC (%)")
-    ax.set_title(f"Gain over NGNC under each perturbation (bars: mean of {rows[0]['seeds']} seeds, whiskers: range)",
-                 fontsize=9)  # fmt: skip
+    seeds = f"bars: mean of {rows[0]['seeds']} seeds, whiskers: range"
+    ax.set_title(f"{title} ({seeds})" if title else f"Gain over NGNC under each perturbation ({seeds})", fontsize=9)
     ax.legend(fontsize=8)
     save_figure(fig, path)
 
@@ -89,11 +92,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--figure", type=Path, default=None)
+    ap.add_argument("--title", default=None, help="the figure's title (default: the seeds' count)")
     args = ap.parse_args()
     rows = [r for f in args.folders for r in rows_of(f)]
     print(table(rows))
     if args.figure is not None:
-        figure(rows, args.figure)
+        figure(rows, args.figure, args.title)
 
 
 if __name__ == "__main__":
