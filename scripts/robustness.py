@@ -65,7 +65,7 @@ def figure(rows: list[dict], path: Path, title: str | None = None) -> None:
     from mixflow.plotting import _plt, save_figure
 
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(9, 3.6))
+    fig, ax = plt.subplots(figsize=(10.5, 3.6))
     x = np.arange(len(rows))
     for i, pol in enumerate(("ncgc", "cgc")):
         m = np.array([r[pol + "_gain"] for r in rows])

@@ -369,3 +369,27 @@ def test_gain_tables_by_hand():
     assert got[("ncgc", "ngnc")].loc[0.6, 0] == pytest.approx(-10.0)
     assert got[("cgc", "ncgc")].loc[1.0, 0] == pytest.approx(100 * (80 / 90 - 1))
     assert math.isnan(got[("cgc", "ngnc")].loc[1.0, 1])
+
+
+def test_robustness_script_pairs_each_seed_with_its_own_ngnc(tmp_path):
+    """scripts/robustness.py: a seed's gain is against the NGNC run of the same seed (SUMO's seed differs)."""
+    import importlib.util
+    from pathlib import Path
+
+    import pandas as pd
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "robustness.py"
+    mod_spec = importlib.util.spec_from_file_location("robustness", path)
+    rb = importlib.util.module_from_spec(mod_spec)
+    mod_spec.loader.exec_module(rb)
+    rows = []
+    for seed, (ngnc, ncgc, cgc) in enumerate([(100.0, 90.0, 80.0), (200.0, 210.0, 150.0)]):
+        for pol, tts in (("ngnc", ngnc), ("ncgc", ncgc), ("cgc", cgc)):
+            rows.append({"policy": pol, "seed": seed, "plant:demand.scale": 1.1, "error": "", "tts_veh_h": tts})
+    (tmp_path / "runs.csv").write_text(pd.DataFrame(rows).to_csv(index=False))
+    (r,) = rb.rows_of(tmp_path)
+    assert r["ngnc"] == 150.0 and r["seeds"] == 2
+    # seed 0: 90 / 100 and 80 / 100; seed 1: 210 / 200 and 150 / 200 (against the mean, 150: -40% and +40%)
+    assert r["ncgc_gain"] == pytest.approx(-2.5) and (r["ncgc_lo"], r["ncgc_hi"]) == pytest.approx((-10, 5))
+    assert r["cgc_gain"] == pytest.approx(-22.5) and (r["cgc_lo"], r["cgc_hi"]) == pytest.approx((-25, -20))
+    assert "| `plant:demand.scale = 1.1` | 150 | -2.5% (-10.0 … +5.0) | -22.5% (-25.0 … -20.0) |" in rb.table([r])

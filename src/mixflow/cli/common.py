@@ -67,4 +67,4 @@ def check_controller_model(scenario: str, path: str) -> None:
         warnings.simplefilter("ignore")
         why = model_mismatch(compile_spec(load_scenario(scenario)), compile_spec(model))
     if why is not None:
-        raise UsageError(f"--controller-model {path}: {why} ({scenario})")
+        raise UsageError(f"{path}: --controller-model: {why}")

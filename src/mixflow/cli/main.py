@@ -106,23 +106,13 @@ def _controller_model(args, spec, limits):
     model = None
     if args.controller_model is not None:
         _, model = load(args.controller_model, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
-        _check_same_network(args.controller_model, model, spec)
+        from mixflow.control.factory import model_mismatch
+
+        why = model_mismatch(spec, model)
+        if why is not None:
+            raise UsageError(f"{args.controller_model}: --controller-model: {why}")
     estimator = make_estimator(args.estimator or "measured") if (mpc and args.plant == "sumo") else None
     return model, estimator
-
-
-def _check_same_network(path: str, model, spec) -> None:
-    """The controller's model must have the plant's regions, expressways, routes and controls."""
-    for what, a, b in (
-        ("regions", model.region_names, spec.region_names),
-        ("expressways", model.expressway_names, spec.expressway_names),
-        ("routes", [r.label for r in model.routes], [r.label for r in spec.routes]),
-        ("controls", model.control_labels, spec.control_labels),
-        ("time step", [float(model.arrays.ts)], [float(spec.arrays.ts)]),
-        ("steps", [model.n_steps, model.steps_per_control], [spec.n_steps, spec.steps_per_control]),
-    ):
-        if list(a) != list(b):
-            raise UsageError(f"{path}: --controller-model: its {what} differ from the scenario's ({list(a)[:4]} ...)")
 
 
 def _make_plant(args, spec, policy):

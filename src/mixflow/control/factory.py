@@ -29,21 +29,21 @@ def parse_assignments(items: list[str], source: str = "--set") -> dict[str, dict
 
 
 def model_mismatch(spec: NetworkSpec, model: NetworkSpec) -> str | None:
-    """Why ``model`` cannot be the controller's model of the plant ``spec`` (None: it can). The controls and
-    the observations are read by position, so both must have the same regions, boundaries, ramps and routes."""
+    """Why ``model`` cannot be the controller's model of the plant ``spec`` (None: it can). Controls and
+    observations are read by position, so both need the same regions, expressways and their cells, routes,
+    controls and clock."""
+    cells = lambda s: list(s.arrays.e_last - s.arrays.e_first)  # noqa: E731
     for what, a, b in (
-        ("regions", spec.region_names, model.region_names),
-        ("expressways", spec.expressway_names, model.expressway_names),
-        ("boundaries", spec.boundary_labels, model.boundary_labels),
-        ("on-ramps", spec.onramp_labels, model.onramp_labels),
-        ("off-ramps", spec.offramp_labels, model.offramp_labels),
-        ("routes", [r.nodes for r in spec.routes], [r.nodes for r in model.routes]),
+        ("regions", model.region_names, spec.region_names),
+        ("expressways", model.expressway_names, spec.expressway_names),
+        ("expressway cells", cells(model), cells(spec)),
+        ("routes", [r.label for r in model.routes], [r.label for r in spec.routes]),
+        ("controls", model.control_labels, spec.control_labels),
+        ("time step", [float(model.arrays.ts)], [float(spec.arrays.ts)]),
+        ("steps", [model.n_steps, model.steps_per_control], [spec.n_steps, spec.steps_per_control]),
     ):
         if list(a) != list(b):
-            return f"its {what} differ from the plant's"
-    cells = lambda s: list(s.arrays.e_last - s.arrays.e_first)  # noqa: E731
-    if cells(spec) != cells(model):
-        return "its expressway cells differ from the plant's"
+            return f"its {what} differ from the scenario's ({list(a)[:4]} ...)"
     return None
 
 

@@ -9,7 +9,11 @@ the value). ``plant:KEY`` changes the plant alone and ``controller:KEY`` the con
 MPC predicts with it, assuming its behaviour; ALINEA and PI take their set-points from it): the controller's
 model made to differ from the plant, e.g. ``plant:demand.scale`` (demand the controller does not expect),
 ``controller:behaviour.compliance`` (a compliance other than the travellers'),
-``plant:regions.SR1.critical_accumulation_veh`` (an MFD off). Every run's scenario is validated as a
+``plant:regions.SR1.critical_accumulation_veh`` (an MFD off). A key ending in ``*`` multiplies the value there
+instead of setting it (``controller:regions.*.critical_accumulation_veh*``: each region's own n_cr times the
+value). The controller's model starts from ``controller_model`` where given (``--controller-model``: another
+scenario of the same network, the calibrated one of ``mixflow calibrate --network``), and ``demand_scale``
+scales demand and initial load of both before the grid (``--demand-scale``, as ``reproduce``'s). Every run's scenario is validated as a
 scenario file is: a bad key or value makes that run fail, recorded with its error, and the sweep goes on.
 
 Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
