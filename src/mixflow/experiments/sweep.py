@@ -13,8 +13,9 @@ model made to differ from the plant, e.g. ``plant:demand.scale`` (demand the con
 instead of setting it (``controller:regions.*.critical_accumulation_veh*``: each region's own n_cr times the
 value). The controller's model starts from ``controller_model`` where given (``--controller-model``: another
 scenario of the same network, the calibrated one of ``mixflow calibrate --network``), and ``demand_scale``
-scales demand and initial load of both before the grid (``--demand-scale``, as ``reproduce``'s). Every run's scenario is validated as a
-scenario file is: a bad key or value makes that run fail, recorded with its error, and the sweep goes on.
+scales demand and initial load of both before the grid (``--demand-scale``, as ``reproduce``'s). Every run's
+scenario is validated as a scenario file is: a bad key or value makes that run fail, recorded with its error,
+and the sweep goes on.
 
 Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
 plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically
@@ -85,17 +86,9 @@ def apply_setting(data: dict, key: str, value) -> None:
                 if d.get(k) is not None:
                     d[k] = [x * float(value) for x in d[k]] if isinstance(d[k], list) else d[k] * float(value)
         return
-    parts = key.split(".")
-    if "*" in parts[:-1]:  # every entry of a list of named tables: regions.*.xi
-        i = parts.index("*")
-        entries = data
-        for part in parts[:i]:
-            entries = entries.get(part) if isinstance(entries, dict) else None
-        if not isinstance(entries, list):
-            raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
-        for x in entries:
-            apply_setting(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), value)
+    if _for_each_entry(data, key, apply_setting, value):
         return
+    parts = key.split(".")
     node = data
     for i, part in enumerate(parts[:-1]):
         if isinstance(node, list):  # a list of named tables: regions, expressways
@@ -112,21 +105,30 @@ def apply_setting(data: dict, key: str, value) -> None:
     node[parts[-1]] = value
 
 
+def _for_each_entry(data: dict, key: str, fn, value) -> bool:
+    """A key through every entry of a list of named tables (``regions.*.xi``): ``fn(data, key, value)`` with
+    each entry's name for the ``*``; False (nothing done) where ``key`` has no ``*``."""
+    parts = key.split(".")
+    if "*" not in parts[:-1]:
+        return False
+    i = parts.index("*")
+    entries = data
+    for part in parts[:i]:
+        entries = entries.get(part) if isinstance(entries, dict) else None
+    if not isinstance(entries, list):
+        raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
+    for x in entries:
+        fn(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), value)
+    return True
+
+
 def _scale_setting(data: dict, key: str, factor) -> None:
     """``key`` times ``factor`` (in place), through :func:`apply_setting` so that names and ``*`` resolve alike."""
     if isinstance(factor, bool) or not isinstance(factor, int | float):
         raise KeyError(f"a factor must be a number (got {factor!r})")
-    parts = key.split(".")
-    if "*" in parts[:-1]:
-        i = parts.index("*")
-        entries = data
-        for part in parts[:i]:
-            entries = entries.get(part) if isinstance(entries, dict) else None
-        if not isinstance(entries, list):
-            raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
-        for x in entries:
-            _scale_setting(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), factor)
+    if _for_each_entry(data, key, _scale_setting, factor):
         return
+    parts = key.split(".")
     node = data
     for i, part in enumerate(parts):
         if isinstance(node, list):
