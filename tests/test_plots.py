@@ -210,6 +210,25 @@ def test_ngnc_overview_has_no_control_and_no_empty_panel(ngnc):
     _close(fig)
 
 
+def test_a_panel_of_hundreds_of_lines_draws_the_ones_that_vary_most(ngnc, monkeypatch):
+    """A city's route shares: past MAX_LINES lines a panel draws (and names) only those of widest range."""
+    from mixflow import plotting
+
+    t = np.linspace(0.0, 1.0, len(ngnc.time_s))
+    rng = np.random.default_rng(0)
+    spans = rng.permutation(40).astype(float)  # line i moves over spans[i]
+    series = [(f"route {i}", 0.5 + spans[i] / 100.0 * np.sin(6 * t)) for i in range(40)]
+    monkeypatch.setattr(plotting, "_overview_panels", lambda res: [dict(key="guidance", title="Shares",
+                        ylabel="θ̂ (–)", series=series, control=True)])  # fmt: skip
+    fig = _drawn(plot_run(ngnc, "overview"))
+    (ax,) = fig.axes
+    want = [f"route {i}" for i in range(40) if spans[i] >= 24]  # the 16 widest, in their order
+    assert [ln.get_label() for ln in ax.lines] == want
+    assert len(ax.get_legend().get_texts()) == plotting.MAX_LINES == 16
+    assert "the 16 of 40 that vary most" in ax.get_title(loc="left")
+    _close(fig)
+
+
 def test_fixed_overview_panels(fixed, spec):
     before = (fixed.records.copy(), fixed.controls.copy())
     fig = _drawn(plot_run(fixed, "overview"))

@@ -329,6 +329,20 @@ def _overview_panels(res) -> list[dict]:
     return panels
 
 
+#: the most lines an overview panel draws and names; past it, the ones that vary most
+MAX_LINES = 16
+
+
+def _most_varying(series: list, n: int = MAX_LINES) -> list:
+    """``series`` ((label, values) pairs) if there are at most ``n``, else the ``n`` whose values span the
+    widest range, in their order."""
+    if len(series) <= n:
+        return series
+    span = np.array([float(np.ptp(y)) if len(y) else 0.0 for _, y in series])
+    keep = np.sort(np.argsort(-span, kind="stable")[:n])
+    return [series[i] for i in keep]
+
+
 def _overview(res):
     plt = _plt()
     spec = res.spec
@@ -339,14 +353,17 @@ def _overview(res):
     )
     for ax, p in zip(axs[:, 0], panels, strict=True):
         ax.set_gid(f"overview:{p['key']}")
-        for (label, y), (c, ls) in zip(p["series"], line_styles(len(p["series"])), strict=True):
+        series, title = _most_varying(p["series"]), p["title"]
+        if len(series) < len(p["series"]):  # a city's hundreds of route shares: name the ones that move
+            title += f"; the {len(series)} of {len(p['series'])} that vary most (all: the run's time series)"
+        for (label, y), (c, ls) in zip(series, line_styles(len(series)), strict=True):
             if p.get("control"):
                 ax.step(t, y, where="post", color=c, ls=ls, lw=1.4, label=label)
             else:
                 ax.plot(t, y, color=c, ls=ls, lw=1.4, label=label)
         if p.get("control"):
             ax.set_ylim(-0.05, 1.05)
-        ax.set_title(p["title"], loc="left", fontsize=10)
+        ax.set_title(title, loc="left", fontsize=10)
         ax.set_ylabel(p["ylabel"])
         ax.grid(alpha=0.3)
         legend_outside(ax)
