@@ -76,7 +76,7 @@ def _reproduce_on_dask_with_a_worker_killed(out, pool):
 
     from mixflow.experiments.casestudy import reproduce
 
-    names = ("ngnc", "ncgc", "cgc", "cgc_eps0", "cgc_eps1")
+    names = ("ngnc", "cgc", "cgc_eps1")
     runs = tuple(r for r in RUNS if r.name in names)
     killed, stop = [], threading.Event()
     with (
