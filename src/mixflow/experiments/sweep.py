@@ -89,6 +89,12 @@ def apply_setting(data: dict, key: str, value) -> None:
     if _for_each_entry(data, key, apply_setting, value):
         return
     parts = key.split(".")
+    _table(data, parts, create=True)[parts[-1]] = value
+
+
+def _table(data: dict, parts: list[str], *, create: bool) -> dict:
+    """The table of ``data`` that holds the last of the dotted ``parts``, entries of a list of named tables
+    (regions, expressways) found by their name; tables the scenario leaves out are made where ``create``."""
     node = data
     for i, part in enumerate(parts[:-1]):
         if isinstance(node, list):  # a list of named tables: regions, expressways
@@ -97,12 +103,14 @@ def apply_setting(data: dict, key: str, value) -> None:
                 raise KeyError(f"{'.'.join(parts[:i])} has no entry named {part!r}")
             node = named[0]
         elif isinstance(node, dict):
+            if not create and part not in node:
+                raise KeyError(f"{'.'.join(parts[: i + 1])} is not in the scenario")
             node = node.setdefault(part, {})
         else:
             raise KeyError(f"{'.'.join(parts[: i + 1])} is a value, not a table")
     if not isinstance(node, dict):
         raise KeyError(f"{'.'.join(parts[:-1])} is not a table")
-    node[parts[-1]] = value
+    return node
 
 
 def _for_each_entry(data: dict, key: str, fn, value) -> bool:
@@ -123,26 +131,19 @@ def _for_each_entry(data: dict, key: str, fn, value) -> bool:
 
 
 def _scale_setting(data: dict, key: str, factor) -> None:
-    """``key`` times ``factor`` (in place), through :func:`apply_setting` so that names and ``*`` resolve alike."""
+    """``key`` times ``factor`` (in place); names and ``*`` resolve as in :func:`apply_setting`."""
     if isinstance(factor, bool) or not isinstance(factor, int | float):
         raise KeyError(f"a factor must be a number (got {factor!r})")
     if _for_each_entry(data, key, _scale_setting, factor):
         return
     parts = key.split(".")
-    node = data
-    for i, part in enumerate(parts):
-        if isinstance(node, list):
-            named = [x for x in node if isinstance(x, dict) and x.get("name") == part]
-            node = named[0] if named else None
-        elif isinstance(node, dict):
-            node = node.get(part)
-        else:
-            node = None
-        if node is None:
-            raise KeyError(f"{'.'.join(parts[: i + 1])} has no value to scale")
-    if isinstance(node, bool) or not isinstance(node, int | float):
+    table = _table(data, parts, create=False)
+    if table.get(parts[-1]) is None:
+        raise KeyError(f"{key} has no value to scale")
+    value = table[parts[-1]]
+    if isinstance(value, bool) or not isinstance(value, int | float):
         raise KeyError(f"{key} is not a number, cannot scale it")
-    apply_setting(data, key, node * float(factor))
+    table[parts[-1]] = value * float(factor)
 
 
 def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, params=()) -> str:
