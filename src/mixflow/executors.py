@@ -59,14 +59,8 @@ def open_executor(name: str, jobs: int, *, tasks: int | None = None, initializer
             jobs = max(1, min(jobs, int(tasks)))
         from mixflow import procs
 
-        holder = {}
-
-        def submit_none(pool):
-            holder["pool"] = pool
-            return []
-
-        with procs.worker_pool(jobs, submit_none, mp_context=mp_context, initializer=initializer, initargs=initargs):
-            yield holder["pool"].submit
+        with procs.worker_pool(jobs, mp_context=mp_context, initializer=initializer, initargs=initargs) as submit:
+            yield submit
         return
     try:
         import dask

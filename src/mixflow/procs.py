@@ -246,13 +246,13 @@ def end_pool(pool) -> None:
 
 
 @contextmanager
-def worker_pool(jobs: int, submit, *, mp_context=None, initializer=None, initargs=()):
+def worker_pool(jobs: int, *, mp_context=None, initializer=None, initargs=()):
     """A ``ProcessPoolExecutor`` whose workers end with this process and leave Ctrl-C to it.
 
-    ``submit(pool)`` submits the work and returns the futures; it runs while SIGINT and SIGTERM are
-    held back (starting a pool is not interrupt-safe), in this thread (see the module's caveat).
-    The block gets ``(pool, futures)``; SIGTERM to this process unwinds like Ctrl-C; on any exit
-    with an exception the workers are terminated and waited for, without being interrupted again.
+    The block gets ``submit(fn, *args)`` -> a future; each submit runs while SIGINT and SIGTERM are held
+    back (a submit may start a worker, which is not interrupt-safe), in this thread (see the module's
+    caveat). SIGTERM to this process unwinds like Ctrl-C; on any exit with an exception the workers are
+    terminated and waited for, without being interrupted again.
     """
     from concurrent.futures import ProcessPoolExecutor
 
@@ -266,8 +266,12 @@ def worker_pool(jobs: int, submit, *, mp_context=None, initializer=None, initarg
                     initializer=initializer,
                     initargs=initargs,
                 )
-                futures = submit(pool)
-            yield pool, futures
+
+            def submit(fn, *args):
+                with interrupts_deferred():
+                    return pool.submit(fn, *args)
+
+            yield submit
             pool.shutdown(wait=True)
         except BaseException:
             if pool is not None:
