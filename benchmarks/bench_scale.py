@@ -1,10 +1,12 @@
 """How mixflow's cost grows with the network: generated rows and grids of k regions (`mixflow generate`).
 
-For each layout: the routes and controls of the compiled scenario, the model's microseconds per particle-step
-(P = 40 candidate sequences, one thread, 60 steps, median of --repeats), the wall time and peak memory of a
-whole `mixflow run --policy ngnc` command (3 h, plots and files included; a fresh process each), and CGC's
-seconds per decision over the first --decisions decisions (the scenario's MPC settings, one thread), with
-per-OD guidance and with regional guidance (`[control.mpc] guidance = "regional"`, control/guidance.py).
+For each layout: the routes and controls of the compiled scenario, the model's microseconds per
+particle-step (P = 40 candidate sequences, one thread, 60 steps, median of --repeats), by route (what
+plants run) and compact (vehicles by remaining path, what the MPC predicts with: mixflow.model.compact;
+the two timed in turn), the wall time and peak memory of a whole `mixflow run --policy ngnc` command
+(3 h, plots and files included; a fresh process each), and CGC's seconds per decision over the first
+--decisions decisions (the scenario's MPC settings, one thread), with per-OD guidance and with regional
+guidance (`[control.mpc] guidance = "regional"`, control/guidance.py).
 
     python benchmarks/bench_scale.py [--sizes row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16]
                                      [--repeats 5] [--decisions 2] [--cgc-max-controls 400] [--json]
@@ -52,23 +54,25 @@ def _ngnc_command(path: Path, out: Path) -> tuple[float, float]:
     return float(wall), float(rss_kib) / 1024.0
 
 
-def _per_particle_step(spec, repeats: int, P: int = 40, steps: int = 60) -> float:
+def _per_particle_step(spec, repeats: int, P: int = 40, steps: int = 60) -> tuple[float, float]:
+    """(by route, compact) microseconds per particle-step, medians of ``repeats`` calls taken in turn."""
     from mixflow import initial_state, simulate
 
     rng = np.random.default_rng(0)
     st = initial_state(spec, P)
     ctrl = rng.uniform(0, 1, (P, -(-steps // spec.steps_per_control), spec.n_controls))
 
-    def run():
-        simulate(spec, st, controls=ctrl, n_steps=steps, record=False, parallel=False)
+    def run(compact):
+        simulate(spec, st, controls=ctrl, n_steps=steps, record=False, parallel=False, compact=compact)
 
-    run()
-    times = []
+    run(False), run(True)
+    times = ([], [])
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) / (P * steps) * 1e6
+        for compact in (False, True):
+            t0 = time.perf_counter()
+            run(compact)
+            times[compact].append(time.perf_counter() - t0)
+    return tuple(statistics.median(t) / (P * steps) * 1e6 for t in times)
 
 
 def _cgc_per_decision(data: dict, decisions: int, guidance: str = "od") -> float:
@@ -106,8 +110,8 @@ def main() -> None:
 
     rows = []
     if not args.json:
-        print(f"{'layout':>8} {'routes':>7} {'controls':>9} {'us/particle-step':>17} {'NGNC wall s':>12} "
-              f"{'peak MiB':>9} {'CGC s/decision':>15} {'regional':>9}")  # fmt: skip
+        print(f"{'layout':>8} {'routes':>7} {'controls':>9} {'us/particle-step':>17} {'compact':>8} "
+              f"{'NGNC wall s':>12} {'peak MiB':>9} {'CGC s/decision':>15} {'regional':>9}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for item in args.sizes.split(","):
             layout, k = item.split(":")
@@ -117,7 +121,7 @@ def main() -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 spec = compile_spec(parse_scenario(json.loads(json.dumps(data))))
-            us = _per_particle_step(spec, args.repeats)
+            us, us_compact = _per_particle_step(spec, args.repeats)
             wall, mib = _ngnc_command(path, Path(tmp) / f"out-{layout}{k}")
             small = spec.n_controls <= args.cgc_max_controls
             cgc = _cgc_per_decision(data, args.decisions) if small else None
@@ -127,6 +131,7 @@ def main() -> None:
                 "routes": len(spec.routes),
                 "controls": spec.n_controls,
                 "us_per_particle_step": round(us, 3),
+                "compact_us_per_particle_step": round(us_compact, 3),
                 "ngnc_wall_s": round(wall, 2),
                 "ngnc_peak_mib": round(mib, 0),
                 "cgc_s_per_decision": None if cgc is None else round(cgc, 3),
@@ -136,8 +141,8 @@ def main() -> None:
             if not args.json:
                 c = "-" if cgc is None else f"{cgc:.2f}"
                 cr = "-" if cgc_r is None else f"{cgc_r:.2f}"
-                print(f"{row['layout']:>8} {row['routes']:>7} {row['controls']:>9} {us:>17.2f} {wall:>12.2f} "
-                      f"{mib:>9.0f} {c:>15} {cr:>9}", flush=True)  # fmt: skip
+                print(f"{row['layout']:>8} {row['routes']:>7} {row['controls']:>9} {us:>17.2f} {us_compact:>8.2f} "
+                      f"{wall:>12.2f} {mib:>9.0f} {c:>15} {cr:>9}", flush=True)  # fmt: skip
     if args.json:
         print(json.dumps(rows))
 

@@ -12,10 +12,12 @@ batched model call, so any optimiser -- PSO, CMA-ES, differential evolution -- c
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from mixflow.model import equations as eq
+from mixflow.model.compact import compact_state
 from mixflow.model.records import NonFiniteError
 from mixflow.model.simulate import simulate
 from mixflow.model.spec import NetworkSpec
@@ -78,7 +80,7 @@ class MPCProblem:
         X = np.atleast_2d(X)
         ro = simulate(
             self.model,
-            self.state.repeat(X.shape[0]),
+            (self.state if self.terminal_cost else self._compact_state).repeat(X.shape[0]),
             controls=self.controls(X),
             demand=self.demand,
             mu_per_s=self.mu_per_s,
@@ -94,6 +96,12 @@ class MPCProblem:
                 "a parameter of the scenario is probably out of range"
             )
         return val
+
+    @cached_property
+    def _compact_state(self):
+        """The start state in the compact model (mixflow.model.compact: the same TTS with fewer classes),
+        which the prediction runs unless the terminal cost needs the per-route state at its end."""
+        return compact_state(self.model, self.state)
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         return self.objective(X)

@@ -97,6 +97,7 @@ LEG_WORK = _work_record(  # [l]
     "demand",  # n^y v / ATL, eqs. (14)-(17)
     "phi",  # the share of it the leg's exit admits (1: trips that end)
     "dn",  # dn^y / dt, eq. (18)
+    "time",  # its travel time: ATL / v (21), or ATL / (v phi) when queue-aware
 )
 BOUNDARY_WORK = _work_record(  # [b]
     "demand",  # u M: the perimeter-controlled demand of the legs leaving over it, eq. (19)
@@ -312,14 +313,22 @@ def _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr, off_cls):
         else:
             for j in range(Koff.shape[1]):
                 off_cls[f, j] = 0.0
+    queue_aware = S.tt_queue_aware == 1
     for lg in range(leg.shape[0]):
         L = S.leg[lg]
         if L.end == LEG_END_BOUNDARY:
-            leg[lg].phi = bnd[L.exit].admitted
+            phi = bnd[L.exit].admitted
         elif L.end == LEG_END_ONRAMP:
-            leg[lg].phi = onr[L.exit].admitted
+            phi = onr[L.exit].admitted
         else:
-            leg[lg].phi = 1.0
+            phi = 1.0
+        leg[lg].phi = phi
+        # (21), for the route times: ATL / v, or ATL / (v phi) in the queue-aware reading (docs/model.md:
+        # the leg's vehicles leave at phi of the MFD rate)
+        if queue_aware:
+            leg[lg].time = L.atl * reg[L.region].inv_speed / max(phi, _PHI_MIN)
+        else:
+            leg[lg].time = L.atl * reg[L.region].inv_speed
 
 
 # ---------------------------------------------------------------- IV: route choice
@@ -328,7 +337,6 @@ def _route_times(S, reg, leg, tt_cum, onr, offr, route):
     """Eqs. (21)-(31): the travel time of every route of an OD pair with a choice. A region leg
     takes ATL / v (21), or ATL / (v phi) in the queue-aware reading (docs/model.md); an expressway
     leg its on-ramp (22), its mainline cells (24, a sum over cells) and its off-ramp (23)."""
-    queue_aware = S.tt_queue_aware == 1
     for d in range(S.od.shape[0]):
         od = S.od[d]
         if od.nroutes == 1:
@@ -336,12 +344,8 @@ def _route_times(S, reg, leg, tt_cum, onr, offr, route):
         for y in range(od.route0, od.route0 + od.nroutes):
             rt = S.route[y]
             t = 0.0
-            for lg in range(rt.leg0, rt.leg0 + rt.nlegs):
-                L = S.leg[lg]
-                if queue_aware:  # the leg's vehicles leave at phi of the MFD rate: ATL / (v phi)
-                    t += L.atl * reg[L.region].inv_speed / max(leg[lg].phi, _PHI_MIN)
-                else:  # (21)
-                    t += L.atl * reg[L.region].inv_speed
+            for i in range(rt.leg0, rt.leg0 + rt.nlegs):
+                t += leg[S.route_leg[i]].time  # (21), its legs' times set by _exit_admission
             if rt.exp >= 0:
                 t += tt_cum[rt.exp_b + 1] - tt_cum[rt.exp_a]
                 if rt.onramp >= 0:
@@ -495,15 +499,15 @@ def _origin_admission(S, queue, reg, route):
     for r in range(reg.shape[0]):
         reg[r].origin_want = 0.0
     for y in range(queue.shape[0]):
-        lg = S.route[y].first_leg
-        if lg >= 0:
-            reg[S.leg[lg].region].origin_want += queue[y] / ts
+        r = S.route[y].origin_region
+        if r >= 0:
+            reg[r].origin_want += queue[y] / ts
     for r in range(reg.shape[0]):
         space = max(S.region[r].nmax - reg[r].acc - ts * reg[r].inflow, 0.0) / ts
         reg[r].alpha = _fifo(reg[r].origin_want, space)
     for y in range(queue.shape[0]):
-        lg = S.route[y].first_leg
-        route[y].admit = queue[y] / ts * reg[S.leg[lg].region].alpha if lg >= 0 else route[y].entry
+        r = S.route[y].origin_region
+        route[y].admit = queue[y] / ts * reg[r].alpha if r >= 0 else route[y].entry
 
 
 # ---------------------------------------------------------------- the updates
@@ -536,7 +540,7 @@ def _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw):
         lg = rt.first_leg
         if lg >= 0:
             leg[lg].dn += route[y].admit
-            queue[y] *= 1.0 - reg[S.leg[lg].region].alpha  # exactly empty when all is admitted
+            queue[y] *= 1.0 - reg[rt.origin_region].alpha  # exactly empty when all is admitted
         elif rt.origin_exp >= 0:
             queue[y] *= 1.0 - exw[rt.origin_exp].entry_share
     for f in range(S.offramp.shape[0]):
@@ -746,7 +750,7 @@ def _records(T):
         T.ts, T.tt_queue_aware, T.ctrl_u_start, T.ctrl_eta_start, T.ctrl_g_start,
         T.region.view(REGION), T.leg.view(LEG), T.boundary.view(BOUNDARY), T.exp.view(EXPRESSWAY),
         T.cell.view(CELL), T.slot.view(SLOT), T.onramp.view(RAMP), T.offramp.view(RAMP), T.route.view(ROUTE),
-        T.od.view(OD), T.o_cls_slot, T.f_cls_leg, T.max_routes,
+        T.od.view(OD), T.o_cls_slot, T.f_cls_leg, T.max_routes, T.route_leg,
     )  # fmt: skip
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixflow.model.compact import CompactState, compact_model, compact_state
 from mixflow.model.records import record_layout, record_offsets
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
@@ -20,13 +21,13 @@ ENGINES = ("numba", "numpy")
 class Rollout:
     """What :func:`simulate` returns.
 
-    state        the state after the last step (batch P)
+    state        the state after the last step (batch P); None for a compact rollout
     tts_veh_s    [P] total time spent over the window, eq. (35), origin queues included
     max_error    [P] largest |entered - exited - inside - queued| seen after any step (veh)
     records      [P, n_steps, n_cols] per-step record, or None (see records.record_layout)
     """
 
-    state: State
+    state: State | None
     tts_veh_s: np.ndarray
     max_error: np.ndarray
     records: np.ndarray | None
@@ -48,7 +49,7 @@ def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) ->
 
 def simulate(
     spec: NetworkSpec,
-    state: State,
+    state: State | CompactState,
     *,
     controls=None,
     demand: np.ndarray | None = None,
@@ -59,6 +60,7 @@ def simulate(
     record: bool = True,
     engine: str = "numba",
     parallel: bool | None = None,
+    compact: bool = False,
 ) -> Rollout:
     """Advance every row of ``state`` over ``n_steps`` steps of T_s.
 
@@ -70,6 +72,12 @@ def simulate(
     alone); it defaults to the scenario's epsilon on the guided OD pairs of a ``Controls``
     and on *every* OD pair of a raw array. ``demand`` defaults to the scenario's, from
     ``start_step``; ``mu_per_s`` to the scenario's. The input state is not modified.
+
+    ``compact=True`` runs the same dynamics with the vehicles kept by remaining path instead of by
+    route (:mod:`mixflow.model.compact`: fewer classes, the same TTS up to the order of sums), from
+    ``state`` or from a :class:`~mixflow.model.compact.CompactState` (made once with ``compact_state``,
+    which a ``CompactState`` passed as ``state`` implies); it needs ``record=False`` and the numba
+    engine, and returns no state (``Rollout.state`` is None).
     """
     from mixflow.model.controls import Controls, no_control
 
@@ -81,6 +89,9 @@ def simulate(
         controls = controls.values
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+    compact = compact or isinstance(state, CompactState)
+    if compact and engine != "numba":
+        raise ValueError("a compact rollout runs on the numba engine only")
     P = state.batch
     if demand is None:
         end = spec.n_steps if n_steps is None else start_step + n_steps
@@ -100,12 +111,19 @@ def simulate(
         g, _, _ = record_layout(spec)
         tts = rec[:, :, g["tts"]].sum(axis=(1, 2))
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
-        return Rollout(st, tts, err, rec if record else None)
+        return Rollout(None if compact else st, tts, err, rec if record else None)
 
     from mixflow.model import kernel
     from mixflow.model.tables import kernel_arguments
 
-    st = state.copy()
+    if compact:
+        if record:
+            raise ValueError("a compact rollout keeps no per-route state to record: pass record=False")
+        st = state.copy() if isinstance(state, CompactState) else compact_state(spec, state)
+        tables = compact_model(spec).arguments
+    else:
+        st = state.copy()
+        tables = kernel_arguments(spec)
     offsets = record_offsets(spec)
     rec = np.zeros((P, n_steps if record else 1, offsets.width))
     tts = np.zeros(P)
@@ -114,7 +132,7 @@ def simulate(
         parallel = P >= 8 and (os.cpu_count() or 1) > 1
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
-        kernel_arguments(spec),
+        tables,
         offsets,
         st.n,
         st.K,
@@ -132,4 +150,4 @@ def simulate(
         tts,
         err,
     )
-    return Rollout(st, tts, err, rec if record else None)
+    return Rollout(None if compact else st, tts, err, rec if record else None)

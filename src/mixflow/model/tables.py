@@ -102,6 +102,7 @@ ROUTE = _dtype(
     ("offramp", I4),  # its off-ramp, or -1
     ("origin_exp", I4),  # the direction it starts upstream of, or -1
     ("first_slot", U4),  # the slot it enters there (0 where origin_exp is -1)
+    ("origin_region", I4),  # the region of its first leg, or -1 (it starts on an expressway)
 )
 OD = _dtype(("nroutes", U4), ("route0", U4), ("goff", I4))  # its routes route0 .. route0 + nroutes - 1
 
@@ -126,6 +127,7 @@ KernelTables = namedtuple(
         "o_cls_slot",  # [o, j] u4: the mainline slot an on-ramp class merges into
         "f_cls_leg",  # [f, j] u4: the region leg an off-ramp class joins
         "max_routes",  # the most alternatives of an OD pair
+        "route_leg",  # [i] u4: the region legs of the routes, route y's at leg0 .. leg0 + nlegs - 1
     ),
 )
 
@@ -171,6 +173,12 @@ def _uncls(a, ncls):
     out = _where(read, a).astype(U4)
     out.setflags(write=False)
     return out
+
+
+def _ro_u4(a):
+    a = np.asarray(a, U4)
+    a.setflags(write=False)
+    return a
 
 
 @lru_cache(maxsize=64)
@@ -255,11 +263,13 @@ def kernel_tables(spec: NetworkSpec) -> KernelTables:
             offramp=A.y_offramp,
             origin_exp=A.y_origin_exp,
             first_slot=_where(starts_upstream, A.y_first_slot),
+            origin_region=np.where(np.asarray(A.y_first_leg) >= 0, np.asarray(A.leg_region)[A.y_first_leg], -1),
         ),
         od=_table(OD, len(A.d_nroutes), nroutes=A.d_nroutes, route0=A.d_route0, goff=A.d_goff),
         o_cls_slot=_uncls(A.o_cls_slot, A.o_ncls),
         f_cls_leg=_uncls(A.f_cls_leg, A.f_ncls),
         max_routes=int(A.d_routes.shape[1]),
+        route_leg=_ro_u4(np.arange(len(A.leg_region))),  # a route's legs are consecutive (compact: model/compact.py)
     )
 
 
