@@ -6,6 +6,9 @@ kernel in turn (P particles over one 60-step rollout of the scenario, one thread
 median of ``--repeats`` rounds), and prints each stage's estimated cost: (copy - kernel) / extra.
 
     python benchmarks/bench_stages.py [--scenario scenarios/paper.toml] [--extra 4] [--repeats 9] [--P 40]
+                                      [--compact]
+
+``--compact`` times the compact model the MPC predicts with (mixflow.model.compact) instead of the per-route one.
 
 Read the figures as estimates: a stage that only reads may be computed once by the compiler however often it
 is called (it then shows ~0), a repeated update changes the state that later stages see, and the code's
@@ -29,6 +32,7 @@ import numpy as np
 
 from mixflow import compile_spec, initial_state, load_scenario
 from mixflow.model import kernel
+from mixflow.model.compact import compact_model, compact_state
 from mixflow.model.records import record_offsets
 from mixflow.model.tables import kernel_arguments
 
@@ -64,6 +68,7 @@ def main() -> None:
     ap.add_argument("--P", type=int, default=40)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--stages", default=None, help="comma-separated stages (default: every stage of the step)")
+    ap.add_argument("--compact", action="store_true", help="the compact model (vehicles by remaining path)")
     args = ap.parse_args()
     if args.extra < 1 or args.repeats < 1 or args.P < 1 or args.steps < 1:
         sys.exit("bench_stages: --extra, --repeats, --P and --steps must be at least 1")
@@ -79,12 +84,12 @@ def main() -> None:
     spc = spec.steps_per_control
     ctrl = np.random.default_rng(0).uniform(0, 1, (P, -(-n // spc), spec.n_controls))
     st0 = initial_state(spec, P)
-    T, ro = kernel_arguments(spec), record_offsets(spec)
+    T, ro = (compact_model(spec).arguments if args.compact else kernel_arguments(spec)), record_offsets(spec)
     dem = np.ascontiguousarray(spec.demand[:n])
     eps = np.full(len(spec.od_pairs), spec.compliance)
 
     def run(mod) -> float:
-        st = st0.copy()
+        st = compact_state(spec, st0) if args.compact else st0.copy()
         rec, tts, err = np.zeros((P, 1, ro.width)), np.zeros(P), np.zeros(P)
         t0 = time.perf_counter()
         state = (st.n, st.K, st.Kon, st.Koff, st.queue, st.cum)

@@ -7,6 +7,8 @@ expected remaining time in its current leg). The box constraints (37)-(39) are t
 (36) holds inside the model by construction. The objective takes a whole population of candidates,
 ``objective(X) -> (P,)`` with ``X`` of shape ``(P, dims)`` (pyswarms' convention), scored in one
 batched model call, so any optimiser -- PSO, CMA-ES, differential evolution -- can solve it.
+The prediction runs the compact model (vehicles by remaining path, :mod:`mixflow.model.compact`:
+the same TTS with fewer classes), except with the terminal cost, which needs the per-route state.
 """
 
 from __future__ import annotations

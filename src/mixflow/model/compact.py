@@ -35,6 +35,7 @@ from functools import lru_cache
 import numpy as np
 
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_ONRAMP, NetworkSpec
+from mixflow.model.state import StateArrays
 from mixflow.model.tables import CELL, LEG, RAMP, RECORDS, ROUTE, SLOT, KernelTables, kernel_tables
 
 __all__ = ["CompactModel", "CompactState", "compact_model", "compact_state"]
@@ -245,31 +246,10 @@ def _frozen(a):
 
 
 @dataclass(frozen=True, eq=False)
-class CompactState:
+class CompactState(StateArrays):
     """A state of the compact model (leading batch axis P): the arrays of
     :class:`~mixflow.model.state.State`, each element's vehicles those of every per-route element it merges;
     ``queue`` and ``cum`` are per route, as there."""
-
-    n: np.ndarray
-    K: np.ndarray
-    Kon: np.ndarray
-    Koff: np.ndarray
-    queue: np.ndarray
-    cum: np.ndarray
-
-    @property
-    def batch(self) -> int:
-        return self.n.shape[0]
-
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        return (self.n, self.K, self.Kon, self.Koff, self.queue, self.cum)
-
-    def copy(self) -> CompactState:
-        return CompactState(*(a.copy() for a in self.arrays()))
-
-    def repeat(self, P: int) -> CompactState:
-        """This (single-row) state copied into P rows."""
-        return CompactState(*(np.repeat(a[:1], P, axis=0) for a in self.arrays()))
 
 
 def compact_state(spec: NetworkSpec, state) -> CompactState:

@@ -14,16 +14,10 @@ __all__ = ["State", "initial_state", "route_weights", "state_from_totals"]
 
 
 @dataclass(frozen=True, eq=False)
-class State:
-    """Vehicles in the network, by route.
-
-    n      [P, n_legs]               veh in each region leg (n_i^y of eq. (18))
-    K      [P, n_cells, C]           veh/m of each mainline class (K^y of eqs. (1)-(10))
-    Kon    [P, n_onramps, Con]       veh/m on each on-ramp cell, by class
-    Koff   [P, n_offramps, Coff]     veh/m on each off-ramp cell, by class
-    queue  [P, n_routes]             veh waiting at their origin
-    cum    [P, 2]                    cumulative veh entered (generated) and exited
-    """
+class StateArrays:
+    """The arrays of a model state, each with a leading batch axis (one row per particle / copy):
+    vehicles in region legs ``n``, mainline classes ``K``, on- and off-ramp classes ``Kon``, ``Koff``,
+    origin queues ``queue`` and the cumulative counts ``cum``; what their classes are is the subclass's."""
 
     n: np.ndarray
     K: np.ndarray
@@ -36,18 +30,31 @@ class State:
     def batch(self) -> int:
         return self.n.shape[0]
 
-    def repeat(self, P: int) -> State:
-        """This (single-row) state copied into P rows."""
-        return State(*(np.repeat(a[:1], P, axis=0) for a in self.arrays()))
-
-    def row(self, i: int) -> State:
-        return State(*(a[i : i + 1].copy() for a in self.arrays()))
-
     def arrays(self) -> tuple[np.ndarray, ...]:
         return (self.n, self.K, self.Kon, self.Koff, self.queue, self.cum)
 
-    def copy(self) -> State:
-        return State(*(a.copy() for a in self.arrays()))
+    def repeat(self, P: int):
+        """This (single-row) state copied into P rows."""
+        return type(self)(*(np.repeat(a[:1], P, axis=0) for a in self.arrays()))
+
+    def row(self, i: int):
+        return type(self)(*(a[i : i + 1].copy() for a in self.arrays()))
+
+    def copy(self):
+        return type(self)(*(a.copy() for a in self.arrays()))
+
+
+@dataclass(frozen=True, eq=False)
+class State(StateArrays):
+    """Vehicles in the network, by route.
+
+    n      [P, n_legs]               veh in each region leg (n_i^y of eq. (18))
+    K      [P, n_cells, C]           veh/m of each mainline class (K^y of eqs. (1)-(10))
+    Kon    [P, n_onramps, Con]       veh/m on each on-ramp cell, by class
+    Koff   [P, n_offramps, Coff]     veh/m on each off-ramp cell, by class
+    queue  [P, n_routes]             veh waiting at their origin
+    cum    [P, 2]                    cumulative veh entered (generated) and exited
+    """
 
     def region_accumulation(self, spec: NetworkSpec) -> np.ndarray:
         """[P, n_regions] n_i = sum over the region's legs of n_i^y (Section III-B)."""
