@@ -220,6 +220,38 @@ def test_plant_only_and_controller_only_keys(tmp_path, capsys):
     assert told["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the belief made a difference
 
 
+def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(tmp_path, capsys):
+    """NGNC has no model, so controller: values give it one run, written under each case; a plant: value, or
+    a policy with a model (the PI perimeter controller), still gives a run per value."""
+    import tomli_w
+
+    path = tmp_path / "two.toml"
+    path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    out = tmp_path / "sw"
+    argv = ["sweep", str(path), "--policy", "ngnc,perimeter", "--grid", "plant:demand.scale=1.0,1.5"]
+    argv += ["--grid", "controller:regions.B.critical_accumulation_veh=300,600", "--out", str(out)]
+    assert main(argv) == 0, capsys.readouterr().err
+    log = capsys.readouterr().out
+    # 2 plant values x 2 controller values x 2 policies = 8 cases; NGNC's 4 are 2 runs
+    assert "8 to do, 2 of them the same run as another" in log and "(6 computed)" in log
+    rows = _rows(out / "runs.csv")
+    assert len(rows) == 8 and len({r["fingerprint"] for r in rows}) == 8
+    by = {(r["policy"], r["plant:demand.scale"], r["controller:regions.B.critical_accumulation_veh"]): r for r in rows}
+    for scale in ("1.0", "1.5"):
+        a, b = by[("ngnc", scale, "300")], by[("ngnc", scale, "600")]
+        assert a["tts_veh_h"] == b["tts_veh_h"] and a["wall_s"] == b["wall_s"]  # one run, two rows
+        p300, p600 = by[("perimeter", scale, "300")], by[("perimeter", scale, "600")]
+        assert p300["tts_veh_h"] != p600["tts_veh_h"]  # two runs
+    assert by[("ngnc", "1.0", "300")]["tts_veh_h"] != by[("ngnc", "1.5", "300")]["tts_veh_h"]
+    plant = two_regions()
+    apply_setting(plant, "demand.scale", 1.5)
+    direct = run_policy(compile_spec(parse_scenario(plant)), "ngnc", progress=False).summary()["tts_veh_h"]
+    assert float(by[("ngnc", "1.5", "600")]["tts_veh_h"]) == pytest.approx(direct, rel=1e-12)
+    # a rerun finds all 8 finished
+    assert main(argv) == 0
+    assert "8 finished before, 0 to do" in capsys.readouterr().out
+
+
 def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     """--controller-model: the controller's model from another file (controller:KEY changes it, a plain key
     both); --demand-scale: demand and initial load of both before the grid. Checked against a direct run."""

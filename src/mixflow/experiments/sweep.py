@@ -20,7 +20,9 @@ and the sweep goes on.
 Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
 plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically
 (workers return results; they write nothing, so that workers on other machines need no shared disk), and a
-rerun skips the runs already there. At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
+rerun skips the runs already there. Runs of a policy without a model of the network (NGNC, fixed) that
+differ only in ``controller:`` keys are computed once, and their row written under each one's fingerprint.
+At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
 installed) holds a row per run in grid order, and ``sweep_KEY.png`` a figure per swept key.
 
 Executors: ``processes`` (the default: a local process pool, nothing to install), ``dask`` (a local
@@ -71,6 +73,9 @@ class Case:
 
 
 PLANT_ONLY, CONTROLLER_ONLY = "plant:", "controller:"
+#: the policies that act without a model of the network (make_policy gives them none): what a controller:
+#: key changes cannot change their runs
+MODEL_FREE = ("ngnc", "fixed")
 
 
 def apply_setting(data: dict, key: str, value) -> None:
@@ -201,6 +206,15 @@ def cases(spec: SweepSpec, base: dict, model_base: dict | None = None) -> list[C
     return out
 
 
+def _work(c: Case, spec: SweepSpec) -> str:
+    """What decides the run of case ``c``: cases with the same one are the same run. For a policy with no model
+    (NGNC, fixed) that leaves out the controller's model and the grid's names for it, so that a ``controller:``
+    key does not rerun the same NGNC once per value; each case keeps its own row and fingerprint."""
+    if c.policy not in MODEL_FREE:
+        return c.fingerprint
+    return _fingerprint({"plant": c.data, "controller": None}, c.policy, c.seed, spec.plant, spec.sumo_mode)
+
+
 def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant: str, mode: str) -> dict:
     """Worker: one closed-loop run of ``policy`` on the plant of scenario ``data``, the controller knowing the
     network as ``model_data`` says (None: as the plant is); its figures, or its error. Never raises for a bad
@@ -305,7 +319,11 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                 except ValueError:
                     pass
             todo.append(c)
-        log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do "
+        groups: dict[str, list[Case]] = {}  # the runs to do, and the cases each one answers
+        for c in todo:
+            groups.setdefault(_work(c, spec), []).append(c)
+        same = f", {len(todo) - len(groups)} of them the same run as another" if len(groups) < len(todo) else ""
+        log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do{same} "
             f"({spec.executor}, {spec.jobs} workers)")  # fmt: skip
         t0 = time.perf_counter()
         if todo and spec.executor in ("processes", "dask"):
@@ -319,33 +337,37 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             with open_executor(
                 spec.executor,
                 spec.jobs,
-                tasks=len(todo),
+                tasks=len(groups),
                 initializer=procs.worker_init,
                 mp_context=multiprocessing.get_context("spawn"),
             ) as submit:
                 futs = {
-                    submit(run_case, c.data, c.model_data, c.policy, c.seed, spec.plant, spec.sumo_mode): c
-                    for c in todo
+                    submit(run_case, g[0].data, g[0].model_data, g[0].policy, g[0].seed, spec.plant, spec.sumo_mode): g
+                    for g in groups.values()
                 }
-                for n, fut in enumerate(as_completed(futs), 1):
-                    c = futs[fut]
-                    row = {
-                        "policy": c.policy,
-                        "seed": c.seed,
-                        "plant": spec.plant,
-                        **{k: v for k, v in c.params},
-                        **fut.result(),
-                        "fingerprint": c.fingerprint,
-                    }
-                    write_json(runs / f"{c.fingerprint}.json", row)
-                    rows[c.fingerprint] = row
-                    what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
-                    log(f"  [{n}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, {row['wall_s']:.1f} s")
+                n = 0
+                for fut in as_completed(futs):
+                    result = fut.result()
+                    for c in futs[fut]:
+                        n += 1
+                        row = {
+                            "policy": c.policy,
+                            "seed": c.seed,
+                            "plant": spec.plant,
+                            **{k: v for k, v in c.params},
+                            **result,
+                            "fingerprint": c.fingerprint,
+                        }
+                        write_json(runs / f"{c.fingerprint}.json", row)
+                        rows[c.fingerprint] = row
+                        what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
+                        log(f"  [{n}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, "
+                            f"{row['wall_s']:.1f} s")  # fmt: skip
         wall = time.perf_counter() - t0
         ordered = [rows[c.fingerprint] for c in all_cases]
         _write_table(out, ordered)
         _figures(out, spec, ordered)
-    log(f"sweep: {len(todo)} runs in {wall:.1f} s; wrote {spec.out}/runs.csv")
+    log(f"sweep: {len(todo)} runs ({len(groups)} computed) in {wall:.1f} s; wrote {spec.out}/runs.csv")
     return ordered
 
 
