@@ -17,6 +17,10 @@ and unsigned index fields skip the negative-index check. Stages are inlined into
 makes (each would cost a reference count per array passed, every step: see
 :mod:`mixflow.model.pipeline`). The equations are those of :mod:`mixflow.model.equations`,
 compiled here (a few on scalars, as noted where they are).
+
+The same compiled code runs the compact model the MPC predicts with (:mod:`mixflow.model.compact`: the
+vehicles kept by remaining path), whose tables have the same layout; a route's region legs are therefore
+read through ``S.route_leg``, since merged legs are no longer a route's own consecutive ones.
 """
 
 from __future__ import annotations

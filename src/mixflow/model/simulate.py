@@ -111,7 +111,7 @@ def simulate(
         g, _, _ = record_layout(spec)
         tts = rec[:, :, g["tts"]].sum(axis=(1, 2))
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
-        return Rollout(None if compact else st, tts, err, rec if record else None)
+        return Rollout(st, tts, err, rec if record else None)
 
     from mixflow.model import kernel
     from mixflow.model.tables import kernel_arguments
