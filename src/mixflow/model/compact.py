@@ -36,7 +36,7 @@ import numpy as np
 
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_ONRAMP, NetworkSpec
 from mixflow.model.state import StateArrays
-from mixflow.model.tables import CELL, LEG, RAMP, RECORDS, ROUTE, SLOT, KernelTables, kernel_tables
+from mixflow.model.tables import CELL, LEG, RAMP, RECORDS, ROUTE, SLOT, U4, KernelTables, kernel_tables, readonly
 
 __all__ = ["CompactModel", "CompactState", "compact_model", "compact_state"]
 
@@ -53,7 +53,6 @@ class CompactModel:
     slot_of    [n_slots] the compact slot of each per-route slot
     on_of      [n_onramps, Con] the compact class of each on-ramp class (-1: padding)
     off_of     [n_offramps, Coff] the compact class of each off-ramp class (-1: padding)
-    shape      (n_legs, (n_cells, C), (n_onramps, Con), (n_offramps, Coff)) of the compact state
     """
 
     tables: KernelTables
@@ -62,7 +61,14 @@ class CompactModel:
     slot_of: np.ndarray
     on_of: np.ndarray
     off_of: np.ndarray
-    shape: tuple
+
+    @property
+    def shape(self) -> tuple:
+        """(n_legs, (n_cells, C), (n_onramps, Con), (n_offramps, Coff)) of a compact state's arrays, C the most
+        slots of a cell (a slot's class is its position in its cell)."""
+        T = self.tables
+        width = int(T.slot["cls"].max(initial=0)) + 1
+        return (T.leg.shape[0], (T.cell.shape[0], width), T.o_cls_slot.shape, T.f_cls_leg.shape)
 
     @property
     def n_slots(self) -> int:
@@ -129,10 +135,10 @@ def _signatures(T: KernelTables) -> dict:
     return cls
 
 
-def _ro(a, dtype=np.uint32):
-    a = np.asarray(a, dtype)
-    a.setflags(write=False)
-    return a
+def _first_of(of: np.ndarray) -> np.ndarray:
+    """[n] the first per-route element of each compact one, given each per-route element's compact index
+    ``of`` (compact indices are numbered in order of first appearance, 0 .. n - 1)."""
+    return np.unique(of, return_index=True)[1]
 
 
 @lru_cache(maxsize=32)
@@ -150,13 +156,11 @@ def compact_model(spec: NetworkSpec) -> CompactModel:
             of.append(index.setdefault(cls[(kind, *it)], len(index)))
         return index, np.asarray(of, np.int64)
 
-    leg_idx, leg_of = number(_LEG, [(i, 0) for i in range(nL)])
+    _, leg_of = number(_LEG, [(i, 0) for i in range(nL)])
     # slots: numbered cell by cell (the kernel's slots of a cell are consecutive); a slot's class within
     # its cell is its position there (the kernel only links slots through ``next``)
-    slot_idx, slot_of = number(_SLOT, [(i, 0) for i in range(nS)])  # sorted by cell already
-    first_full = np.full(len(slot_idx), -1, np.int64)  # a representative per-route element of each
-    for i in range(nS - 1, -1, -1):
-        first_full[slot_of[i]] = i
+    _, slot_of = number(_SLOT, [(i, 0) for i in range(nS)])  # sorted by cell already
+    first_full = _first_of(slot_of)  # a representative per-route slot of each
     s_cell = T.slot["cell"][first_full]
     if np.any(np.diff(s_cell.astype(np.int64)) < 0):
         raise AssertionError("compact slots must stay sorted by cell")
@@ -179,13 +183,7 @@ def compact_model(spec: NetworkSpec) -> CompactModel:
     on_of, on_n, on_w = ramp_classes(_ON, T.onramp)
     off_of, off_n, off_w = ramp_classes(_OFF, T.offramp)
 
-    def first_of(of, n):
-        rep = np.full(n, -1, np.int64)
-        for i in range(len(of) - 1, -1, -1):
-            rep[of[i]] = i
-        return rep
-
-    leg_rep = first_of(leg_of, len(leg_idx))
+    leg_rep = _first_of(leg_of)
     leg = np.array(T.leg[leg_rep], LEG)
     b = leg["end"] == LEG_END_BOUNDARY
     leg["next"][b] = leg_of[T.leg["next"][leg_rep[b]]]
@@ -224,25 +222,18 @@ def compact_model(spec: NetworkSpec) -> CompactModel:
     route["first_slot"][st] = slot_of[T.route["first_slot"][st]]
 
     tables = T._replace(
-        leg=_frozen(leg),
-        slot=_frozen(slot),
-        cell=_frozen(cell),
-        onramp=_frozen(onramp),
-        offramp=_frozen(offramp),
-        route=_frozen(route),
-        o_cls_slot=_ro(o_cls_slot),
-        f_cls_leg=_ro(f_cls_leg),
-        route_leg=_ro(leg_of[np.asarray(T.route_leg, np.int64)]),
+        leg=readonly(leg),
+        slot=readonly(slot),
+        cell=readonly(cell),
+        onramp=readonly(onramp),
+        offramp=readonly(offramp),
+        route=readonly(route),
+        o_cls_slot=readonly(o_cls_slot),
+        f_cls_leg=readonly(f_cls_leg),
+        route_leg=readonly(leg_of[np.asarray(T.route_leg, np.int64)], U4),
     )
     arguments = tables._replace(**{name: getattr(tables, name).view(np.uint8) for name in RECORDS})
-    width = int(max(np.max(slot1 - slot0, initial=0), 1))
-    shape = (len(leg_idx), (nC, width), (nO, on_w), (nF, off_w))
-    return CompactModel(tables, arguments, _ro(leg_of, np.int64), _ro(slot_of, np.int64), on_of, off_of, shape)
-
-
-def _frozen(a):
-    a.setflags(write=False)
-    return a
+    return CompactModel(tables, arguments, readonly(leg_of), readonly(slot_of), readonly(on_of), readonly(off_of))
 
 
 @dataclass(frozen=True, eq=False)

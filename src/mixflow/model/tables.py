@@ -175,8 +175,9 @@ def _uncls(a, ncls):
     return out
 
 
-def _ro_u4(a):
-    a = np.asarray(a, U4)
+def readonly(a, dtype=None):
+    """``a`` as an array (of ``dtype`` where given) that cannot be written to, as every table here."""
+    a = np.asarray(a, dtype)
     a.setflags(write=False)
     return a
 
@@ -269,7 +270,9 @@ def kernel_tables(spec: NetworkSpec) -> KernelTables:
         o_cls_slot=_uncls(A.o_cls_slot, A.o_ncls),
         f_cls_leg=_uncls(A.f_cls_leg, A.f_ncls),
         max_routes=int(A.d_routes.shape[1]),
-        route_leg=_ro_u4(np.arange(len(A.leg_region))),  # a route's legs are consecutive (compact: model/compact.py)
+        route_leg=readonly(
+            np.arange(len(A.leg_region)), U4
+        ),  # a route's legs are consecutive (compact: model/compact.py)
     )
 
 
