@@ -44,6 +44,14 @@ def test_apply_setting_by_hand():
         apply_setting(d, "regions.A.xi*", "two")
 
 
+def _toml(path, data):
+    """``data`` written to ``path`` as a scenario file; returns ``path``."""
+    import tomli_w
+
+    path.write_bytes(tomli_w.dumps(data).encode())
+    return path
+
+
 def _rows(path):
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
@@ -196,12 +204,9 @@ def test_a_killed_sweep_rerun_finishes_only_what_is_missing(tmp_path):
 def test_plant_only_and_controller_only_keys(tmp_path, capsys):
     """plant:KEY changes what is controlled, controller:KEY what the controller believes; checked against
     direct runs with the plant and the controller's model built by hand."""
-    import tomli_w
-
     from mixflow.control.factory import make_policy
 
-    path = tmp_path / "two.toml"
-    path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    path = _toml(tmp_path / "two.toml", two_regions())
     out = tmp_path / "sw"
     argv = ["sweep", str(path), "--policy", "ngnc,perimeter", "--grid", "plant:demand.scale=1.5"]
     argv += ["--grid", "controller:regions.B.critical_accumulation_veh=300", "--out", str(out)]
@@ -223,10 +228,7 @@ def test_plant_only_and_controller_only_keys(tmp_path, capsys):
 def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(tmp_path, capsys):
     """NGNC has no model, so controller: values give it one run, written under each case; a plant: value, or
     a policy with a model (the PI perimeter controller), still gives a run per value."""
-    import tomli_w
-
-    path = tmp_path / "two.toml"
-    path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    path = _toml(tmp_path / "two.toml", two_regions())
     out = tmp_path / "sw"
     argv = ["sweep", str(path), "--policy", "ngnc,perimeter", "--grid", "plant:demand.scale=1.0,1.5"]
     argv += ["--grid", "controller:regions.B.critical_accumulation_veh=300,600", "--out", str(out)]
@@ -255,16 +257,13 @@ def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(t
 def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     """--controller-model: the controller's model from another file (controller:KEY changes it, a plain key
     both); --demand-scale: demand and initial load of both before the grid. Checked against a direct run."""
-    import tomli_w
-
     from mixflow.calibration.plant import scaled_scenario
     from mixflow.control.factory import make_policy
 
-    plant_path, model_path = tmp_path / "plant.toml", tmp_path / "model.toml"
-    plant_path.write_bytes(tomli_w.dumps(two_regions()).encode())
+    plant_path = _toml(tmp_path / "plant.toml", two_regions())
     believed = two_regions()
     believed["regions"][1]["critical_accumulation_veh"] = 250.0  # what calibration might have said
-    model_path.write_bytes(tomli_w.dumps(believed).encode())
+    model_path = _toml(tmp_path / "model.toml", believed)
     out = tmp_path / "sw"
     argv = ["sweep", str(plant_path), "--policy", "perimeter", "--controller-model", str(model_path)]
     argv += ["--demand-scale", "1.5", "--grid", "controller:regions.*.critical_accumulation_veh*=1.2"]
@@ -285,7 +284,7 @@ def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     # a model of another network, or an impossible scale: one line, status 2
     other = two_regions()
     other["expressways"][0]["cells"] = 13
-    model_path.write_bytes(tomli_w.dumps(other).encode())
+    _toml(model_path, other)
     for extra, words in (
         (["--controller-model", str(model_path)], ["--controller-model", "expressway cells differ"]),
         (["--demand-scale", "0"], ["--demand-scale", "(0, 3]"]),
