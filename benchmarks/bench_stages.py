@@ -34,6 +34,7 @@ from mixflow import compile_spec, initial_state, load_scenario
 from mixflow.model import kernel
 from mixflow.model.compact import compact_model, compact_state
 from mixflow.model.records import record_offsets
+from mixflow.model.simulate import lanes_for
 from mixflow.model.tables import kernel_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +94,7 @@ def main() -> None:
         rec, tts, err = np.zeros((P, 1, ro.width)), np.zeros(P), np.zeros(P)
         t0 = time.perf_counter()
         state = (st.n, st.K, st.Kon, st.Koff, st.queue, st.cum)
-        mod.rollout_serial(T, ro, *state, ctrl, spc, dem, spec.mu_per_s, eps, False, rec, tts, err)
+        mod.rollout_serial(T, (0,) * lanes_for(P), ro, *state, ctrl, spc, dem, spec.mu_per_s, eps, False, rec, tts, err)
         return time.perf_counter() - t0
 
     with tempfile.TemporaryDirectory() as tmp:

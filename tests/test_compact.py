@@ -139,7 +139,7 @@ def test_a_compact_rollout_is_the_per_route_rollout(name, seed, start):
     dem = np.ascontiguousarray(spec.demand[start : start + steps])
     eps = np.array(np.broadcast_to(spec.compliance, (len(spec.od_pairs),)), dtype=float)
     kernel.rollout_serial(
-        cm.arguments, ro, *c.arrays(), np.ascontiguousarray(ctrl), spec.steps_per_control, dem,
+        cm.arguments, (0,) * 4, ro, *c.arrays(), np.ascontiguousarray(ctrl), spec.steps_per_control, dem,
         spec.mu_per_s, eps, True, rec, tts, err,
     )  # fmt: skip
     np.testing.assert_allclose(tts, a.tts_veh_s, rtol=1e-9)

@@ -2,17 +2,26 @@
 
 ``rollout_serial`` and ``rollout_parallel`` advance P independent copies of the model
 (one per row of the state and control arrays) over the demand window; the parallel one
-spreads the particles over threads with ``prange``. Both write the final state in
-place, the total time spent per particle and, if asked, a per-step record with the
-layout of :mod:`mixflow.model.records` (written at the named offsets of ``RecordOffsets``).
+spreads them over threads with ``prange``. Both write the final state in place, the total
+time spent per particle and, if asked, a per-step record with the layout of
+:mod:`mixflow.model.records` (written at the named offsets of ``RecordOffsets``).
+
+Particles advance in *blocks of W lanes*: every work table has a last axis of W, one column
+per particle, and every stage's innermost loop runs over the lanes, so that W particles take
+each element's load, index and arithmetic side by side (SIMD across particles). W is
+``len(lanes)``, a tuple's length and so a constant the code is compiled for: the same source
+runs one particle at a time (W = 1, plants) and swarms four at a time (:func:`mixflow.model.simulate.lanes_for`).
+Each lane does exactly its particle's arithmetic, in the same order as any other W, so the results
+do not depend on W, bit for bit (tests/test_lanes.py); where particles branch apart (an empty
+cell, an off-ramp with no vehicles) the branch is taken per lane. A last block that the particles
+do not fill repeats the last particle in its spare lanes and drops their results.
 
 One step is a sequence of *stages*, in the order of the paper's sections (see :func:`_step`);
 each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
-index space, ``S.cell[g].slot0``), the particle's state and the work tables of earlier stages, and
-fills its own. The work tables are records by index space too (``cell[g].total``, the dtypes
-below), allocated once per particle; fewer, wider tables keep fewer pointers live in the loops,
-and unsigned index fields skip the negative-index check. Stages are inlined into one compiled
-``_one`` per particle, so a batch is still one compiled call; ``_one`` is compiled with
+index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
+fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
+below (``cell[g, CW.total, ln]``), allocated once per block. Stages are inlined into one compiled
+``_block``, so a batch is still one compiled call; ``_block`` is compiled with
 :class:`~mixflow.model.pipeline.KernelCompiler`, which removes the parameter copies that inlining
 makes (each would cost a reference count per array passed, every step: see
 :mod:`mixflow.model.pipeline`). The equations are those of :mod:`mixflow.model.equations`,
@@ -24,6 +33,8 @@ read through ``S.route_leg``, since merged legs are no longer a route's own cons
 """
 
 from __future__ import annotations
+
+from collections import namedtuple
 
 import numpy as np
 from numba import njit, prange
@@ -78,74 +89,6 @@ def _rrecv(n, cmax, nmax):
     return _maximum(cmax * (1.0 - n / nmax), 0.0)
 
 
-# ---- work tables of one particle, one record per element of an index space (filled stage by stage
-# within a step); besides them three arrays: tt_cum [g + 1], on_cls [o, j], off_cls [f, j] and weight
-
-
-def _work_record(*fields):
-    return np.dtype([(name, np.float64) for name in fields], align=True)
-
-
-REGION_WORK = _work_record(  # [r]
-    "acc",  # n_i, the sum of its legs' n_i^y
-    "speed",  # v(n_i), eq. (13)
-    "inv_speed",  # 1 / v
-    "receiving",  # c_max (1 - n / n_max), eq. (19)
-    "entering",  # what wants to enter: u M over its boundaries and its off-ramps' sending flow
-    "psi",  # the share of that it admits
-    "inflow",  # what it admits (veh/s)
-    "origin_want",  # the origin queues of the routes starting in it (veh/s)
-    "alpha",  # the share of those admitted, keeping n <= n_max (36)
-)
-LEG_WORK = _work_record(  # [l]
-    "demand",  # n^y v / ATL, eqs. (14)-(17)
-    "phi",  # the share of it the leg's exit admits (1: trips that end)
-    "dn",  # dn^y / dt, eq. (18)
-    "time",  # its travel time: ATL / v (21), or ATL / (v phi) when queue-aware
-)
-BOUNDARY_WORK = _work_record(  # [b]
-    "demand",  # u M: the perimeter-controlled demand of the legs leaving over it, eq. (19)
-    "admitted",  # u psi: the share of M that crosses
-)
-CELL_WORK = _work_record(  # [g]
-    "total",  # K, the sum over classes
-    "sending",  # sigma, eqs. (1), (12)
-    "receiving",  # delta, eq. (3)
-    "room",  # delta less what its on-ramp merges, eq. (8)
-    "tt",  # L_s / V, eqs. (11), (24)
-)
-SLOT_WORK = _work_record(  # [s]
-    "density",  # K^y of the slot's class in its cell
-    "flow",  # Q^y leaving the cell
-)
-ONRAMP_WORK = _work_record(  # [o]
-    "total",  # K
-    "sending",  # sigma, eq. (2)
-    "receiving",  # delta, eq. (4)
-    "tt",  # TT^r, eq. (22)
-    "demand",  # F: what the region's legs send to it, eqs. (16)-(17)
-    "admitted",  # the share of F it takes, eq. (20)
-    "flow",  # eta Q, eqs. (5)-(6)
-)
-OFFRAMP_WORK = _work_record(  # [f]
-    "total",  # K
-    "sending",  # sigma
-    "receiving",  # delta
-    "tt",  # TT^r, eq. (23)
-)
-ROUTE_WORK = _work_record(  # [y]
-    "time",  # T_y, eqs. (21)-(31)
-    "share",  # the actual choice theta-bar, eq. (33)
-    "q",  # q^y, eq. (34)
-    "entry",  # S^y into the first cell, eq. (9) (routes starting upstream)
-    "admit",  # what leaves its origin queue this step (veh/s)
-)
-EXPRESSWAY_WORK = _work_record(  # [e]
-    "entry_share",  # the share of its origin queues the first cell takes, eq. (9)
-    "outflow",  # what leaves its downstream end
-)
-
-
 @njit(inline="always")
 def _ctt(length, K, inv_vf, w, kj):
     """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division.
@@ -171,173 +114,286 @@ def _fifo(demand, supply):
     return supply / demand if demand > supply else 1.0
 
 
+# ---- work tables of one block of W particles (the lanes), one row per element of an index space and one
+# column per lane: table[element, field, lane], the field named by the tuples below (RW.acc is 0, ...), so that
+# each stage's innermost loop runs over the lanes, W particles side by side doing the same arithmetic.
+
+
+def _fields(name, *names):
+    return namedtuple(name, names)(*range(len(names)))
+
+
+RW = _fields(  # regions [r]
+    "RegionWork",
+    "acc",  # n_i, the sum of its legs' n_i^y
+    "speed",  # v(n_i), eq. (13)
+    "inv_speed",  # 1 / v
+    "receiving",  # c_max (1 - n / n_max), eq. (19)
+    "entering",  # what wants to enter: u M over its boundaries and its off-ramps' sending flow
+    "psi",  # the share of that it admits
+    "inflow",  # what it admits (veh/s)
+    "origin_want",  # the origin queues of the routes starting in it (veh/s)
+    "alpha",  # the share of those admitted, keeping n <= n_max (36)
+)
+LW = _fields(  # region legs [l]
+    "LegWork",
+    "demand",  # n^y v / ATL, eqs. (14)-(17)
+    "phi",  # the share of it the leg's exit admits (1: trips that end)
+    "dn",  # dn^y / dt, eq. (18)
+    "time",  # its travel time: ATL / v (21), or ATL / (v phi) when queue-aware
+)
+BW = _fields(  # boundary directions [b]
+    "BoundaryWork",
+    "demand",  # u M: the perimeter-controlled demand of the legs leaving over it, eq. (19)
+    "admitted",  # u psi: the share of M that crosses
+)
+CW = _fields(  # mainline cells [g]
+    "CellWork",
+    "total",  # K, the sum over classes
+    "sending",  # sigma, eqs. (1), (12)
+    "receiving",  # delta, eq. (3)
+    "room",  # delta less what its on-ramp merges, eq. (8)
+    "tt",  # L_s / V, eqs. (11), (24)
+)
+SW = _fields(  # slots [s]: a class in a mainline cell
+    "SlotWork",
+    "density",  # K^y of the slot's class in its cell (the state, gathered from K for the block's run)
+    "flow",  # Q^y leaving the cell
+)
+OW = _fields(  # on-ramps [o]
+    "OnrampWork",
+    "total",  # K
+    "sending",  # sigma, eq. (2)
+    "receiving",  # delta, eq. (4)
+    "tt",  # TT^r, eq. (22)
+    "demand",  # F: what the region's legs send to it, eqs. (16)-(17)
+    "admitted",  # the share of F it takes, eq. (20)
+    "flow",  # eta Q, eqs. (5)-(6)
+)
+FW = _fields(  # off-ramps [f]
+    "OfframpWork",
+    "total",  # K
+    "sending",  # sigma
+    "receiving",  # delta
+    "tt",  # TT^r, eq. (23)
+)
+YW = _fields(  # routes [y]
+    "RouteWork",
+    "time",  # T_y, eqs. (21)-(31)
+    "share",  # the actual choice theta-bar, eq. (33)
+    "q",  # q^y, eq. (34)
+    "entry",  # S^y into the first cell, eq. (9) (routes starting upstream)
+    "admit",  # what leaves its origin queue this step (veh/s)
+)
+EW = _fields(  # expressway directions [e]
+    "ExpresswayWork",
+    "entry_share",  # the share of its origin queues the first cell takes, eq. (9)
+    "outflow",  # what leaves its downstream end
+)
+#: lane vectors (one value per lane) are rows of ``tmp`` [row, lane]: rows 0 .. 3 are any stage's scratch, these
+#: the step's own
+KW = namedtuple("StepWork", ("tts", "err", "generated", "done", "exited"))(4, 5, 6, 7, 8)
+
+
 @njit(inline="always")
-def _work(S, n_onramp_cls, n_offramp_cls):
-    """Allocate one particle's work arrays (once: nothing is allocated inside the step loop)."""
+def _work(S, W, n_onramp_cls, n_offramp_cls):
+    """Allocate one block's work arrays (once: nothing is allocated inside the step loop)."""
     nR, nLeg, nB = S.region.shape[0], S.leg.shape[0], S.boundary.shape[0]
     nE, nC, nS = S.exp.shape[0], S.cell.shape[0], S.slot.shape[0]
     nOn, nOff, nY = S.onramp.shape[0], S.offramp.shape[0], S.route.shape[0]
     e = np.empty
     return (
-        e(nR, REGION_WORK),
-        e(nLeg, LEG_WORK),
-        e(nB, BOUNDARY_WORK),
-        e(nC, CELL_WORK),
-        e(nC + 1),  # tt_cum: the cumulative cell times, a stretch's time is a difference
-        e(nS, SLOT_WORK),
-        e(nOn, ONRAMP_WORK),
-        e((nOn, n_onramp_cls)),  # on_cls [o, j]: eta Q^y
-        e(nOff, OFFRAMP_WORK),
-        e((nOff, n_offramp_cls)),  # off_cls [f, j]: Q^y discharged into the region, eq. (7)
-        e(nY, ROUTE_WORK),
-        e(S.max_routes),  # weight: the logit weights of one OD, eq. (32)
-        e(nE, EXPRESSWAY_WORK),
+        e((nR, len(RW), W)),
+        e((nLeg, len(LW), W)),
+        e((nB, len(BW), W)),
+        e((nC, len(CW), W)),
+        e((nC + 1, W)),  # tt_cum: the cumulative cell times, a stretch's time is a difference
+        e((nS, len(SW), W)),
+        e((nOn, len(OW), W)),
+        e((nOn, n_onramp_cls, W)),  # on_cls [o, j]: eta Q^y
+        e((nOff, len(FW), W)),
+        e((nOff, n_offramp_cls, W)),  # off_cls [f, j]: Q^y discharged into the region, eq. (7)
+        e((nY, len(YW), W)),
+        e((S.max_routes, W)),  # weight: the logit weights of one OD, eq. (32)
+        e((nE, len(EW), W)),
+        e((KW.exited + 1, W)),  # tmp: lane vectors
     )
 
 
 # ---------------------------------------------------------------- III-B, III-A: the state at k
 @njit(inline="always")
-def _region_speeds(S, n, reg):
+def _region_speeds(S, W, n, reg):
     """Eq. (13): each region's accumulation n_i = sum of its legs' n_i^y, and its speed v(n_i)."""
     for r in range(reg.shape[0]):
-        reg[r].acc = 0.0
+        for ln in range(W):
+            reg[r, RW.acc, ln] = 0.0
     for lg in range(n.shape[0]):
-        reg[S.leg[lg].region].acc += n[lg]
+        r = S.leg[lg].region
+        for ln in range(W):
+            reg[r, RW.acc, ln] += n[lg, ln]
     for r in range(reg.shape[0]):
         R = S.region[r]
-        v = _v(reg[r].acc, R.vf, R.ncr, R.xi, R.gamma)
-        reg[r].speed = v
-        reg[r].inv_speed = 1.0 / v
+        vf, ncr, xi, gamma = R.vf, R.ncr, R.xi, R.gamma
+        for ln in range(W):
+            v = _v(reg[r, RW.acc, ln], vf, ncr, xi, gamma)
+            reg[r, RW.speed, ln] = v
+            reg[r, RW.inv_speed, ln] = 1.0 / v
 
 
 @njit(inline="always")
-def _mainline_cells(S, slot, cell, tt_cum):
+def _mainline_cells(S, W, slot, cell, tt_cum):
     """Eqs. (1), (3), (12): each mainline cell's density, sending flow (the merge bottleneck's
     capacity drop at on-ramp cells) and receiving flow; eqs. (11), (24): its travel time."""
     for e in range(S.exp.shape[0]):
         x = S.exp[e]
         vf, w, kj, c1, ls = x.vf1, x.w1, x.kj1, x.c1, x.ls
+        cb, kcb, lam = x.cb, x.kcb, x.lam
         inv_vf = 1.0 / vf
-        bottleneck = x.bottleneck == 1
         for g in range(x.first, x.end):
             c = S.cell[g]
-            K = 0.0
+            merge = x.bottleneck == 1 and c.onramp >= 0
+            for ln in range(W):
+                cell[g, CW.total, ln] = 0.0
             for sl in range(c.slot0, c.slot1):
-                K += slot[sl].density
-            cell[g].total = K
-            cap = c1
-            if bottleneck and c.onramp >= 0:
-                cap = _mcap(K, x.cb, x.kcb, kj, x.lam)
-            cell[g].sending = _send(K, vf, cap)
-            delta = _recv(K, w, kj, c1)
-            cell[g].receiving = delta
-            cell[g].room = delta
-            cell[g].tt = _ctt(ls, K, inv_vf, w, kj)
-    tt_cum[0] = 0.0
+                for ln in range(W):
+                    cell[g, CW.total, ln] += slot[sl, SW.density, ln]
+            for ln in range(W):
+                K = cell[g, CW.total, ln]
+                cap = _mcap(K, cb, kcb, kj, lam) if merge else c1
+                cell[g, CW.sending, ln] = _send(K, vf, cap)
+                delta = _recv(K, w, kj, c1)
+                cell[g, CW.receiving, ln] = delta
+                cell[g, CW.room, ln] = delta
+                cell[g, CW.tt, ln] = _ctt(ls, K, inv_vf, w, kj)
+    for ln in range(W):
+        tt_cum[0, ln] = 0.0
     for g in range(cell.shape[0]):
-        tt_cum[g + 1] = tt_cum[g] + cell[g].tt
+        for ln in range(W):
+            tt_cum[g + 1, ln] = tt_cum[g, ln] + cell[g, CW.tt, ln]
 
 
 @njit(inline="always")
-def _ramp_cells(S, Kon, Koff, onr, offr):
+def _ramp_cells(S, W, Kon, Koff, onr, offr):
     """Eqs. (2), (4) and their off-ramp counterparts: each ramp cell's density, sending and
     receiving flow; eqs. (22), (23): its travel time."""
     for o in range(onr.shape[0]):
-        K = 0.0
-        for j in range(Kon.shape[1]):
-            K += Kon[o, j]
-        onr[o].total = K
         rp = S.onramp[o]
-        onr[o].sending = _send(K, rp.vf, rp.c)
-        onr[o].receiving = _recv(K, rp.w, rp.kj, rp.c)
-        onr[o].tt = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
+        for ln in range(W):
+            onr[o, OW.total, ln] = 0.0
+        for j in range(Kon.shape[1]):
+            for ln in range(W):
+                onr[o, OW.total, ln] += Kon[o, j, ln]
+        for ln in range(W):
+            K = onr[o, OW.total, ln]
+            onr[o, OW.sending, ln] = _send(K, rp.vf, rp.c)
+            onr[o, OW.receiving, ln] = _recv(K, rp.w, rp.kj, rp.c)
+            onr[o, OW.tt, ln] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
     for f in range(offr.shape[0]):
-        K = 0.0
-        for j in range(Koff.shape[1]):
-            K += Koff[f, j]
-        offr[f].total = K
         rp = S.offramp[f]
-        offr[f].sending = _send(K, rp.vf, rp.c)
-        offr[f].receiving = _recv(K, rp.w, rp.kj, rp.c)
-        offr[f].tt = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
+        for ln in range(W):
+            offr[f, FW.total, ln] = 0.0
+        for j in range(Koff.shape[1]):
+            for ln in range(W):
+                offr[f, FW.total, ln] += Koff[f, j, ln]
+        for ln in range(W):
+            K = offr[f, FW.total, ln]
+            offr[f, FW.sending, ln] = _send(K, rp.vf, rp.c)
+            offr[f, FW.receiving, ln] = _recv(K, rp.w, rp.kj, rp.c)
+            offr[f, FW.tt, ln] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
 
 
 # ---------------------------------------------------------------- III-B: what the region exits admit
 @njit(inline="always")
-def _leg_exit_demand(S, n, reg, leg, bnd, onr):
+def _leg_exit_demand(S, W, n, reg, leg, bnd, onr):
     """Eqs. (14)-(17): each leg's exit demand (n^y / n) P(n) / ATL = n^y v / ATL, summed per
     boundary direction (M, before perimeter control) and per on-ramp (F)."""
     for b in range(bnd.shape[0]):
-        bnd[b].demand = 0.0
+        for ln in range(W):
+            bnd[b, BW.demand, ln] = 0.0
     for o in range(onr.shape[0]):
-        onr[o].demand = 0.0
+        for ln in range(W):
+            onr[o, OW.demand, ln] = 0.0
     for lg in range(n.shape[0]):
         L = S.leg[lg]
-        m = n[lg] * reg[L.region].speed * L.inv_atl
-        leg[lg].demand = m
-        end = L.end
+        r, inv_atl, end, ex = L.region, L.inv_atl, L.end, L.exit
+        for ln in range(W):
+            leg[lg, LW.demand, ln] = n[lg, ln] * reg[r, RW.speed, ln] * inv_atl
         if end == LEG_END_BOUNDARY:
-            bnd[L.exit].demand += m
+            for ln in range(W):
+                bnd[ex, BW.demand, ln] += leg[lg, LW.demand, ln]
         elif end == LEG_END_ONRAMP:
-            onr[L.exit].demand += m
+            for ln in range(W):
+                onr[ex, OW.demand, ln] += leg[lg, LW.demand, ln]
 
 
 @njit(inline="always")
-def _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr, off_cls):
+def _exit_admission(S, W, u, Koff, reg, leg, bnd, onr, offr, off_cls):
     """Eqs. (19)-(20): what each region exit admits. An on-ramp takes F up to its receiving flow
     (20); a region takes the perimeter-controlled u M over its boundaries and its off-ramps'
     discharge up to c_max (1 - n / n_max) (19), the same share psi of each. Sets the share
     phi of its exit demand each leg's exit admits."""
     u0 = S.ctrl_u_start
     for o in range(onr.shape[0]):
-        onr[o].admitted = _fifo(onr[o].demand, onr[o].receiving)
+        for ln in range(W):
+            onr[o, OW.admitted, ln] = _fifo(onr[o, OW.demand, ln], onr[o, OW.receiving, ln])
     for r in range(reg.shape[0]):
-        reg[r].receiving = _rrecv(reg[r].acc, S.region[r].cmax, S.region[r].nmax)
-        reg[r].entering = 0.0
-        reg[r].inflow = 0.0
-    for b in range(bnd.shape[0]):
-        bnd[b].demand *= ctrl[u0 + b]
-        reg[S.boundary[b].to].entering += bnd[b].demand
-    for f in range(offr.shape[0]):
-        reg[S.offramp[f].region].entering += offr[f].sending
-    for r in range(reg.shape[0]):
-        reg[r].psi = _fifo(reg[r].entering, reg[r].receiving)
+        cmax, nmax = S.region[r].cmax, S.region[r].nmax
+        for ln in range(W):
+            reg[r, RW.receiving, ln] = _rrecv(reg[r, RW.acc, ln], cmax, nmax)
+            reg[r, RW.entering, ln] = 0.0
+            reg[r, RW.inflow, ln] = 0.0
     for b in range(bnd.shape[0]):
         to = S.boundary[b].to
-        psi = reg[to].psi
-        bnd[b].admitted = ctrl[u0 + b] * psi
-        reg[to].inflow += bnd[b].demand * psi
+        for ln in range(W):
+            bnd[b, BW.demand, ln] *= u[u0 + b, ln]
+            reg[to, RW.entering, ln] += bnd[b, BW.demand, ln]
+    for f in range(offr.shape[0]):
+        r = S.offramp[f].region
+        for ln in range(W):
+            reg[r, RW.entering, ln] += offr[f, FW.sending, ln]
+    for r in range(reg.shape[0]):
+        for ln in range(W):
+            reg[r, RW.psi, ln] = _fifo(reg[r, RW.entering, ln], reg[r, RW.receiving, ln])
+    for b in range(bnd.shape[0]):
+        to = S.boundary[b].to
+        for ln in range(W):
+            psi = reg[to, RW.psi, ln]
+            bnd[b, BW.admitted, ln] = u[u0 + b, ln] * psi
+            reg[to, RW.inflow, ln] += bnd[b, BW.demand, ln] * psi
     for f in range(offr.shape[0]):  # eq. (7): the off-ramp's outflow, by class
         r = S.offramp[f].region
-        if offr[f].total > 0.0:
-            ratio = offr[f].sending * reg[r].psi / offr[f].total
-            for j in range(Koff.shape[1]):
-                off_cls[f, j] = ratio * Koff[f, j]
-            reg[r].inflow += offr[f].sending * reg[r].psi
-        else:
-            for j in range(Koff.shape[1]):
-                off_cls[f, j] = 0.0
+        for ln in range(W):
+            if offr[f, FW.total, ln] > 0.0:
+                ratio = offr[f, FW.sending, ln] * reg[r, RW.psi, ln] / offr[f, FW.total, ln]
+                for j in range(Koff.shape[1]):
+                    off_cls[f, j, ln] = ratio * Koff[f, j, ln]
+                reg[r, RW.inflow, ln] += offr[f, FW.sending, ln] * reg[r, RW.psi, ln]
+            else:
+                for j in range(Koff.shape[1]):
+                    off_cls[f, j, ln] = 0.0
     queue_aware = S.tt_queue_aware == 1
     for lg in range(leg.shape[0]):
         L = S.leg[lg]
-        if L.end == LEG_END_BOUNDARY:
-            phi = bnd[L.exit].admitted
-        elif L.end == LEG_END_ONRAMP:
-            phi = onr[L.exit].admitted
-        else:
-            phi = 1.0
-        leg[lg].phi = phi
-        # (21), for the route times: ATL / v, or ATL / (v phi) in the queue-aware reading (docs/model.md:
-        # the leg's vehicles leave at phi of the MFD rate)
-        if queue_aware:
-            leg[lg].time = L.atl * reg[L.region].inv_speed / max(phi, _PHI_MIN)
-        else:
-            leg[lg].time = L.atl * reg[L.region].inv_speed
+        r, atl, end, ex = L.region, L.atl, L.end, L.exit
+        for ln in range(W):
+            if end == LEG_END_BOUNDARY:
+                phi = bnd[ex, BW.admitted, ln]
+            elif end == LEG_END_ONRAMP:
+                phi = onr[ex, OW.admitted, ln]
+            else:
+                phi = 1.0
+            leg[lg, LW.phi, ln] = phi
+            # (21), for the route times: ATL / v, or ATL / (v phi) in the queue-aware reading (docs/model.md:
+            # the leg's vehicles leave at phi of the MFD rate)
+            if queue_aware:
+                leg[lg, LW.time, ln] = atl * reg[r, RW.inv_speed, ln] / max(phi, _PHI_MIN)
+            else:
+                leg[lg, LW.time, ln] = atl * reg[r, RW.inv_speed, ln]
 
 
 # ---------------------------------------------------------------- IV: route choice
 @njit(inline="always")
-def _route_times(S, reg, leg, tt_cum, onr, offr, route):
+def _route_times(S, W, reg, leg, tt_cum, onr, offr, route):
     """Eqs. (21)-(31): the travel time of every route of an OD pair with a choice. A region leg
     takes ATL / v (21), or ATL / (v phi) in the queue-aware reading (docs/model.md); an expressway
     leg its on-ramp (22), its mainline cells (24, a sum over cells) and its off-ramp (23)."""
@@ -347,238 +403,308 @@ def _route_times(S, reg, leg, tt_cum, onr, offr, route):
             continue
         for y in range(od.route0, od.route0 + od.nroutes):
             rt = S.route[y]
-            t = 0.0
+            for ln in range(W):
+                route[y, YW.time, ln] = 0.0
             for i in range(rt.leg0, rt.leg0 + rt.nlegs):
-                t += leg[S.route_leg[i]].time  # (21), its legs' times set by _exit_admission
+                lg = S.route_leg[i]
+                for ln in range(W):
+                    route[y, YW.time, ln] += leg[lg, LW.time, ln]  # (21), its legs' times set by _exit_admission
             if rt.exp >= 0:
-                t += tt_cum[rt.exp_b + 1] - tt_cum[rt.exp_a]
+                a, b = rt.exp_a, rt.exp_b + 1
+                for ln in range(W):
+                    route[y, YW.time, ln] += tt_cum[b, ln] - tt_cum[a, ln]
                 if rt.onramp >= 0:
-                    t += onr[rt.onramp].tt
+                    for ln in range(W):
+                        route[y, YW.time, ln] += onr[rt.onramp, OW.tt, ln]
                 if rt.offramp >= 0:
-                    t += offr[rt.offramp].tt
-            route[y].time = t
+                    for ln in range(W):
+                        route[y, YW.time, ln] += offr[rt.offramp, FW.tt, ln]
 
 
 @njit(inline="always")
-def _route_choice(S, ctrl, dem_k, mu, eps, route, w):
+def _route_choice(S, W, u, dem_k, mu, eps, route, weight, tmp):
     """Eqs. (32)-(34): the logit shares theta (32), the guidance theta-hat by stick breaking of the
     guidance variables, the actual choice theta + eps (theta-hat - theta) (33), the split q (34)."""
+    TMIN, ZSUM, REST = 0, 1, 2  # lane vectors in tmp
     g0 = S.ctrl_g_start
     for d in range(S.od.shape[0]):
         m = int(S.od[d].nroutes)
         y0 = int(S.od[d].route0)
         if m == 1:
-            route[y0].share = 1.0
-            route[y0].q = dem_k[d]
+            for ln in range(W):
+                route[y0, YW.share, ln] = 1.0
+                route[y0, YW.q, ln] = dem_k[d]
             continue
-        tmin = np.inf
+        for ln in range(W):
+            tmp[TMIN, ln] = np.inf
+            tmp[ZSUM, ln] = 0.0
+            tmp[REST, ln] = 1.0
         for y in range(y0, y0 + m):
-            if route[y].time < tmin:
-                tmin = route[y].time
-        zs = 0.0
+            for ln in range(W):
+                t = route[y, YW.time, ln]
+                tmp[TMIN, ln] = t if t < tmp[TMIN, ln] else tmp[TMIN, ln]
         for jj in range(m):
-            dt = route[y0 + jj].time - tmin
-            z = np.exp(-mu * dt) if dt > 0.0 else 1.0  # the fastest route's weight is 1
-            w[jj] = z
-            zs += z
-        rest = 1.0
+            for ln in range(W):
+                dt = route[y0 + jj, YW.time, ln] - tmp[TMIN, ln]
+                z = np.exp(-mu * dt) if dt > 0.0 else 1.0  # the fastest route's weight is 1
+                weight[jj, ln] = z
+                tmp[ZSUM, ln] += z
         goff = g0 + S.od[d].goff
+        epsd, demd = eps[d], dem_k[d]
         for jj in range(m):
-            if jj < m - 1:
-                hat = rest * ctrl[goff + jj]
-                rest -= hat
-            else:
-                hat = rest
-            th = w[jj] / zs
-            share = th + eps[d] * (hat - th)
-            route[y0 + jj].share = share
-            route[y0 + jj].q = share * dem_k[d]
+            last = jj == m - 1
+            for ln in range(W):
+                if last:
+                    hat = tmp[REST, ln]
+                else:
+                    hat = tmp[REST, ln] * u[goff + jj, ln]
+                    tmp[REST, ln] -= hat
+                th = weight[jj, ln] / tmp[ZSUM, ln]
+                share = th + epsd * (hat - th)
+                route[y0 + jj, YW.share, ln] = share
+                route[y0 + jj, YW.q, ln] = share * demd
 
 
 @njit(inline="always")
-def _time_spent(S, n, queue, cell, onr, offr):
-    """Eq. (35)'s term of this step: T_s times the vehicles inside and queued at their origins."""
-    inside = 0.0
+def _time_spent(S, W, n, queue, cell, onr, offr, tmp):
+    """Eq. (35)'s term of this step: T_s times the vehicles inside and queued at their origins (``tmp[KW.tts]``)."""
+    QUEUED = 0  # a lane vector in tmp
+    for ln in range(W):
+        tmp[KW.tts, ln] = 0.0  # first what is inside
+        tmp[QUEUED, ln] = 0.0
     for lg in range(n.shape[0]):
-        inside += n[lg]
+        for ln in range(W):
+            tmp[KW.tts, ln] += n[lg, ln]
     for g in range(cell.shape[0]):
-        inside += cell[g].total * S.cell[g].ls
+        ls = S.cell[g].ls
+        for ln in range(W):
+            tmp[KW.tts, ln] += cell[g, CW.total, ln] * ls
     for o in range(onr.shape[0]):
-        inside += onr[o].total * S.onramp[o].lr
+        lr = S.onramp[o].lr
+        for ln in range(W):
+            tmp[KW.tts, ln] += onr[o, OW.total, ln] * lr
     for f in range(offr.shape[0]):
-        inside += offr[f].total * S.offramp[f].lr
-    queued = 0.0
+        lr = S.offramp[f].lr
+        for ln in range(W):
+            tmp[KW.tts, ln] += offr[f, FW.total, ln] * lr
     for y in range(queue.shape[0]):
-        queued += queue[y]
-    return S.ts * (inside + queued)
+        for ln in range(W):
+            tmp[QUEUED, ln] += queue[y, ln]
+    for ln in range(W):
+        tmp[KW.tts, ln] = S.ts * (tmp[KW.tts, ln] + tmp[QUEUED, ln])
 
 
 @njit(inline="always")
-def _join_queues(S, queue, route):
-    """The demand q^y of the step joins its route's origin queue; returns what was generated."""
-    gen = 0.0
+def _join_queues(S, W, queue, route, tmp):
+    """The demand q^y of the step joins its route's origin queue; sets what was generated (``tmp[KW.generated]``)."""
+    ts = S.ts
+    for ln in range(W):
+        tmp[KW.generated, ln] = 0.0
     for y in range(queue.shape[0]):
-        queue[y] += route[y].q * S.ts
-        gen += route[y].q * S.ts
-    return gen
+        for ln in range(W):
+            queue[y, ln] += route[y, YW.q, ln] * ts
+            tmp[KW.generated, ln] += route[y, YW.q, ln] * ts
 
 
 # ---------------------------------------------------------------- III-A: expressway flows
 @njit(inline="always")
-def _onramp_merge(S, ctrl, Kon, onr, on_cls, cell):
+def _onramp_merge(S, W, u, Kon, onr, on_cls, cell):
     """Eqs. (5)-(6): each on-ramp sends min(sigma, delta of its cell) times eta, by class; what it
     sends is taken off the room its cell leaves the upstream cell, eq. (8)."""
     eta0 = S.ctrl_eta_start
     for o in range(onr.shape[0]):
         g = S.onramp[o].cell
-        Q = min(onr[o].sending, cell[g].receiving) * ctrl[eta0 + o]
-        onr[o].flow = Q
-        cell[g].room -= Q
-        ratio = Q / onr[o].total if onr[o].total > 0.0 else 0.0
+        for ln in range(W):
+            Q = min(onr[o, OW.sending, ln], cell[g, CW.receiving, ln]) * u[eta0 + o, ln]
+            onr[o, OW.flow, ln] = Q
+            cell[g, CW.room, ln] -= Q
         for j in range(Kon.shape[1]):
-            on_cls[o, j] = ratio * Kon[o, j]
+            for ln in range(W):
+                total = onr[o, OW.total, ln]
+                ratio = onr[o, OW.flow, ln] / total if total > 0.0 else 0.0
+                on_cls[o, j, ln] = ratio * Kon[o, j, ln]
 
 
 @njit(inline="always")
-def _mainline_flows(S, slot, cell, offr):
+def _mainline_flows(S, W, slot, cell, offr, tmp):
     """Eqs. (1), (8) with FIFO diverges: a cell sends sigma, shared by class in proportion to
     density; if the next cell's room (8) or its off-ramp's receiving flow cannot take its part,
-    every class of the cell is held back by the same factor (first in, first out)."""
+    every class of the cell is held back by the same factor (first in, first out). An empty cell
+    (K <= 0) sends nothing."""
+    RATIO, LEAVING, GOING_ON, HOLD = 0, 1, 2, 3  # lane vectors in tmp
     for e in range(S.exp.shape[0]):
         x = S.exp[e]
         last = x.last
         for g in range(x.first, x.end):
             c = S.cell[g]
-            s0, s1 = c.slot0, c.slot1
-            if cell[g].total <= 0.0:
-                for sl in range(s0, s1):
-                    slot[sl].flow = 0.0
-                continue
-            ratio = cell[g].sending / cell[g].total
-            leaving = 0.0  # to the off-ramp
-            going_on = 0.0  # to the next cell
+            s0, s1, f = c.slot0, c.slot1, c.offramp
+            for ln in range(W):
+                tmp[RATIO, ln] = cell[g, CW.sending, ln] / cell[g, CW.total, ln]
+                tmp[LEAVING, ln] = 0.0  # to the off-ramp
+                tmp[GOING_ON, ln] = 0.0  # to the next cell
             for sl in range(s0, s1):
-                q = ratio * slot[sl].density
-                slot[sl].flow = q
-                if S.slot[sl].offramp_cls >= 0:
-                    leaving += q
-                else:
-                    going_on += q
-            p = 1.0
-            if g != last:
-                p = min(p, _fifo(going_on, cell[g + 1].room))
-            f = c.offramp
-            if f >= 0:
-                p = min(p, _fifo(leaving, offr[f].receiving))
-            if p < 1.0:
-                for sl in range(s0, s1):
-                    slot[sl].flow *= p
+                leaves = S.slot[sl].offramp_cls >= 0
+                for ln in range(W):
+                    q = 0.0 if cell[g, CW.total, ln] <= 0.0 else tmp[RATIO, ln] * slot[sl, SW.density, ln]
+                    slot[sl, SW.flow, ln] = q
+                    if leaves:
+                        tmp[LEAVING, ln] += q
+                    else:
+                        tmp[GOING_ON, ln] += q
+            for ln in range(W):
+                p = 1.0
+                if g != last:
+                    p = min(p, _fifo(tmp[GOING_ON, ln], cell[g + 1, CW.room, ln]))
+                if f >= 0:
+                    p = min(p, _fifo(tmp[LEAVING, ln], offr[f, FW.receiving, ln]))
+                # holding back multiplies by p < 1; an empty cell's zero flows stay as they are
+                tmp[HOLD, ln] = p if p < 1.0 and not cell[g, CW.total, ln] <= 0.0 else 1.0
+            for sl in range(s0, s1):
+                for ln in range(W):
+                    slot[sl, SW.flow, ln] *= tmp[HOLD, ln]
 
 
 @njit(inline="always")
-def _upstream_entry(S, queue, cell, route, exw):
+def _upstream_entry(S, W, queue, cell, route, exw, tmp):
     """Eq. (9): the routes starting at a direction's upstream end enter its first cell from their
     queues, the same share of each, up to the cell's room."""
+    WANT = 0  # a lane vector in tmp
     ts = S.ts
     for y in range(route.shape[0]):
-        route[y].entry = 0.0
+        for ln in range(W):
+            route[y, YW.entry, ln] = 0.0
     for e in range(S.exp.shape[0]):
         x = S.exp[e]
-        y0, y1 = x.orig_route0, x.orig_route1
-        want = 0.0
+        y0, y1, first = x.orig_route0, x.orig_route1, x.first
+        for ln in range(W):
+            tmp[WANT, ln] = 0.0
         for y in range(y0, y1):
-            want += queue[y] / ts
-        a = _fifo(want, cell[x.first].room)
-        exw[e].entry_share = a
+            for ln in range(W):
+                tmp[WANT, ln] += queue[y, ln] / ts
+        for ln in range(W):
+            exw[e, EW.entry_share, ln] = _fifo(tmp[WANT, ln], cell[first, CW.room, ln])
         for y in range(y0, y1):
-            route[y].entry = queue[y] / ts * a
+            for ln in range(W):
+                route[y, YW.entry, ln] = queue[y, ln] / ts * exw[e, EW.entry_share, ln]
 
 
 # ---------------------------------------------------------------- III-B: region flows
 @njit(inline="always")
-def _origin_admission(S, queue, reg, route):
+def _origin_admission(S, W, queue, reg, route):
     """Origin admission: a region takes its routes' origin queues while there is room left after
     this step's transfers into it, so that n <= n_max (36); the same share alpha of each."""
     ts = S.ts
     for r in range(reg.shape[0]):
-        reg[r].origin_want = 0.0
+        for ln in range(W):
+            reg[r, RW.origin_want, ln] = 0.0
     for y in range(queue.shape[0]):
         r = S.route[y].origin_region
         if r >= 0:
-            reg[r].origin_want += queue[y] / ts
+            for ln in range(W):
+                reg[r, RW.origin_want, ln] += queue[y, ln] / ts
     for r in range(reg.shape[0]):
-        space = max(S.region[r].nmax - reg[r].acc - ts * reg[r].inflow, 0.0) / ts
-        reg[r].alpha = _fifo(reg[r].origin_want, space)
+        nmax = S.region[r].nmax
+        for ln in range(W):
+            space = max(nmax - reg[r, RW.acc, ln] - ts * reg[r, RW.inflow, ln], 0.0) / ts
+            reg[r, RW.alpha, ln] = _fifo(reg[r, RW.origin_want, ln], space)
     for y in range(queue.shape[0]):
         r = S.route[y].origin_region
-        route[y].admit = queue[y] / ts * reg[r].alpha if r >= 0 else route[y].entry
+        if r >= 0:
+            for ln in range(W):
+                route[y, YW.admit, ln] = queue[y, ln] / ts * reg[r, RW.alpha, ln]
+        else:
+            for ln in range(W):
+                route[y, YW.admit, ln] = route[y, YW.entry, ln]
 
 
 # ---------------------------------------------------------------- the updates
 @njit(inline="always")
-def _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw):
+def _update_regions(S, W, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw, tmp):
     """Eq. (18): n^y += T_s (what enters - what leaves) per leg. A leg loses its trips completed
     (14), the admitted share of its transfers over a boundary (15), (19) (into the next leg) or
     onto an on-ramp (16), (17), (20) (into the ramp's class, the inflow of eq. (6)); it gains its
-    origin queue's admission or an off-ramp's discharge (7). Returns the trips completed (veh/s)."""
+    origin queue's admission or an off-ramp's discharge (7). Sets the trips completed (veh/s, ``tmp[KW.done]``)."""
     ts = S.ts
-    done = 0.0
+    for ln in range(W):
+        tmp[KW.done, ln] = 0.0
     for lg in range(n.shape[0]):
-        leg[lg].dn = 0.0
+        for ln in range(W):
+            leg[lg, LW.dn, ln] = 0.0
     for lg in range(n.shape[0]):
         L = S.leg[lg]
-        out = leg[lg].demand
-        end = L.end
+        end, ex = L.end, L.exit
         if end == LEG_END_COMPLETE:
-            done += out
+            for ln in range(W):
+                out = leg[lg, LW.demand, ln]
+                tmp[KW.done, ln] += out
+                leg[lg, LW.dn, ln] -= out
         elif end == LEG_END_BOUNDARY:
-            out *= bnd[L.exit].admitted
-            leg[L.next].dn += out
+            nxt = L.next
+            for ln in range(W):
+                out = leg[lg, LW.demand, ln] * bnd[ex, BW.admitted, ln]
+                leg[nxt, LW.dn, ln] += out
+                leg[lg, LW.dn, ln] -= out
         else:
-            o = L.exit
-            out *= onr[o].admitted
-            Kon[o, L.onramp_cls] += out * ts / S.onramp[o].lr  # (6) inflow
-        leg[lg].dn -= out
+            j = L.onramp_cls
+            lr = S.onramp[ex].lr
+            for ln in range(W):
+                out = leg[lg, LW.demand, ln] * onr[ex, OW.admitted, ln]
+                Kon[ex, j, ln] += out * ts / lr  # (6) inflow
+                leg[lg, LW.dn, ln] -= out
     for y in range(queue.shape[0]):
         rt = S.route[y]
         lg = rt.first_leg
         if lg >= 0:
-            leg[lg].dn += route[y].admit
-            queue[y] *= 1.0 - reg[rt.origin_region].alpha  # exactly empty when all is admitted
+            r = rt.origin_region
+            for ln in range(W):
+                leg[lg, LW.dn, ln] += route[y, YW.admit, ln]
+                queue[y, ln] *= 1.0 - reg[r, RW.alpha, ln]  # exactly empty when all is admitted
         elif rt.origin_exp >= 0:
-            queue[y] *= 1.0 - exw[rt.origin_exp].entry_share
+            e = rt.origin_exp
+            for ln in range(W):
+                queue[y, ln] *= 1.0 - exw[e, EW.entry_share, ln]
     for f in range(S.offramp.shape[0]):
         for j in range(S.offramp[f].ncls):
-            leg[S.f_cls_leg[f, j]].dn += off_cls[f, j]
+            lg = S.f_cls_leg[f, j]
+            for ln in range(W):
+                leg[lg, LW.dn, ln] += off_cls[f, j, ln]
     for lg in range(n.shape[0]):
-        n[lg] += ts * leg[lg].dn  # (18)
-    return done
+        for ln in range(W):
+            n[lg, ln] += ts * leg[lg, LW.dn, ln]  # (18)
 
 
 @njit(inline="always")
-def _update_expressway(S, Kon, Koff, slot, on_cls, off_cls, route, exw, done):
+def _update_expressway(S, W, Kon, Koff, slot, on_cls, off_cls, route, exw, tmp):
     """Eqs. (6), (7), (10): the ramps' and mainline cells' densities, class by class: off-ramp
     discharge (7), metered on-ramp outflow merging into its cell (6), (10), cell to cell and cell
-    to off-ramp (10), (7), upstream entry (9). Returns what left the network (veh/s)."""
+    to off-ramp (10), (7), upstream entry (9). Sets what left the network (veh/s, ``tmp[KW.exited]``): the trips
+    completed and the directions' outflows."""
     ts = S.ts
+    for ln in range(W):
+        tmp[KW.exited, ln] = tmp[KW.done, ln]
     for f in range(S.offramp.shape[0]):
         lr = S.offramp[f].lr
         for j in range(S.offramp[f].ncls):
-            Koff[f, j] -= off_cls[f, j] * ts / lr  # (7) outflow
+            for ln in range(W):
+                Koff[f, j, ln] -= off_cls[f, j, ln] * ts / lr  # (7) outflow
     for o in range(S.onramp.shape[0]):
         rp = S.onramp[o]
+        lr, ls = rp.lr, rp.ls
         for j in range(rp.ncls):
-            q = on_cls[o, j]
-            Kon[o, j] -= q * ts / rp.lr  # (6) metered outflow
-            slot[S.o_cls_slot[o, j]].density += q * ts / rp.ls  # (10) merge inflow
-    exited = done
+            sl = S.o_cls_slot[o, j]
+            for ln in range(W):
+                q = on_cls[o, j, ln]
+                Kon[o, j, ln] -= q * ts / lr  # (6) metered outflow
+                slot[sl, SW.density, ln] += q * ts / ls  # (10) merge inflow
     for e in range(S.exp.shape[0]):
         c = S.cell[S.exp[e].last]
-        s = 0.0
+        for ln in range(W):
+            exw[e, EW.outflow, ln] = 0.0
         for sl in range(c.slot0, c.slot1):
-            s += slot[sl].flow
-        exw[e].outflow = s
-        exited += s
+            for ln in range(W):
+                exw[e, EW.outflow, ln] += slot[sl, SW.flow, ln]
+        for ln in range(W):
+            tmp[KW.exited, ln] += exw[e, EW.outflow, ln]
     for e in range(S.exp.shape[0]):
         x = S.exp[e]
         fac = ts / x.ls
@@ -587,164 +713,228 @@ def _update_expressway(S, Kon, Koff, slot, on_cls, off_cls, route, exw, done):
             c = S.cell[g]
             f = c.offramp
             for sl in range(c.slot0, c.slot1):
-                q = slot[sl].flow
-                slot[sl].density -= q * fac
                 j = S.slot[sl].offramp_cls
                 nxt = S.slot[sl].next
+                for ln in range(W):
+                    slot[sl, SW.density, ln] -= slot[sl, SW.flow, ln] * fac
                 if j >= 0:
-                    Koff[f, j] += q * ts / lr  # (7) inflow
+                    for ln in range(W):
+                        Koff[f, j, ln] += slot[sl, SW.flow, ln] * ts / lr  # (7) inflow
                 elif nxt >= 0:
-                    slot[nxt].density += q * fac  # (10)
+                    for ln in range(W):
+                        slot[nxt, SW.density, ln] += slot[sl, SW.flow, ln] * fac  # (10)
     for e in range(S.exp.shape[0]):
         x = S.exp[e]
+        ls = x.ls
         for y in range(x.orig_route0, x.orig_route1):
-            slot[S.route[y].first_slot].density += route[y].entry * ts / x.ls  # (9), (10)
-    return exited
+            sl = S.route[y].first_slot
+            for ln in range(W):
+                slot[sl, SW.density, ln] += route[y, YW.entry, ln] * ts / ls  # (9), (10)
 
 
 # ---------------------------------------------------------------- the record
 @njit(inline="always")
-def _record_state(S, ro, rk, n, queue, reg, leg, cell, onr, offr, route, tts_k):
+def _record_state(S, W, ro, rec, k, pid, n, queue, reg, leg, cell, onr, offr, route, tmp):
     """The record's state at k: accumulations, densities, origin queues, the shares chosen, the
     step's TTS and what each region exit holds back, n (1 - phi) on the legs to it."""
-    for i in range(rk.shape[0]):
-        rk[i] = 0.0
-    for r in range(reg.shape[0]):
-        rk[ro.region_acc + r] = reg[r].acc
-    for g in range(cell.shape[0]):
-        rk[ro.exp_acc + S.cell[g].exp] += cell[g].total * S.cell[g].ls
-        rk[ro.density + g] = cell[g].total * 1000.0
-    for o in range(onr.shape[0]):
-        rk[ro.ramp_acc + S.onramp[o].exp] += onr[o].total * S.onramp[o].lr
-    for f in range(offr.shape[0]):
-        rk[ro.ramp_acc + S.offramp[f].exp] += offr[f].total * S.offramp[f].lr
-    for y in range(queue.shape[0]):
-        rk[ro.queue + S.route[y].origin_node] += queue[y]
-    i = ro.share
-    for d in range(S.od.shape[0]):
-        od = S.od[d]
-        if od.nroutes > 1:
-            for y in range(od.route0, od.route0 + od.nroutes):
-                rk[i] = route[y].share
-                i += 1
-    rk[ro.tts] = tts_k
-    n_onramps = onr.shape[0]
-    for lg in range(n.shape[0]):
-        L = S.leg[lg]
-        if L.end == LEG_END_ONRAMP:
-            rk[ro.held + L.exit] += n[lg] * (1.0 - leg[lg].phi)
-        elif L.end == LEG_END_BOUNDARY:
-            rk[ro.held + n_onramps + L.exit] += n[lg] * (1.0 - leg[lg].phi)
+    for ln in range(W):
+        if ln > 0 and pid[ln] == pid[ln - 1]:
+            break  # a lane that repeats the one before it pads the last block: it is not recorded
+        rk = rec[pid[ln], k]
+        for i in range(rk.shape[0]):
+            rk[i] = 0.0
+        for r in range(reg.shape[0]):
+            rk[ro.region_acc + r] = reg[r, RW.acc, ln]
+        for g in range(cell.shape[0]):
+            rk[ro.exp_acc + S.cell[g].exp] += cell[g, CW.total, ln] * S.cell[g].ls
+            rk[ro.density + g] = cell[g, CW.total, ln] * 1000.0
+        for o in range(onr.shape[0]):
+            rk[ro.ramp_acc + S.onramp[o].exp] += onr[o, OW.total, ln] * S.onramp[o].lr
+        for f in range(offr.shape[0]):
+            rk[ro.ramp_acc + S.offramp[f].exp] += offr[f, FW.total, ln] * S.offramp[f].lr
+        for y in range(queue.shape[0]):
+            rk[ro.queue + S.route[y].origin_node] += queue[y, ln]
+        i = ro.share
+        for d in range(S.od.shape[0]):
+            od = S.od[d]
+            if od.nroutes > 1:
+                for y in range(od.route0, od.route0 + od.nroutes):
+                    rk[i] = route[y, YW.share, ln]
+                    i += 1
+        rk[ro.tts] = tmp[KW.tts, ln]
+        n_onramps = onr.shape[0]
+        for lg in range(n.shape[0]):
+            L = S.leg[lg]
+            if L.end == LEG_END_ONRAMP:
+                rk[ro.held + L.exit] += n[lg, ln] * (1.0 - leg[lg, LW.phi, ln])
+            elif L.end == LEG_END_BOUNDARY:
+                rk[ro.held + n_onramps + L.exit] += n[lg, ln] * (1.0 - leg[lg, LW.phi, ln])
 
 
 @njit(inline="always")
-def _record_flows(S, ro, rk, leg, bnd, onr, exw):
+def _record_flows(S, W, ro, rec, k, pid, leg, bnd, onr, exw):
     """The record's flows during [k, k+1): per region its trips completed and M (14)-(15) and F
     (16)-(17), per boundary direction and on-ramp what crossed, per direction its outflow."""
-    for lg in range(leg.shape[0]):
-        L = S.leg[lg]
-        out = leg[lg].demand
-        end = L.end
-        r = L.region
-        if end == LEG_END_COMPLETE:
-            rk[ro.region_done + r] += out
-            rk[ro.region_M + r] += out
-        elif end == LEG_END_BOUNDARY:
-            b = L.exit
-            out *= bnd[b].admitted
-            rk[ro.region_M + r] += out
-            rk[ro.boundary_flow + b] += out
-        else:
-            out *= onr[L.exit].admitted
-            rk[ro.region_F + r] += out
-    for o in range(onr.shape[0]):
-        rk[ro.onramp_flow + o] = onr[o].flow
-    for e in range(exw.shape[0]):
-        rk[ro.exp_out + e] = exw[e].outflow
+    for ln in range(W):
+        if ln > 0 and pid[ln] == pid[ln - 1]:
+            break  # padding, as in _record_state
+        rk = rec[pid[ln], k]
+        for lg in range(leg.shape[0]):
+            L = S.leg[lg]
+            out = leg[lg, LW.demand, ln]
+            end = L.end
+            r = L.region
+            if end == LEG_END_COMPLETE:
+                rk[ro.region_done + r] += out
+                rk[ro.region_M + r] += out
+            elif end == LEG_END_BOUNDARY:
+                b = L.exit
+                out *= bnd[b, BW.admitted, ln]
+                rk[ro.region_M + r] += out
+                rk[ro.boundary_flow + b] += out
+            else:
+                out *= onr[L.exit, OW.admitted, ln]
+                rk[ro.region_F + r] += out
+        for o in range(onr.shape[0]):
+            rk[ro.onramp_flow + o] = onr[o, OW.flow, ln]
+        for e in range(exw.shape[0]):
+            rk[ro.exp_out + e] = exw[e, EW.outflow, ln]
 
 
 @njit(inline="always")
-def _conservation_error(S, n, Kon, Koff, queue, cum, slot):
-    """Entered - exited - inside - queued after the update (recorded runs): 0 up to rounding."""
-    inside = 0.0
-    for lg in range(n.shape[0]):
-        inside += n[lg]
-    for sl in range(slot.shape[0]):
-        inside += slot[sl].density * S.cell[S.slot[sl].cell].ls
-    for o in range(Kon.shape[0]):
-        lr = S.onramp[o].lr
-        for j in range(Kon.shape[1]):
-            inside += Kon[o, j] * lr
-    for f in range(Koff.shape[0]):
-        lr = S.offramp[f].lr
-        for j in range(Koff.shape[1]):
-            inside += Koff[f, j] * lr
-    queued = 0.0
-    for y in range(queue.shape[0]):
-        queued += queue[y]
-    return cum[0] - cum[1] - inside - queued
+def _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, tmp):
+    """Entered - exited - inside - queued after the update (recorded runs): 0 up to rounding (``tmp[KW.err]``)."""
+    for ln in range(W):
+        inside = 0.0
+        for lg in range(n.shape[0]):
+            inside += n[lg, ln]
+        for sl in range(slot.shape[0]):
+            inside += slot[sl, SW.density, ln] * S.cell[S.slot[sl].cell].ls
+        for o in range(Kon.shape[0]):
+            lr = S.onramp[o].lr
+            for j in range(Kon.shape[1]):
+                inside += Kon[o, j, ln] * lr
+        for f in range(Koff.shape[0]):
+            lr = S.offramp[f].lr
+            for j in range(Koff.shape[1]):
+                inside += Koff[f, j, ln] * lr
+        queued = 0.0
+        for y in range(queue.shape[0]):
+            queued += queue[y, ln]
+        tmp[KW.err, ln] = cum[0, ln] - cum[1, ln] - inside - queued
+        rec[pid[ln], k, ro.cons_err] = tmp[KW.err, ln]
 
 
-# ---------------------------------------------------------------- one step, one particle
+# ---------------------------------------------------------------- one step, one block of W particles
 @njit(inline="always")
 def _step(
-    S, ro, n, Kon, Koff, queue, cum, ctrl, dem_k, mu, eps, record, rk,
-    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw,
+    S, W, ro, n, Kon, Koff, queue, cum, u, dem_k, mu, eps, record, rec, k, pid,
+    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp,
 ):  # fmt: skip
-    """Advance one particle by one step T_s in place (all flows from the state at k, then applied);
-    return (its TTS term, the conservation error after the step or 0 when not recording)."""
-    _region_speeds(S, n, reg)  # III-B
-    _mainline_cells(S, slot, cell, tt_cum)  # III-A
-    _ramp_cells(S, Kon, Koff, onr, offr)
-    _leg_exit_demand(S, n, reg, leg, bnd, onr)  # III-B
-    _exit_admission(S, ctrl, Koff, reg, leg, bnd, onr, offr, off_cls)
-    _route_times(S, reg, leg, tt_cum, onr, offr, route)  # IV
-    _route_choice(S, ctrl, dem_k, mu, eps, route, weight)
-    tts_k = _time_spent(S, n, queue, cell, onr, offr)  # V-A, with the state at k
+    """Advance a block of W particles by one step T_s in place (all flows from the state at k, then applied);
+    set each lane's TTS term (``tmp[KW.tts]``) and, when recording, its conservation error after the step
+    (``tmp[KW.err]``)."""
+    _region_speeds(S, W, n, reg)  # III-B
+    _mainline_cells(S, W, slot, cell, tt_cum)  # III-A
+    _ramp_cells(S, W, Kon, Koff, onr, offr)
+    _leg_exit_demand(S, W, n, reg, leg, bnd, onr)  # III-B
+    _exit_admission(S, W, u, Koff, reg, leg, bnd, onr, offr, off_cls)
+    _route_times(S, W, reg, leg, tt_cum, onr, offr, route)  # IV
+    _route_choice(S, W, u, dem_k, mu, eps, route, weight, tmp)
+    _time_spent(S, W, n, queue, cell, onr, offr, tmp)  # V-A, with the state at k
     if record:
-        _record_state(S, ro, rk, n, queue, reg, leg, cell, onr, offr, route, tts_k)
-    generated = _join_queues(S, queue, route)
-    _onramp_merge(S, ctrl, Kon, onr, on_cls, cell)  # III-A
-    _mainline_flows(S, slot, cell, offr)
-    _upstream_entry(S, queue, cell, route, exw)
-    _origin_admission(S, queue, reg, route)  # III-B
-    done = _update_regions(S, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw)
-    exited = _update_expressway(S, Kon, Koff, slot, on_cls, off_cls, route, exw, done)
-    cum[0] += generated
-    cum[1] += S.ts * exited
-    err = 0.0
+        _record_state(S, W, ro, rec, k, pid, n, queue, reg, leg, cell, onr, offr, route, tmp)
+    _join_queues(S, W, queue, route, tmp)
+    _onramp_merge(S, W, u, Kon, onr, on_cls, cell)  # III-A
+    _mainline_flows(S, W, slot, cell, offr, tmp)
+    _upstream_entry(S, W, queue, cell, route, exw, tmp)
+    _origin_admission(S, W, queue, reg, route)  # III-B
+    _update_regions(S, W, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw, tmp)
+    _update_expressway(S, W, Kon, Koff, slot, on_cls, off_cls, route, exw, tmp)
+    ts = S.ts
+    for ln in range(W):
+        cum[0, ln] += tmp[KW.generated, ln]
+        cum[1, ln] += ts * tmp[KW.exited, ln]
     if record:
-        _record_flows(S, ro, rk, leg, bnd, onr, exw)
-        err = _conservation_error(S, n, Kon, Koff, queue, cum, slot)
-        rk[ro.cons_err] = err
-    return tts_k, err
+        _record_flows(S, W, ro, rec, k, pid, leg, bnd, onr, exw)
+        _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, tmp)
 
 
 @njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
-def _one(S, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec):
-    """Advance one particle over ``dem.shape[0]`` steps in place; return (TTS veh*s, max |conservation error|)."""
+def _block(S, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
+    ``dem.shape[0]`` steps in place; set their TTS (veh*s) and max |conservation error|. Lanes past the
+    last particle repeat it (their results are dropped)."""
+    W = len(lanes)
+    P = n.shape[0]
+    pid = np.empty(W, np.int64)
+    for ln in range(W):
+        pid[ln] = min(p0 + ln, P - 1)
     # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
-    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw = _work(
-        S, Kon.shape[1], Koff.shape[1]
+    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = _work(
+        S, W, Kon.shape[2], Koff.shape[2]
     )
-    for sl in range(S.slot.shape[0]):  # gather the dense state into slots
-        slot[sl].density = K[S.slot[sl].cell, S.slot[sl].cls]
-    n_ctrl_steps = ctrl.shape[0]
-    tts = 0.0
-    maxerr = 0.0
+    # the block's state, particles side by side: [element, lane]
+    nb = np.empty((n.shape[1], W))
+    Konb = np.empty((Kon.shape[1], Kon.shape[2], W))
+    Koffb = np.empty((Koff.shape[1], Koff.shape[2], W))
+    queueb = np.empty((queue.shape[1], W))
+    cumb = np.empty((2, W))
+    u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
+    tts_b, err_b = np.zeros(W), np.zeros(W)
+    tmp[KW.err] = 0.0  # set by recorded steps only
+    for ln in range(W):  # gather
+        p = pid[ln]
+        for lg in range(n.shape[1]):
+            nb[lg, ln] = n[p, lg]
+        for sl in range(S.slot.shape[0]):
+            slot[sl, SW.density, ln] = K[p, S.slot[sl].cell, S.slot[sl].cls]
+        for o in range(Kon.shape[1]):
+            for j in range(Kon.shape[2]):
+                Konb[o, j, ln] = Kon[p, o, j]
+        for f in range(Koff.shape[1]):
+            for j in range(Koff.shape[2]):
+                Koffb[f, j, ln] = Koff[p, f, j]
+        for y in range(queue.shape[1]):
+            queueb[y, ln] = queue[p, y]
+        cumb[0, ln] = cum[p, 0]
+        cumb[1, ln] = cum[p, 1]
+    n_ctrl_steps = ctrl.shape[1]
+    kc_now = -1
     for k in range(dem.shape[0]):
         kc = min(k // spc, n_ctrl_steps - 1)
-        rk = rec[k] if record else rec[0]
-        tts_k, err = _step(
-            S, ro, n, Kon, Koff, queue, cum, ctrl[kc], dem[k], mu, eps, record, rk,
-            reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw,
+        if kc != kc_now:
+            for ln in range(W):
+                for i in range(u.shape[0]):
+                    u[i, ln] = ctrl[pid[ln], kc, i]
+            kc_now = kc
+        _step(
+            S, W, ro, nb, Konb, Koffb, queueb, cumb, u, dem[k], mu, eps, record, rec, k, pid,
+            reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp,
         )  # fmt: skip
-        tts += tts_k
-        if not abs(err) <= maxerr and maxerr == maxerr:  # NaN sticks: it must not pass as 0
-            maxerr = abs(err)
-    for sl in range(S.slot.shape[0]):  # scatter the slots back into the dense state
-        K[S.slot[sl].cell, S.slot[sl].cls] = slot[sl].density
-    return tts, maxerr
+        for ln in range(W):
+            tts_b[ln] += tmp[KW.tts, ln]
+            e = abs(tmp[KW.err, ln])
+            if not e <= err_b[ln] and err_b[ln] == err_b[ln]:  # NaN sticks: it must not pass as 0
+                err_b[ln] = e
+    for ln in range(min(W, P - p0)):  # scatter the particles' own lanes back
+        p = p0 + ln
+        for lg in range(n.shape[1]):
+            n[p, lg] = nb[lg, ln]
+        for sl in range(S.slot.shape[0]):
+            K[p, S.slot[sl].cell, S.slot[sl].cls] = slot[sl, SW.density, ln]
+        for o in range(Kon.shape[1]):
+            for j in range(Kon.shape[2]):
+                Kon[p, o, j] = Konb[o, j, ln]
+        for f in range(Koff.shape[1]):
+            for j in range(Koff.shape[2]):
+                Koff[p, f, j] = Koffb[f, j, ln]
+        for y in range(queue.shape[1]):
+            queue[p, y] = queueb[y, ln]
+        cum[p, 0] = cumb[0, ln]
+        cum[p, 1] = cumb[1, ln]
+        tts[p] = tts_b[ln]
+        err[p] = err_b[ln]
 
 
 @njit(inline="always")
@@ -759,20 +949,18 @@ def _records(T):
 
 
 @njit(cache=True, error_model="numpy")
-def rollout_serial(T, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
-    """Advance every particle (row) in turn. State arrays are updated in place."""
+def rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """Advance every particle (row), ``len(lanes)`` at a time. State arrays are updated in place."""
     S = _records(T)
-    for p in range(n.shape[0]):
-        tts[p], err[p] = _one(
-            S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]
-        )
+    W = len(lanes)
+    for b in range(-(-n.shape[0] // W)):
+        _block(S, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def rollout_parallel(T, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
-    """As :func:`rollout_serial`, the particles spread over threads."""
+def rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """As :func:`rollout_serial`, the blocks of particles spread over threads."""
     S = _records(T)
-    for p in prange(n.shape[0]):
-        tts[p], err[p] = _one(
-            S, ro, n[p], K[p], Kon[p], Koff[p], queue[p], cum[p], ctrl[p], spc, dem, mu, eps, record, rec[p]
-        )
+    W = len(lanes)
+    for b in prange(-(-n.shape[0] // W)):
+        _block(S, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)

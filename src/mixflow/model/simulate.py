@@ -12,7 +12,7 @@ from mixflow.model.records import record_layout, record_offsets
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
-__all__ = ["Rollout", "simulate", "ENGINES"]
+__all__ = ["Rollout", "simulate", "ENGINES", "LANES", "lanes_for"]
 
 ENGINES = ("numba", "numpy")
 
@@ -47,6 +47,20 @@ def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) ->
     return np.array(c, dtype=np.float64, order="C")  # writable: one compiled signature for every caller
 
 
+#: the lane counts simulate compiles the kernel for: W particles advance side by side (mixflow.model.kernel)
+LANES = (1, 4)
+
+
+def lanes_for(P: int, lanes: int | None = None) -> int:
+    """The kernel's lane count for a batch of P particles: 4, or 1 below 3 particles, where padding the
+    block to 4 lanes would cost more than one particle at a time (``benchmarks/bench_lanes.py``)."""
+    if lanes is None:
+        return 4 if P >= 3 else 1
+    if lanes not in LANES:
+        raise ValueError(f"lanes must be one of {LANES}, not {lanes!r}")
+    return lanes
+
+
 def simulate(
     spec: NetworkSpec,
     state: State | CompactState,
@@ -61,6 +75,7 @@ def simulate(
     engine: str = "numba",
     parallel: bool | None = None,
     compact: bool = False,
+    lanes: int | None = None,
 ) -> Rollout:
     """Advance every row of ``state`` over ``n_steps`` steps of T_s.
 
@@ -78,6 +93,9 @@ def simulate(
     ``state`` or from a :class:`~mixflow.model.compact.CompactState` (made once with ``compact_state``,
     which a ``CompactState`` passed as ``state`` implies); it needs ``record=False`` and the numba
     engine, and returns no state (``Rollout.state`` is None).
+
+    ``lanes`` is how many particles the compiled kernel advances side by side (:data:`LANES`; default
+    :func:`lanes_for`); every lane does its particle's own arithmetic, so results do not depend on it.
     """
     from mixflow.model.controls import Controls, no_control
 
@@ -133,6 +151,7 @@ def simulate(
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
         tables,
+        (0,) * lanes_for(P, lanes),
         offsets,
         st.n,
         st.K,
