@@ -1,168 +1,90 @@
-"""What SIMD lanes across particles would give the kernel's slot loops: a measured mock-up, not the model.
+"""What the kernel's lanes give: the same rollouts with W particles side by side, W = 1, 4, 8 (one source).
 
-The compiled kernel advances one particle at a time in scalar code. This times the pattern of its three loops
-over mainline slots (a cell's total, the flows with one FIFO factor per cell, the density updates through each
-slot's ``next`` index), on a scenario's compact slot tables, two ways: particle by particle, as the kernel
-does, and with W particles side by side in the innermost loop (every particle's arithmetic unchanged, so the
-results are bitwise the same, which the script checks). The arithmetic is a stand-in for the model's (a
-sending ratio and room per cell), so read the output as the ratio a lane layout could give those loops.
+The compiled kernel (mixflow.model.kernel) advances particles in blocks of W lanes, W a constant it is compiled
+for; ``simulate`` uses 4 lanes from 3 particles up and 1 below (mixflow.model.simulate.lanes_for). This times
+one rollout of P particles from warmed states of a scenario, by route and compact, on one thread and on all
+threads, for each W in turn (the median of ``--repeats`` rounds), checks that every W gives bit for bit the
+same TTS and final state, and prints microseconds per particle-step and each W's ratio to one lane.
 
-    python benchmarks/bench_lanes.py [--scenario scenarios/paper.toml] [--lanes 8] [--repeats 15]
+    python benchmarks/bench_lanes.py [--scenario scenarios/paper.toml] [--P 40] [--steps 60] [--repeats 9]
+                                     [--lanes 1,4,8]
 
-It prints the time per particle-step of each form, with the lane count fixed at compile time and known only at
-run time, and with one lane (what a plant's single particle would run), each as a ratio to the kernel's layout.
+Compiling each lane count takes 10-20 s (cached afterwards).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
-from mixflow import compile_spec, load_scenario
-from mixflow.model.compact import compact_model
+from mixflow import compile_spec, initial_state, load_scenario, simulate
+from mixflow.model import kernel
+from mixflow.model.compact import compact_model, compact_state
+from mixflow.model.records import record_offsets
+from mixflow.model.tables import kernel_arguments
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@njit
-def by_particle(d, steps, s0, s1, nxt, leaves, vf, fac):
-    """The slot loops particle by particle (the kernel's layout): d [P, slots] advanced in place."""
-    nC, nS = s0.shape[0], nxt.shape[0]
-    tot, flow = np.empty(nC), np.empty(nS)
-    for p in range(d.shape[0]):
-        x = d[p]
-        for _ in range(steps):
-            for g in range(nC):
-                K = 0.0
-                for sl in range(s0[g], s1[g]):
-                    K += x[sl]
-                tot[g] = K
-            for g in range(nC):
-                t = tot[g]
-                ratio = min(vf * t, 0.5) / t if t > 0.0 else 0.0
-                on = 0.0
-                for sl in range(s0[g], s1[g]):
-                    q = ratio * x[sl]
-                    flow[sl] = q
-                    on += 0.0 if leaves[sl] else q
-                if g + 1 < nC:
-                    room = 0.6 - tot[g + 1]
-                    pp = room / on if on > room else 1.0
-                    for sl in range(s0[g], s1[g]):
-                        flow[sl] *= pp
-            for g in range(nC):
-                for sl in range(s0[g], s1[g]):
-                    x[sl] -= flow[sl] * fac
-                    if nxt[sl] >= 0:
-                        x[nxt[sl]] += flow[sl] * fac
-                    else:
-                        x[sl] += flow[sl] * fac * 0.999
-
-
-@njit
-def in_lanes(d, steps, s0, s1, nxt, leaves, vf, fac, lanes):
-    """The same loops with W = len(lanes) particles in the innermost loop (W is a compile-time constant when
-    ``lanes`` is a tuple, a run-time one when it is an int)."""
-    W = len(lanes) if not isinstance(lanes, int) else lanes
-    nC, nS = s0.shape[0], nxt.shape[0]
-    x, tot, flow = np.empty((nS, W)), np.empty((nC, W)), np.empty((nS, W))
-    ratio, on, pp = np.empty(W), np.empty(W), np.empty(W)
-    for p0 in range(0, d.shape[0], W):
-        for sl in range(nS):
-            for ln in range(W):
-                x[sl, ln] = d[p0 + ln, sl]
-        for _ in range(steps):
-            for g in range(nC):
-                for ln in range(W):
-                    tot[g, ln] = 0.0
-                for sl in range(s0[g], s1[g]):
-                    for ln in range(W):
-                        tot[g, ln] += x[sl, ln]
-            for g in range(nC):
-                for ln in range(W):
-                    t = tot[g, ln]
-                    ratio[ln] = min(vf * t, 0.5) / t if t > 0.0 else 0.0
-                    on[ln] = 0.0
-                for sl in range(s0[g], s1[g]):
-                    lv = leaves[sl]
-                    for ln in range(W):
-                        q = ratio[ln] * x[sl, ln]
-                        flow[sl, ln] = q
-                        on[ln] += 0.0 if lv else q
-                if g + 1 < nC:
-                    for ln in range(W):
-                        room = 0.6 - tot[g + 1, ln]
-                        pp[ln] = room / on[ln] if on[ln] > room else 1.0
-                    for sl in range(s0[g], s1[g]):
-                        for ln in range(W):
-                            flow[sl, ln] *= pp[ln]
-            for g in range(nC):
-                for sl in range(s0[g], s1[g]):
-                    n = nxt[sl]
-                    for ln in range(W):
-                        x[sl, ln] -= flow[sl, ln] * fac
-                    if n >= 0:
-                        for ln in range(W):
-                            x[n, ln] += flow[sl, ln] * fac
-                    else:
-                        for ln in range(W):
-                            x[sl, ln] += flow[sl, ln] * fac * 0.999
-        for sl in range(nS):
-            for ln in range(W):
-                d[p0 + ln, sl] = x[sl, ln]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "paper.toml"))
-    ap.add_argument("--lanes", type=int, default=8)
-    ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--P", type=int, default=40)
     ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--lanes", default="1,4,8", help="comma-separated lane counts (default 1,4,8)")
     args = ap.parse_args()
-    if args.lanes < 1 or args.P % args.lanes or args.repeats < 1:
-        raise SystemExit("bench_lanes: --lanes must divide --P, and --lanes and --repeats must be at least 1")
+    try:
+        lanes = [int(x) for x in args.lanes.split(",")]
+    except ValueError:
+        sys.exit(f"bench_lanes: --lanes: {args.lanes!r} is not a comma-separated list of integers")
+    if min(lanes) < 1 or 1 not in lanes or args.P < 1 or args.steps < 1 or args.repeats < 1:
+        sys.exit("bench_lanes: --lanes must include 1 and be at least 1; --P, --steps, --repeats at least 1")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        T = compact_model(compile_spec(load_scenario(args.scenario))).tables
-    s0 = T.cell["slot0"].astype(np.int64)
-    s1 = T.cell["slot1"].astype(np.int64)
-    nxt = T.slot["next"].astype(np.int64)
-    leaves = T.slot["offramp_cls"] >= 0
-    d0 = np.random.default_rng(0).uniform(0.001, 0.05, (args.P, len(nxt)))
-    tables = (s0, s1, nxt, leaves, 0.03, 0.5)
-    forms = {
-        "by particle": lambda d: by_particle(d, args.steps, *tables),
-        f"{args.lanes} lanes, compile time": lambda d: in_lanes(d, args.steps, *tables, (0,) * args.lanes),
-        f"{args.lanes} lanes, run time": lambda d: in_lanes(d, args.steps, *tables, args.lanes),
-        "1 lane, compile time": lambda d: in_lanes(d, args.steps, *tables, (0,)),
-        "1 lane, run time": lambda d: in_lanes(d, args.steps, *tables, 1),
-    }
-    results = {}
-    for name, fn in forms.items():
-        d = d0.copy()
-        fn(d)  # compile, and the result to compare
-        results[name] = d
-    base = results["by particle"]
-    same = all(np.array_equal(base, r) for r in results.values())
-    times = {name: [] for name in forms}
-    for _ in range(args.repeats):
-        for name, fn in forms.items():
-            d = d0.copy()
-            t0 = time.perf_counter()
-            fn(d)
-            times[name].append(time.perf_counter() - t0)
-    per = {name: statistics.median(t) / (args.P * args.steps) * 1e6 for name, t in times.items()}
-    print(f"{args.scenario}: {len(nxt)} compact slots, P = {args.P}, {args.steps} steps, one thread, median of "
-          f"{args.repeats}; results bitwise the same: {same}")  # fmt: skip
-    for name, us in per.items():
-        print(f"{name:>26} {us:8.3f} us per particle-step  {us / per['by particle']:6.2f}x")
+        spec = compile_spec(load_scenario(args.scenario))
+    rng = np.random.default_rng(0)
+    P, n, spc = args.P, args.steps, spec.steps_per_control
+    warm = rng.uniform(0, 1, (P, -(-300 // spc), spec.n_controls))
+    st0 = simulate(spec, initial_state(spec, P), controls=warm, n_steps=300, record=False).state
+    ctrl = rng.uniform(0, 1, (P, -(-n // spc), spec.n_controls))
+    dem = np.ascontiguousarray(spec.demand[300 : 300 + n])
+    eps = np.full(len(spec.od_pairs), spec.compliance)
+    ro = record_offsets(spec)
+
+    def run(W: int, compact: bool, parallel: bool):
+        s = compact_state(spec, st0) if compact else st0.copy()
+        T = compact_model(spec).arguments if compact else kernel_arguments(spec)
+        rec, tts, err = np.zeros((P, 1, ro.width)), np.zeros(P), np.zeros(P)
+        fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
+        t0 = time.perf_counter()
+        fn(T, (0,) * W, ro, *s.arrays(), ctrl, spc, dem, spec.mu_per_s, eps, False, rec, tts, err)
+        return time.perf_counter() - t0, tts, s.arrays()
+
+    print(f"{args.scenario}: {len(spec.routes)} routes, P = {P}, {n} steps, median of {args.repeats} rounds, "
+          f"us per particle-step (ratio to 1 lane)")  # fmt: skip
+    print(f"{'':22}" + "".join(f"{f'{W} lane' + ('s' if W > 1 else ''):>18}" for W in lanes) + "   bitwise")
+    for compact in (False, True):
+        for parallel in (False, True):
+            ref = run(1, compact, parallel)
+            same = True
+            for W in lanes:  # compile, and the results to compare
+                _, tts, arrays = run(W, compact, parallel)
+                same &= np.array_equal(tts, ref[1]) and all(map(np.array_equal, arrays, ref[2]))
+            times: dict[int, list[float]] = {W: [] for W in lanes}
+            for _ in range(args.repeats):
+                for W in lanes:
+                    times[W].append(run(W, compact, parallel)[0])
+            us = {W: statistics.median(t) / (P * n) * 1e6 for W, t in times.items()}
+            name = ("compact" if compact else "by route") + (", threads" if parallel else ", 1 thread")
+            cols = "".join(f"{f'{us[W]:.3f} ({us[W] / us[1]:.2f}x)':>18}" for W in lanes)
+            print(f"{name:22}{cols}   {same}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Where the compiled step spends its time: an estimate per stage of ``mixflow.model.kernel._step``.
+"""Where the compiled step spends its time: an estimate per stage of ``mixflow.model.kernel._block``'s step.
 
 Stages are inlined into one compiled function, so no profiler sees them apart. This builds, for each stage, a
 copy of the kernel whose step calls that stage ``1 + --extra`` times, times every copy and the unchanged
@@ -42,15 +42,15 @@ CALL = re.compile(r"^(\s+)(?:[\w, ]+= )?(_[a-z_]+)\((.*)\)(\s+#.*)?$")
 
 
 def stages(src: str) -> list[str]:
-    """The stages ``_step`` calls on every step (not the record's, which run only when recording)."""
-    body = src[src.index("def _step(") : src.index("@njit(cache=True", src.index("def _step("))]
+    """The stages ``_block`` calls on every step (not the record's, which run only when recording)."""
+    body = src[src.index("def _block(") : src.index("@njit(cache=True", src.index("def _block("))]
     names = [m.group(2) for m in map(CALL.match, body.splitlines()) if m]
-    return [n for n in dict.fromkeys(names) if not n.startswith(("_record", "_conservation"))]
+    return [n for n in dict.fromkeys(names) if not n.startswith(("_record", "_conservation", "_gather", "_scatter"))]
 
 
 def variant(src: str, stage: str, extra: int) -> str:
-    """The kernel's source with ``stage`` called ``1 + extra`` times in ``_step``."""
-    i = src.index("def _step(")
+    """The kernel's source with ``stage`` called ``1 + extra`` times in ``_block``."""
+    i = src.index("def _block(")
     j = src.index("@njit(cache=True", i)
     out = []
     for line in src[i:j].splitlines():
@@ -77,7 +77,7 @@ def main() -> None:
     todo = stages(src) if args.stages is None else [s.strip() for s in args.stages.split(",")]
     bad = [s for s in todo if s not in stages(src)]
     if bad:
-        sys.exit(f"bench_stages: --stages: {bad[0]} is not a stage of _step (have {', '.join(stages(src))})")
+        sys.exit(f"bench_stages: --stages: {bad[0]} is not a stage of the step (have {', '.join(stages(src))})")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         spec = compile_spec(load_scenario(args.scenario))
@@ -94,7 +94,21 @@ def main() -> None:
         rec, tts, err = np.zeros((P, 1, ro.width)), np.zeros(P), np.zeros(P)
         t0 = time.perf_counter()
         state = (st.n, st.K, st.Kon, st.Koff, st.queue, st.cum)
-        mod.rollout_serial(T, (0,) * lanes_for(P), ro, *state, ctrl, spc, dem, spec.mu_per_s, eps, False, rec, tts, err)
+        mod.rollout_serial(
+            T,
+            (0,) * lanes_for(P, 1, kernel.lane_doubles(T)),
+            ro,
+            *state,
+            ctrl,
+            spc,
+            dem,
+            spec.mu_per_s,
+            eps,
+            False,
+            rec,
+            tts,
+            err,
+        )
         return time.perf_counter() - t0
 
     with tempfile.TemporaryDirectory() as tmp:

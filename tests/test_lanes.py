@@ -81,7 +81,10 @@ def test_lanes_do_not_leak_into_each_other(seed, P, nan_row):
 
 
 def test_lane_count_rule_and_refusal(paper_spec):
-    assert [lanes_for(P) for P in (1, 2, 3, 40)] == [1, 1, 4, 4]
+    small, large = 100, 10**5  # doubles per lane: 8 lanes of them fit in 256 KiB, or not
+    assert [lanes_for(P, 1, small) for P in (1, 2, 3, 7, 8, 40)] == [1, 1, 4, 4, 8, 8]
+    assert [lanes_for(40, 1, large), lanes_for(40, 2, small), lanes_for(2, 2, small)] == [4, 4, 1]
+    assert lanes_for(40, 1, small, lanes=1) == 1
     assert set(SPECS) >= {"paper", "grid4"}
     with pytest.raises(ValueError, match="lanes must be one of"):
         simulate(paper_spec, initial_state(paper_spec), n_steps=2, lanes=3)

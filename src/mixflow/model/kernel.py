@@ -16,7 +16,7 @@ do not depend on W, bit for bit (tests/test_lanes.py); where particles branch ap
 cell, an off-ramp with no vehicles) the branch is taken per lane. A last block that the particles
 do not fill repeats the last particle in its spare lanes and drops their results.
 
-One step is a sequence of *stages*, in the order of the paper's sections (see :func:`_step`);
+One step is a sequence of *stages*, in the order of the paper's sections (the loop of :func:`_block`);
 each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
 index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
 fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
@@ -42,9 +42,9 @@ from numba import njit, prange
 from mixflow.model import equations as _eq
 from mixflow.model.pipeline import KernelCompiler
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
-from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, REGION, ROUTE, SLOT, KernelTables
+from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, RECORDS, REGION, ROUTE, SLOT, KernelTables
 
-__all__ = ["rollout_serial", "rollout_parallel"]
+__all__ = ["rollout_serial", "rollout_parallel", "lane_doubles"]
 
 _MIN_SPEED = _eq.MIN_SPEED
 _PHI_MIN = _eq.MIN_ADMITTED
@@ -53,43 +53,43 @@ _PHI_MIN = _eq.MIN_ADMITTED
 # ---- eqs. (1)-(4), (12), (19) of mixflow.model.equations on scalars. np.minimum / np.maximum compile
 # to three compares and three selects (their NaN rule); these give the same value for every input,
 # NaN included (a NaN first operand is the result, else a NaN second one), in two compares and a select.
-@njit(inline="always")
+@njit
 def _minimum(a, b):
     """np.minimum(a, b) on two floats."""
     return a if a <= b or a != a else b
 
 
-@njit(inline="always")
+@njit
 def _maximum(a, b):
     """np.maximum(a, b) on two floats."""
     return a if a >= b or a != a else b
 
 
-@njit(inline="always")
+@njit
 def _send(K, vf, cap):
     """Eqs. (1)-(2), as equations.ctm_sending: min(V_f K, C)."""
     return _minimum(vf * K, cap)
 
 
-@njit(inline="always")
+@njit
 def _recv(K, w, kj, cap):
     """Eqs. (3)-(4), as equations.ctm_receiving: min(w (K_j - K), C)."""
     return _minimum(w * (kj - K), cap)
 
 
-@njit(inline="always")
+@njit
 def _mcap(K, cb, kcb, kj, lam):
     """Eq. (12), as equations.merge_capacity: the merge bottleneck's capacity."""
     return _minimum(cb, cb * (1.0 - lam * (K - kcb) / (kj - kcb)))
 
 
-@njit(inline="always")
+@njit
 def _rrecv(n, cmax, nmax):
     """Eq. (19), as equations.region_receiving: c_max (1 - n / n_max), never below zero."""
     return _maximum(cmax * (1.0 - n / nmax), 0.0)
 
 
-@njit(inline="always")
+@njit
 def _ctt(length, K, inv_vf, w, kj):
     """Eqs. (11), (22)-(24) on scalars: L / V with V = min(V_f, w (K_j - K) / K), one division.
 
@@ -99,7 +99,7 @@ def _ctt(length, K, inv_vf, w, kj):
     return length * min(max(inv_vf, K / max(w * (kj - K), 1e-300)), 1.0 / _MIN_SPEED)
 
 
-@njit(inline="always")
+@njit
 def _v(n, vf, ncr, xi, gamma):
     """Eq. (13) on scalars (as equations.mfd_speed), skipping the power when gamma = 1."""
     x = max(n, 0.0) / ncr
@@ -108,7 +108,7 @@ def _v(n, vf, ncr, xi, gamma):
     return vf * np.exp(-xi * x)
 
 
-@njit(inline="always")
+@njit
 def _fifo(demand, supply):
     """The share of ``demand`` that ``supply`` admits: min(1, supply / demand)."""
     return supply / demand if demand > supply else 1.0
@@ -193,6 +193,18 @@ EW = _fields(  # expressway directions [e]
 #: lane vectors (one value per lane) are rows of ``tmp`` [row, lane]: rows 0 .. 3 are any stage's scratch, these
 #: the step's own
 KW = namedtuple("StepWork", ("tts", "err", "generated", "done", "exited"))(4, 5, 6, 7, 8)
+
+
+def lane_doubles(T) -> int:
+    """The doubles one lane of a block holds (its work tables and state) for the kernel tables ``T``
+    (:class:`~mixflow.model.tables.KernelTables`): a block of W lanes works on W times as many."""
+    n = {name: getattr(T, name).view(RECORDS[name]).shape[0] for name in RECORDS}
+    n_on_cls, n_off_cls = T.o_cls_slot.shape[1], T.f_cls_leg.shape[1]
+    return (
+        len(RW) * n["region"] + (len(LW) + 1) * n["leg"] + len(BW) * n["boundary"] + (len(CW) + 1) * n["cell"]
+        + len(SW) * n["slot"] + (len(OW) + 2 * n_on_cls) * n["onramp"] + (len(FW) + 2 * n_off_cls) * n["offramp"]
+        + (len(YW) + 1) * n["route"] + T.max_routes + len(EW) * n["exp"] + KW.exited + 1
+    )  # fmt: skip
 
 
 @njit(inline="always")
@@ -375,19 +387,22 @@ def _exit_admission(S, W, u, Koff, reg, leg, bnd, onr, offr, off_cls):
     for lg in range(leg.shape[0]):
         L = S.leg[lg]
         r, atl, end, ex = L.region, L.atl, L.end, L.exit
-        for ln in range(W):
-            if end == LEG_END_BOUNDARY:
-                phi = bnd[ex, BW.admitted, ln]
-            elif end == LEG_END_ONRAMP:
-                phi = onr[ex, OW.admitted, ln]
-            else:
-                phi = 1.0
-            leg[lg, LW.phi, ln] = phi
-            # (21), for the route times: ATL / v, or ATL / (v phi) in the queue-aware reading (docs/model.md:
-            # the leg's vehicles leave at phi of the MFD rate)
-            if queue_aware:
-                leg[lg, LW.time, ln] = atl * reg[r, RW.inv_speed, ln] / max(phi, _PHI_MIN)
-            else:
+        if end == LEG_END_BOUNDARY:
+            for ln in range(W):
+                leg[lg, LW.phi, ln] = bnd[ex, BW.admitted, ln]
+        elif end == LEG_END_ONRAMP:
+            for ln in range(W):
+                leg[lg, LW.phi, ln] = onr[ex, OW.admitted, ln]
+        else:
+            for ln in range(W):
+                leg[lg, LW.phi, ln] = 1.0
+        # (21), for the route times: ATL / v, or ATL / (v phi) in the queue-aware reading (docs/model.md:
+        # the leg's vehicles leave at phi of the MFD rate)
+        if queue_aware:
+            for ln in range(W):
+                leg[lg, LW.time, ln] = atl * reg[r, RW.inv_speed, ln] / max(leg[lg, LW.phi, ln], _PHI_MIN)
+        else:
+            for ln in range(W):
                 leg[lg, LW.time, ln] = atl * reg[r, RW.inv_speed, ln]
 
 
@@ -508,9 +523,10 @@ def _join_queues(S, W, queue, route, tmp):
 
 # ---------------------------------------------------------------- III-A: expressway flows
 @njit(inline="always")
-def _onramp_merge(S, W, u, Kon, onr, on_cls, cell):
+def _onramp_merge(S, W, u, Kon, onr, on_cls, cell, tmp):
     """Eqs. (5)-(6): each on-ramp sends min(sigma, delta of its cell) times eta, by class; what it
     sends is taken off the room its cell leaves the upstream cell, eq. (8)."""
+    RATIO = 0  # a lane vector in tmp
     eta0 = S.ctrl_eta_start
     for o in range(onr.shape[0]):
         g = S.onramp[o].cell
@@ -518,11 +534,11 @@ def _onramp_merge(S, W, u, Kon, onr, on_cls, cell):
             Q = min(onr[o, OW.sending, ln], cell[g, CW.receiving, ln]) * u[eta0 + o, ln]
             onr[o, OW.flow, ln] = Q
             cell[g, CW.room, ln] -= Q
+            total = onr[o, OW.total, ln]
+            tmp[RATIO, ln] = Q / total if total > 0.0 else 0.0
         for j in range(Kon.shape[1]):
             for ln in range(W):
-                total = onr[o, OW.total, ln]
-                ratio = onr[o, OW.flow, ln] / total if total > 0.0 else 0.0
-                on_cls[o, j, ln] = ratio * Kon[o, j, ln]
+                on_cls[o, j, ln] = tmp[RATIO, ln] * Kon[o, j, ln]
 
 
 @njit(inline="always")
@@ -551,6 +567,7 @@ def _mainline_flows(S, W, slot, cell, offr, tmp):
                         tmp[LEAVING, ln] += q
                     else:
                         tmp[GOING_ON, ln] += q
+            held = False
             for ln in range(W):
                 p = 1.0
                 if g != last:
@@ -558,10 +575,13 @@ def _mainline_flows(S, W, slot, cell, offr, tmp):
                 if f >= 0:
                     p = min(p, _fifo(tmp[LEAVING, ln], offr[f, FW.receiving, ln]))
                 # holding back multiplies by p < 1; an empty cell's zero flows stay as they are
-                tmp[HOLD, ln] = p if p < 1.0 and not cell[g, CW.total, ln] <= 0.0 else 1.0
-            for sl in range(s0, s1):
-                for ln in range(W):
-                    slot[sl, SW.flow, ln] *= tmp[HOLD, ln]
+                hold = p < 1.0 and not cell[g, CW.total, ln] <= 0.0
+                tmp[HOLD, ln] = p if hold else 1.0
+                held |= hold
+            if held:  # (a lane not held back multiplies by 1: exact)
+                for sl in range(s0, s1):
+                    for ln in range(W):
+                        slot[sl, SW.flow, ln] *= tmp[HOLD, ln]
 
 
 @njit(inline="always")
@@ -825,65 +845,11 @@ def _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, t
         rec[pid[ln], k, ro.cons_err] = tmp[KW.err, ln]
 
 
-# ---------------------------------------------------------------- one step, one block of W particles
+# ---------------------------------------------------------------- a block of W particles over the window
 @njit(inline="always")
-def _step(
-    S, W, ro, n, Kon, Koff, queue, cum, u, dem_k, mu, eps, record, rec, k, pid,
-    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp,
-):  # fmt: skip
-    """Advance a block of W particles by one step T_s in place (all flows from the state at k, then applied);
-    set each lane's TTS term (``tmp[KW.tts]``) and, when recording, its conservation error after the step
-    (``tmp[KW.err]``)."""
-    _region_speeds(S, W, n, reg)  # III-B
-    _mainline_cells(S, W, slot, cell, tt_cum)  # III-A
-    _ramp_cells(S, W, Kon, Koff, onr, offr)
-    _leg_exit_demand(S, W, n, reg, leg, bnd, onr)  # III-B
-    _exit_admission(S, W, u, Koff, reg, leg, bnd, onr, offr, off_cls)
-    _route_times(S, W, reg, leg, tt_cum, onr, offr, route)  # IV
-    _route_choice(S, W, u, dem_k, mu, eps, route, weight, tmp)
-    _time_spent(S, W, n, queue, cell, onr, offr, tmp)  # V-A, with the state at k
-    if record:
-        _record_state(S, W, ro, rec, k, pid, n, queue, reg, leg, cell, onr, offr, route, tmp)
-    _join_queues(S, W, queue, route, tmp)
-    _onramp_merge(S, W, u, Kon, onr, on_cls, cell)  # III-A
-    _mainline_flows(S, W, slot, cell, offr, tmp)
-    _upstream_entry(S, W, queue, cell, route, exw, tmp)
-    _origin_admission(S, W, queue, reg, route)  # III-B
-    _update_regions(S, W, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw, tmp)
-    _update_expressway(S, W, Kon, Koff, slot, on_cls, off_cls, route, exw, tmp)
-    ts = S.ts
-    for ln in range(W):
-        cum[0, ln] += tmp[KW.generated, ln]
-        cum[1, ln] += ts * tmp[KW.exited, ln]
-    if record:
-        _record_flows(S, W, ro, rec, k, pid, leg, bnd, onr, exw)
-        _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, tmp)
-
-
-@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
-def _block(S, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
-    """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
-    ``dem.shape[0]`` steps in place; set their TTS (veh*s) and max |conservation error|. Lanes past the
-    last particle repeat it (their results are dropped)."""
-    W = len(lanes)
-    P = n.shape[0]
-    pid = np.empty(W, np.int64)
-    for ln in range(W):
-        pid[ln] = min(p0 + ln, P - 1)
-    # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
-    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = _work(
-        S, W, Kon.shape[2], Koff.shape[2]
-    )
-    # the block's state, particles side by side: [element, lane]
-    nb = np.empty((n.shape[1], W))
-    Konb = np.empty((Kon.shape[1], Kon.shape[2], W))
-    Koffb = np.empty((Koff.shape[1], Koff.shape[2], W))
-    queueb = np.empty((queue.shape[1], W))
-    cumb = np.empty((2, W))
-    u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
-    tts_b, err_b = np.zeros(W), np.zeros(W)
-    tmp[KW.err] = 0.0  # set by recorded steps only
-    for ln in range(W):  # gather
+def _gather(S, pid, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, cumb):
+    """Copy the block's particles' state into its lanes: [element, lane]."""
+    for ln in range(pid.shape[0]):
         p = pid[ln]
         for lg in range(n.shape[1]):
             nb[lg, ln] = n[p, lg]
@@ -899,25 +865,12 @@ def _block(S, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, ep
             queueb[y, ln] = queue[p, y]
         cumb[0, ln] = cum[p, 0]
         cumb[1, ln] = cum[p, 1]
-    n_ctrl_steps = ctrl.shape[1]
-    kc_now = -1
-    for k in range(dem.shape[0]):
-        kc = min(k // spc, n_ctrl_steps - 1)
-        if kc != kc_now:
-            for ln in range(W):
-                for i in range(u.shape[0]):
-                    u[i, ln] = ctrl[pid[ln], kc, i]
-            kc_now = kc
-        _step(
-            S, W, ro, nb, Konb, Koffb, queueb, cumb, u, dem[k], mu, eps, record, rec, k, pid,
-            reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp,
-        )  # fmt: skip
-        for ln in range(W):
-            tts_b[ln] += tmp[KW.tts, ln]
-            e = abs(tmp[KW.err, ln])
-            if not e <= err_b[ln] and err_b[ln] == err_b[ln]:  # NaN sticks: it must not pass as 0
-                err_b[ln] = e
-    for ln in range(min(W, P - p0)):  # scatter the particles' own lanes back
+
+
+@njit(inline="always")
+def _scatter(S, p0, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, cumb):
+    """Copy the lanes of the block's own particles (not the padding) back into the state."""
+    for ln in range(min(nb.shape[1], n.shape[0] - p0)):
         p = p0 + ln
         for lg in range(n.shape[1]):
             n[p, lg] = nb[lg, ln]
@@ -933,8 +886,81 @@ def _block(S, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, ep
             queue[p, y] = queueb[y, ln]
         cum[p, 0] = cumb[0, ln]
         cum[p, 1] = cumb[1, ln]
-        tts[p] = tts_b[ln]
-        err[p] = err_b[ln]
+
+
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
+def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
+    ``dem.shape[0]`` steps of T_s in place; set their TTS (veh*s) and max |conservation error|. Lanes past
+    the last particle repeat it (their results are dropped).
+
+    The loop's body is the step: its stages in the order of the paper's sections, all flows from the state
+    at k, then applied. Each lane's TTS term goes to ``tmp[KW.tts]`` and, when recording, its conservation
+    error after the step to ``tmp[KW.err]``. (The stages are called here rather than from a step function
+    inlined into this one: numba inlines by copying the callee's IR with its scope, and a step made of
+    inlined stages took half a minute to copy.)"""
+    W = len(lanes)
+    P = n_.shape[0]
+    pid = np.empty(W, np.int64)
+    for ln in range(W):
+        pid[ln] = min(p0 + ln, P - 1)
+    # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
+    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = _work(
+        S, W, Kon_.shape[2], Koff_.shape[2]
+    )
+    # the block's state, particles side by side: [element, lane]
+    n = np.empty((n_.shape[1], W))
+    Kon = np.empty((Kon_.shape[1], Kon_.shape[2], W))
+    Koff = np.empty((Koff_.shape[1], Koff_.shape[2], W))
+    queue = np.empty((queue_.shape[1], W))
+    cum = np.empty((2, W))
+    _gather(S, pid, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
+    u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
+    tts_b, err_b = np.zeros(W), np.zeros(W)
+    tmp[KW.err] = 0.0  # set by recorded steps only
+    n_ctrl_steps = ctrl.shape[1]
+    kc_now = -1
+    ts = S.ts
+    for k in range(dem.shape[0]):
+        kc = min(k // spc, n_ctrl_steps - 1)
+        if kc != kc_now:
+            for ln in range(W):
+                for i in range(u.shape[0]):
+                    u[i, ln] = ctrl[pid[ln], kc, i]
+            kc_now = kc
+        dem_k = dem[k]
+        _region_speeds(S, W, n, reg)  # III-B
+        _mainline_cells(S, W, slot, cell, tt_cum)  # III-A
+        _ramp_cells(S, W, Kon, Koff, onr, offr)
+        _leg_exit_demand(S, W, n, reg, leg, bnd, onr)  # III-B
+        _exit_admission(S, W, u, Koff, reg, leg, bnd, onr, offr, off_cls)
+        _route_times(S, W, reg, leg, tt_cum, onr, offr, route)  # IV
+        _route_choice(S, W, u, dem_k, mu, eps, route, weight, tmp)
+        _time_spent(S, W, n, queue, cell, onr, offr, tmp)  # V-A, with the state at k
+        if record:
+            _record_state(S, W, ro, rec, k, pid, n, queue, reg, leg, cell, onr, offr, route, tmp)
+        _join_queues(S, W, queue, route, tmp)
+        _onramp_merge(S, W, u, Kon, onr, on_cls, cell, tmp)  # III-A
+        _mainline_flows(S, W, slot, cell, offr, tmp)
+        _upstream_entry(S, W, queue, cell, route, exw, tmp)
+        _origin_admission(S, W, queue, reg, route)  # III-B
+        _update_regions(S, W, n, Kon, queue, reg, leg, bnd, onr, off_cls, route, exw, tmp)
+        _update_expressway(S, W, Kon, Koff, slot, on_cls, off_cls, route, exw, tmp)
+        for ln in range(W):
+            cum[0, ln] += tmp[KW.generated, ln]
+            cum[1, ln] += ts * tmp[KW.exited, ln]
+        if record:
+            _record_flows(S, W, ro, rec, k, pid, leg, bnd, onr, exw)
+            _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, tmp)
+        for ln in range(W):
+            tts_b[ln] += tmp[KW.tts, ln]
+            e = abs(tmp[KW.err, ln])
+            if not e <= err_b[ln] and err_b[ln] == err_b[ln]:  # NaN sticks: it must not pass as 0
+                err_b[ln] = e
+    _scatter(S, p0, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
+    for ln in range(min(W, P - p0)):
+        tts[p0 + ln] = tts_b[ln]
+        err[p0 + ln] = err_b[ln]
 
 
 @njit(inline="always")

@@ -48,17 +48,29 @@ def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) ->
 
 
 #: the lane counts simulate compiles the kernel for: W particles advance side by side (mixflow.model.kernel)
-LANES = (1, 4)
+LANES = (1, 4, 8)
+#: eight lanes where a block's work fits in this (bytes), so that it stays in a core's cache
+_LANES_8_BYTES = 256 * 1024
 
 
-def lanes_for(P: int, lanes: int | None = None) -> int:
-    """The kernel's lane count for a batch of P particles: 4, or 1 below 3 particles, where padding the
-    block to 4 lanes would cost more than one particle at a time (``benchmarks/bench_lanes.py``)."""
-    if lanes is None:
-        return 4 if P >= 3 else 1
-    if lanes not in LANES:
-        raise ValueError(f"lanes must be one of {LANES}, not {lanes!r}")
-    return lanes
+def lanes_for(P: int, threads: int, lane_doubles: int, lanes: int | None = None) -> int:
+    """The kernel's lane count for P particles on ``threads`` threads, a lane holding ``lane_doubles``
+    doubles (:func:`mixflow.model.kernel.lane_doubles`), unless ``lanes`` is given.
+
+    One below 3 particles, where padding a block would cost more than a particle at a time; eight on one
+    thread where 8 lanes' work fits in 256 KiB (the paper's network: 0.65x the time of one lane, 4 lanes
+    0.72x); four otherwise (a 3x3 grid's work does not fit: 4 lanes 0.72x, 8 lanes 0.82x; on two threads
+    blocks of 4 share 40 or 20 particles out more evenly). Measured by ``benchmarks/bench_lanes.py``.
+    """
+    if lanes is not None:
+        if lanes not in LANES:
+            raise ValueError(f"lanes must be one of {LANES}, not {lanes!r}")
+        return lanes
+    if P < 3:
+        return 1
+    if threads == 1 and P >= 8 and 8 * 8 * lane_doubles <= _LANES_8_BYTES:
+        return 8
+    return 4
 
 
 def simulate(
@@ -131,6 +143,8 @@ def simulate(
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
         return Rollout(st, tts, err, rec if record else None)
 
+    import numba
+
     from mixflow.model import kernel
     from mixflow.model.tables import kernel_arguments
 
@@ -151,7 +165,7 @@ def simulate(
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
         tables,
-        (0,) * lanes_for(P, lanes),
+        (0,) * lanes_for(P, numba.get_num_threads() if parallel else 1, kernel.lane_doubles(tables), lanes),
         offsets,
         st.n,
         st.K,
