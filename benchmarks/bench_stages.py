@@ -1,4 +1,4 @@
-"""Where the compiled step spends its time: an estimate per stage of ``mixflow.model.kernel._block``'s step.
+"""Where the compiled step spends its time: an estimate per stage of ``mixflow.model.kernel._steps``' step.
 
 Stages are inlined into one compiled function, so no profiler sees them apart. This builds, for each stage, a
 copy of the kernel whose step calls that stage ``1 + --extra`` times, times every copy and the unchanged
@@ -42,15 +42,15 @@ CALL = re.compile(r"^(\s+)(?:[\w, ]+= )?(_[a-z_]+)\((.*)\)(\s+#.*)?$")
 
 
 def stages(src: str) -> list[str]:
-    """The stages ``_block`` calls on every step (not the record's, which run only when recording)."""
-    body = src[src.index("def _block(") : src.index("@njit(cache=True", src.index("def _block("))]
+    """The stages ``_steps`` calls on every step (not the record's, which run only when recording)."""
+    body = src[src.index("def _steps(") : src.index("@njit(cache=True", src.index("def _steps("))]
     names = [m.group(2) for m in map(CALL.match, body.splitlines()) if m]
     return [n for n in dict.fromkeys(names) if not n.startswith(("_record", "_conservation", "_gather", "_scatter"))]
 
 
 def variant(src: str, stage: str, extra: int) -> str:
-    """The kernel's source with ``stage`` called ``1 + extra`` times in ``_block``."""
-    i = src.index("def _block(")
+    """The kernel's source with ``stage`` called ``1 + extra`` times in ``_steps``."""
+    i = src.index("def _steps(")
     j = src.index("@njit(cache=True", i)
     out = []
     for line in src[i:j].splitlines():

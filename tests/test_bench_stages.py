@@ -22,7 +22,7 @@ def test_every_stage_of_the_step_is_found_and_repeated_alone():
     b = _bench()
     src = Path(kernel.__file__).read_text()
     names = b.stages(src)
-    # the stages every step runs, in the order _block's step loop calls them (the record's run only when recording)
+    # the stages every step runs, in the order _steps' loop calls them (the record's run only when recording)
     assert names[0] == "_region_speeds" and names[-1] == "_update_expressway" and len(names) == 15
     assert all(hasattr(kernel, n) for n in names) and "_record_state" not in names
     for n in names:

@@ -16,7 +16,7 @@ do not depend on W, bit for bit (tests/test_lanes.py); where particles branch ap
 cell, an off-ramp with no vehicles) the branch is taken per lane. A last block that the particles
 do not fill repeats the last particle in its spare lanes and drops their results.
 
-One step is a sequence of *stages*, in the order of the paper's sections (the loop of :func:`_block`);
+One step is a sequence of *stages*, in the order of the paper's sections (the loop of :func:`_steps`);
 each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
 index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
 fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
@@ -35,12 +35,14 @@ read through ``S.route_leg``, since merged legs are no longer a route's own cons
 from __future__ import annotations
 
 from collections import namedtuple
+from contextlib import contextmanager
 
 import numpy as np
 from numba import njit, prange
+from numba.core import config as numba_config
 
 from mixflow.model import equations as _eq
-from mixflow.model.pipeline import KernelCompiler
+from mixflow.model.pipeline import KernelCompiler, NoAliasKernelCompiler
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
 from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, RECORDS, REGION, ROUTE, SLOT, KernelTables
 
@@ -888,36 +890,22 @@ def _scatter(S, p0, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
         cum[p, 1] = cumb[1, ln]
 
 
-@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
-def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
-    """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
-    ``dem.shape[0]`` steps of T_s in place; set their TTS (veh*s) and max |conservation error|. Lanes past
-    the last particle repeat it (their results are dropped).
+@njit(cache=True, error_model="numpy", pipeline_class=NoAliasKernelCompiler)
+def _steps(S, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec, sums):
+    """Advance a block's lanes (``state``: its state, [element, lane]) over ``dem.shape[0]`` steps of T_s;
+    add each lane's TTS (veh*s) to ``sums[0]`` and keep its max |conservation error| in ``sums[1]``.
 
     The loop's body is the step: its stages in the order of the paper's sections, all flows from the state
     at k, then applied. Each lane's TTS term goes to ``tmp[KW.tts]`` and, when recording, its conservation
     error after the step to ``tmp[KW.err]``. (The stages are called here rather than from a step function
     inlined into this one: numba inlines by copying the callee's IR with its scope, and a step made of
-    inlined stages took half a minute to copy.)"""
+    inlined stages took half a minute to copy.) This is compiled apart from :func:`_block`, with every
+    array argument ``noalias`` (:class:`~mixflow.model.pipeline.NoAliasKernelCompiler`): they are
+    distinct allocations, and knowing it lets the compiler turn the lane loops into SIMD instructions."""
     W = len(lanes)
-    P = n_.shape[0]
-    pid = np.empty(W, np.int64)
-    for ln in range(W):
-        pid[ln] = min(p0 + ln, P - 1)
-    # unpacked once: unpacking a tuple of arrays in the step loop costs a reference per array
-    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = _work(
-        S, W, Kon_.shape[2], Koff_.shape[2]
-    )
-    # the block's state, particles side by side: [element, lane]
-    n = np.empty((n_.shape[1], W))
-    Kon = np.empty((Kon_.shape[1], Kon_.shape[2], W))
-    Koff = np.empty((Koff_.shape[1], Koff_.shape[2], W))
-    queue = np.empty((queue_.shape[1], W))
-    cum = np.empty((2, W))
-    _gather(S, pid, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
-    u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
-    tts_b, err_b = np.zeros(W), np.zeros(W)
-    tmp[KW.err] = 0.0  # set by recorded steps only
+    n, Kon, Koff, queue, cum, u = state
+    reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = work
+    tts_b, err_b = sums
     n_ctrl_steps = ctrl.shape[1]
     kc_now = -1
     ts = S.ts
@@ -957,10 +945,35 @@ def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, 
             e = abs(tmp[KW.err, ln])
             if not e <= err_b[ln] and err_b[ln] == err_b[ln]:  # NaN sticks: it must not pass as 0
                 err_b[ln] = e
+
+
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
+def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
+    ``dem.shape[0]`` steps in place (:func:`_steps`); set their TTS (veh*s) and max |conservation error|.
+    Lanes past the last particle repeat it (their results are dropped)."""
+    W = len(lanes)
+    P = n_.shape[0]
+    pid = np.empty(W, np.int64)
+    for ln in range(W):
+        pid[ln] = min(p0 + ln, P - 1)
+    work = _work(S, W, Kon_.shape[2], Koff_.shape[2])
+    slot, tmp = work[5], work[13]
+    # the block's state, particles side by side: [element, lane]
+    n = np.empty((n_.shape[1], W))
+    Kon = np.empty((Kon_.shape[1], Kon_.shape[2], W))
+    Koff = np.empty((Koff_.shape[1], Koff_.shape[2], W))
+    queue = np.empty((queue_.shape[1], W))
+    cum = np.empty((2, W))
+    _gather(S, pid, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
+    u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
+    sums = (np.zeros(W), np.zeros(W))
+    tmp[KW.err] = 0.0  # set by recorded steps only
+    _steps(S, lanes, ro, pid, (n, Kon, Koff, queue, cum, u), work, ctrl, spc, dem, mu, eps, record, rec, sums)
     _scatter(S, p0, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
     for ln in range(min(W, P - p0)):
-        tts[p0 + ln] = tts_b[ln]
-        err[p0 + ln] = err_b[ln]
+        tts[p0 + ln] = sums[0][ln]
+        err[p0 + ln] = sums[1][ln]
 
 
 @njit(inline="always")
@@ -975,7 +988,7 @@ def _records(T):
 
 
 @njit(cache=True, error_model="numpy")
-def rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def _rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance every particle (row), ``len(lanes)`` at a time. State arrays are updated in place."""
     S = _records(T)
     W = len(lanes)
@@ -984,9 +997,38 @@ def rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def _rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """As :func:`rollout_serial`, the blocks of particles spread over threads."""
     S = _records(T)
     W = len(lanes)
     for b in prange(-(-n.shape[0] // W)):
         _block(S, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
+
+
+@contextmanager
+def _slp_vectorized(lanes):
+    """numba compiles with LLVM's SLP vectorizer switched off (since numba 0.57, for miscompilations in the
+    LLVM of the time); it is what turns a stage's unrolled lane loop into SIMD instructions, so the kernel is
+    compiled with it on for more than one lane (on the paper's network 0.9x the time without it at 8 lanes;
+    one lane runs faster without it). The results are checked bit for bit against one lane, and to 1e-9
+    against the numpy reference, by the tests."""
+    before = numba_config.SLP_VECTORIZE
+    numba_config.SLP_VECTORIZE = 1 if len(lanes) > 1 else before
+    try:
+        yield
+    finally:
+        numba_config.SLP_VECTORIZE = before
+
+
+def rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """Advance every particle (row), ``len(lanes)`` at a time, in place: the state's arrays, ``tts`` [P]
+    (veh*s), ``err`` [P] (max |conservation error|, recorded runs) and, if ``record``, ``rec`` [P, steps, width].
+    Compiled on its first call for each lane count (with :func:`_slp_vectorized`), then from numba's cache."""
+    with _slp_vectorized(lanes):
+        _rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
+
+
+def rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """As :func:`rollout_serial`, the blocks of particles spread over threads."""
+    with _slp_vectorized(lanes):
+        _rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)

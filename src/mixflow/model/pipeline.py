@@ -23,7 +23,7 @@ from numba.core.compiler_machinery import FunctionPass, register_pass
 from numba.core.ir_utils import build_definitions, replace_var_names
 from numba.core.typed_passes import InlineOverloads
 
-__all__ = ["KernelCompiler"]
+__all__ = ["KernelCompiler", "NoAliasKernelCompiler"]
 
 
 @register_pass(mutates_CFG=False, analysis_only=False)
@@ -68,11 +68,39 @@ class ForwardCopies(FunctionPass):
         return True
 
 
+@register_pass(mutates_CFG=False, analysis_only=False)
+class NoAliasArguments(FunctionPass):
+    """Mark the function's pointer arguments (its arrays' data among them) ``noalias`` for LLVM: the caller
+    promises that no two of its arrays overlap, so that the compiler may keep values in registers across
+    stores and turn loops over neighbouring elements into SIMD instructions. numba has the flag, but no
+    decorator option sets it."""
+
+    _name = "mixflow_noalias_arguments"
+
+    def __init__(self):
+        FunctionPass.__init__(self)
+
+    def run_pass(self, state):
+        state.flags.noalias = True
+        return False
+
+
 class KernelCompiler(CompilerBase):
     """numba's nopython pipeline with :class:`ForwardCopies` after typing (``pipeline_class=``)."""
 
     def define_pipelines(self):
         pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
         pm.add_pass_after(ForwardCopies, InlineOverloads)
+        pm.finalize()
+        return [pm]
+
+
+class NoAliasKernelCompiler(CompilerBase):
+    """:class:`KernelCompiler` for a function whose array arguments never overlap (:class:`NoAliasArguments`)."""
+
+    def define_pipelines(self):
+        pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
+        pm.add_pass_after(ForwardCopies, InlineOverloads)
+        pm.add_pass_after(NoAliasArguments, ForwardCopies)
         pm.finalize()
         return [pm]
