@@ -41,6 +41,12 @@ def scratch(tmp_path_factory) -> Path:
         if src.is_file():
             (dst / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / rel)
+    # numba's compiled kernels, which the suite has made by now: the copy's sources keep their times (copy2), so
+    # numba loads these instead of compiling every lane count again (the suite's own runs cover compiling)
+    for cached in (ROOT / "src").rglob("__pycache__/*.nb[ic]"):
+        target = dst / cached.relative_to(ROOT)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(cached, target)
     venv = Path(sys.prefix)
     (dst / ".venv").symlink_to(venv)  # tasks.py finds its environment installed for this pyproject.toml
     return dst
