@@ -192,6 +192,8 @@ EW = _fields(  # expressway directions [e]
     "entry_share",  # the share of its origin queues the first cell takes, eq. (9)
     "outflow",  # what leaves its downstream end
 )
+if OW[:4] != FW[:4] or OW._fields[:4] != FW._fields[:4]:  # _ramp_cell_state fills either table
+    raise RuntimeError("on- and off-ramp work tables must start with the same four fields")
 #: lane vectors (one value per lane) are rows of ``tmp`` [row, lane]: rows 0 .. 3 are any stage's scratch, these
 #: the step's own
 KW = namedtuple("StepWork", ("tts", "err", "generated", "done", "exited"))(4, 5, 6, 7, 8)
@@ -287,33 +289,30 @@ def _mainline_cells(S, W, slot, cell, tt_cum):
 
 
 @njit(inline="always")
+def _ramp_cell_state(W, ramps, K, work):
+    """Eqs. (2), (4) and (22), or their off-ramp counterparts and (23), for one kind of ramp: each ramp
+    cell's density (the sum of ``K`` [ramp, class, lane]), sending and receiving flow and travel time, into
+    its work table (``OW.total`` .. ``OW.tt``, the same places as ``FW.total`` .. ``FW.tt``)."""
+    for o in range(work.shape[0]):
+        rp = ramps[o]
+        for ln in range(W):
+            work[o, OW.total, ln] = 0.0
+        for j in range(K.shape[1]):
+            for ln in range(W):
+                work[o, OW.total, ln] += K[o, j, ln]
+        for ln in range(W):
+            Kr = work[o, OW.total, ln]
+            work[o, OW.sending, ln] = _send(Kr, rp.vf, rp.c)
+            work[o, OW.receiving, ln] = _recv(Kr, rp.w, rp.kj, rp.c)
+            work[o, OW.tt, ln] = _ctt(rp.lr, Kr, 1.0 / rp.vf, rp.w, rp.kj)
+
+
+@njit(inline="always")
 def _ramp_cells(S, W, Kon, Koff, onr, offr):
     """Eqs. (2), (4) and their off-ramp counterparts: each ramp cell's density, sending and
     receiving flow; eqs. (22), (23): its travel time."""
-    for o in range(onr.shape[0]):
-        rp = S.onramp[o]
-        for ln in range(W):
-            onr[o, OW.total, ln] = 0.0
-        for j in range(Kon.shape[1]):
-            for ln in range(W):
-                onr[o, OW.total, ln] += Kon[o, j, ln]
-        for ln in range(W):
-            K = onr[o, OW.total, ln]
-            onr[o, OW.sending, ln] = _send(K, rp.vf, rp.c)
-            onr[o, OW.receiving, ln] = _recv(K, rp.w, rp.kj, rp.c)
-            onr[o, OW.tt, ln] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
-    for f in range(offr.shape[0]):
-        rp = S.offramp[f]
-        for ln in range(W):
-            offr[f, FW.total, ln] = 0.0
-        for j in range(Koff.shape[1]):
-            for ln in range(W):
-                offr[f, FW.total, ln] += Koff[f, j, ln]
-        for ln in range(W):
-            K = offr[f, FW.total, ln]
-            offr[f, FW.sending, ln] = _send(K, rp.vf, rp.c)
-            offr[f, FW.receiving, ln] = _recv(K, rp.w, rp.kj, rp.c)
-            offr[f, FW.tt, ln] = _ctt(rp.lr, K, 1.0 / rp.vf, rp.w, rp.kj)
+    _ramp_cell_state(W, S.onramp, Kon, onr)
+    _ramp_cell_state(W, S.offramp, Koff, offr)
 
 
 # ---------------------------------------------------------------- III-B: what the region exits admit
@@ -853,20 +852,13 @@ def _gather(S, pid, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
     """Copy the block's particles' state into its lanes: [element, lane]."""
     for ln in range(pid.shape[0]):
         p = pid[ln]
-        for lg in range(n.shape[1]):
-            nb[lg, ln] = n[p, lg]
+        nb[:, ln] = n[p]
+        Konb[:, :, ln] = Kon[p]
+        Koffb[:, :, ln] = Koff[p]
+        queueb[:, ln] = queue[p]
+        cumb[:, ln] = cum[p]
         for sl in range(S.slot.shape[0]):
             slot[sl, SW.density, ln] = K[p, S.slot[sl].cell, S.slot[sl].cls]
-        for o in range(Kon.shape[1]):
-            for j in range(Kon.shape[2]):
-                Konb[o, j, ln] = Kon[p, o, j]
-        for f in range(Koff.shape[1]):
-            for j in range(Koff.shape[2]):
-                Koffb[f, j, ln] = Koff[p, f, j]
-        for y in range(queue.shape[1]):
-            queueb[y, ln] = queue[p, y]
-        cumb[0, ln] = cum[p, 0]
-        cumb[1, ln] = cum[p, 1]
 
 
 @njit(inline="always")
@@ -874,20 +866,13 @@ def _scatter(S, p0, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
     """Copy the lanes of the block's own particles (not the padding) back into the state."""
     for ln in range(min(nb.shape[1], n.shape[0] - p0)):
         p = p0 + ln
-        for lg in range(n.shape[1]):
-            n[p, lg] = nb[lg, ln]
+        n[p] = nb[:, ln]
+        Kon[p] = Konb[:, :, ln]
+        Koff[p] = Koffb[:, :, ln]
+        queue[p] = queueb[:, ln]
+        cum[p] = cumb[:, ln]
         for sl in range(S.slot.shape[0]):
             K[p, S.slot[sl].cell, S.slot[sl].cls] = slot[sl, SW.density, ln]
-        for o in range(Kon.shape[1]):
-            for j in range(Kon.shape[2]):
-                Kon[p, o, j] = Konb[o, j, ln]
-        for f in range(Koff.shape[1]):
-            for j in range(Koff.shape[2]):
-                Koff[p, f, j] = Koffb[f, j, ln]
-        for y in range(queue.shape[1]):
-            queue[p, y] = queueb[y, ln]
-        cum[p, 0] = cumb[0, ln]
-        cum[p, 1] = cumb[1, ln]
 
 
 @njit(cache=True, error_model="numpy", pipeline_class=NoAliasKernelCompiler)
