@@ -236,6 +236,16 @@ def _work(S, W, n_onramp_cls, n_offramp_cls):
     )
 
 
+@njit(inline="always")
+def _sum_slots(W, slot, field, s0, s1, out, i, f):
+    """``out[i, f]`` = the sum of ``field`` over the slots s0 .. s1 - 1 (a cell's classes), lane by lane."""
+    for ln in range(W):
+        out[i, f, ln] = 0.0
+    for sl in range(s0, s1):
+        for ln in range(W):
+            out[i, f, ln] += slot[sl, field, ln]
+
+
 # ---------------------------------------------------------------- III-B, III-A: the state at k
 @njit(inline="always")
 def _region_speeds(S, W, n, reg):
@@ -268,11 +278,7 @@ def _mainline_cells(S, W, slot, cell, tt_cum):
         for g in range(x.first, x.end):
             c = S.cell[g]
             merge = x.bottleneck == 1 and c.onramp >= 0
-            for ln in range(W):
-                cell[g, CW.total, ln] = 0.0
-            for sl in range(c.slot0, c.slot1):
-                for ln in range(W):
-                    cell[g, CW.total, ln] += slot[sl, SW.density, ln]
+            _sum_slots(W, slot, SW.density, c.slot0, c.slot1, cell, g, CW.total)
             for ln in range(W):
                 K = cell[g, CW.total, ln]
                 cap = _mcap(K, cb, kcb, kj, lam) if merge else c1
@@ -719,11 +725,7 @@ def _update_expressway(S, W, Kon, Koff, slot, on_cls, off_cls, route, exw, tmp):
                 slot[sl, SW.density, ln] += q * ts / ls  # (10) merge inflow
     for e in range(S.exp.shape[0]):
         c = S.cell[S.exp[e].last]
-        for ln in range(W):
-            exw[e, EW.outflow, ln] = 0.0
-        for sl in range(c.slot0, c.slot1):
-            for ln in range(W):
-                exw[e, EW.outflow, ln] += slot[sl, SW.flow, ln]
+        _sum_slots(W, slot, SW.flow, c.slot0, c.slot1, exw, e, EW.outflow)
         for ln in range(W):
             tmp[KW.exited, ln] += exw[e, EW.outflow, ln]
     for e in range(S.exp.shape[0]):
