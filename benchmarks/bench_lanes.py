@@ -9,7 +9,7 @@ same TTS and final state, and prints microseconds per particle-step and each W's
     python benchmarks/bench_lanes.py [--scenario scenarios/paper.toml] [--P 40] [--steps 60] [--repeats 9]
                                      [--lanes 1,4,8]
 
-Compiling each lane count takes 10-20 s (cached afterwards).
+Compiling each lane count takes 30-40 s the first time (cached afterwards).
 """
 
 from __future__ import annotations
