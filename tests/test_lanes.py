@@ -14,7 +14,7 @@ from mixflow import initial_state, simulate
 from mixflow.model.simulate import LANES, lanes_for
 from mixflow.model.state import State
 
-from .test_compact import SPECS, _spec, _warm_state
+from .test_compact import _spec, _warm_state
 
 
 def _mixed_batch(spec, P, rng):
@@ -85,6 +85,5 @@ def test_lane_count_rule_and_refusal(paper_spec):
     assert [lanes_for(P, 1, small) for P in (1, 2, 3, 7, 8, 40)] == [1, 1, 4, 4, 8, 8]
     assert [lanes_for(40, 1, large), lanes_for(40, 2, small), lanes_for(2, 2, small)] == [4, 4, 1]
     assert lanes_for(40, 1, small, lanes=1) == 1
-    assert set(SPECS) >= {"paper", "grid4"}
     with pytest.raises(ValueError, match="lanes must be one of"):
         simulate(paper_spec, initial_state(paper_spec), n_steps=2, lanes=3)

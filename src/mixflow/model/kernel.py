@@ -10,7 +10,8 @@ Particles advance in *blocks of W lanes*: every work table has a last axis of W,
 per particle, and every stage's innermost loop runs over the lanes, so that W particles take
 each element's load, index and arithmetic side by side (SIMD across particles). W is
 ``len(lanes)``, a tuple's length and so a constant the code is compiled for: the same source
-runs one particle at a time (W = 1, plants) and swarms four at a time (:func:`mixflow.model.simulate.lanes_for`).
+runs one particle at a time (W = 1, plants) and swarms four or eight at a time
+(:func:`mixflow.model.simulate.lanes_for`).
 Each lane does exactly its particle's arithmetic, in the same order as any other W, so the results
 do not depend on W, bit for bit (tests/test_lanes.py); where particles branch apart (an empty
 cell, an off-ramp with no vehicles) the branch is taken per lane. A last block that the particles
@@ -20,11 +21,13 @@ One step is a sequence of *stages*, in the order of the paper's sections (the lo
 each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
 index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
 fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
-below (``cell[g, CW.total, ln]``), allocated once per block. Stages are inlined into one compiled
-``_block``, so a batch is still one compiled call; ``_block`` is compiled with
-:class:`~mixflow.model.pipeline.KernelCompiler`, which removes the parameter copies that inlining
-makes (each would cost a reference count per array passed, every step: see
-:mod:`mixflow.model.pipeline`). The equations are those of :mod:`mixflow.model.equations`,
+below (``cell[g, CW.total, ln]``), allocated once per block by ``_block``. Stages are inlined into
+the step loop of ``_steps``, which ``_block`` calls once per block, so a batch is still one compiled
+call. Both are compiled with the pipelines of :mod:`mixflow.model.pipeline`: one removes the
+parameter copies that inlining makes (each would cost a reference count per array passed, every
+step), and ``_steps``' also marks its array arguments ``noalias``; lane counts above one are compiled
+with LLVM's SLP vectorizer on (:func:`_slp_vectorized`). Together these make the lane loops SIMD
+instructions. The equations are those of :mod:`mixflow.model.equations`,
 compiled here (a few on scalars, as noted where they are).
 
 The same compiled code runs the compact model the MPC predicts with (:mod:`mixflow.model.compact`: the
@@ -945,7 +948,7 @@ def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, 
     for ln in range(W):
         pid[ln] = min(p0 + ln, P - 1)
     work = _work(S, W, Kon_.shape[2], Koff_.shape[2])
-    slot, tmp = work[5], work[13]
+    slot, tmp = work[5], work[13]  # (in _work's order)
     # the block's state, particles side by side: [element, lane]
     n = np.empty((n_.shape[1], W))
     Kon = np.empty((Kon_.shape[1], Kon_.shape[2], W))
@@ -996,9 +999,9 @@ def _rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem,
 def _slp_vectorized(lanes):
     """numba compiles with LLVM's SLP vectorizer switched off (since numba 0.57, for miscompilations in the
     LLVM of the time); it is what turns a stage's unrolled lane loop into SIMD instructions, so the kernel is
-    compiled with it on for more than one lane (on the paper's network 0.9x the time without it at 8 lanes;
-    one lane runs faster without it). The results are checked bit for bit against one lane, and to 1e-9
-    against the numpy reference, by the tests."""
+    compiled with it on for more than one lane (one lane has no lane loops to vectorize and keeps numba's
+    setting). The results are checked bit for bit against one lane, and to 1e-9 against the numpy
+    reference, by the tests."""
     before = numba_config.SLP_VECTORIZE
     numba_config.SLP_VECTORIZE = 1 if len(lanes) > 1 else before
     try:

@@ -88,19 +88,20 @@ class NoAliasArguments(FunctionPass):
 class KernelCompiler(CompilerBase):
     """numba's nopython pipeline with :class:`ForwardCopies` after typing (``pipeline_class=``)."""
 
+    extra_passes: tuple = ()  # passes run after ForwardCopies, in order
+
     def define_pipelines(self):
         pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
         pm.add_pass_after(ForwardCopies, InlineOverloads)
+        after = ForwardCopies
+        for p in self.extra_passes:
+            pm.add_pass_after(p, after)
+            after = p
         pm.finalize()
         return [pm]
 
 
-class NoAliasKernelCompiler(CompilerBase):
+class NoAliasKernelCompiler(KernelCompiler):
     """:class:`KernelCompiler` for a function whose array arguments never overlap (:class:`NoAliasArguments`)."""
 
-    def define_pipelines(self):
-        pm = DefaultPassBuilder.define_nopython_pipeline(self.state)
-        pm.add_pass_after(ForwardCopies, InlineOverloads)
-        pm.add_pass_after(NoAliasArguments, ForwardCopies)
-        pm.finalize()
-        return [pm]
+    extra_passes = (NoAliasArguments,)

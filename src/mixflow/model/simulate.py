@@ -58,9 +58,10 @@ def lanes_for(P: int, threads: int, lane_doubles: int, lanes: int | None = None)
     doubles (:func:`mixflow.model.kernel.lane_doubles`), unless ``lanes`` is given.
 
     One below 3 particles, where padding a block would cost more than a particle at a time; eight on one
-    thread where 8 lanes' work fits in 256 KiB (the paper's network: 0.65x the time of one lane, 4 lanes
-    0.72x); four otherwise (a 3x3 grid's work does not fit: 4 lanes 0.72x, 8 lanes 0.82x; on two threads
-    blocks of 4 share 40 or 20 particles out more evenly). Measured by ``benchmarks/bench_lanes.py``.
+    thread where 8 lanes' work fits in 256 KiB (the paper's network: 8 lanes 0.47x the time of one lane,
+    4 lanes 0.55x); four otherwise (a 3x3 grid's work does not fit: 4 lanes 0.54x, 8 lanes 0.54-0.57x on
+    one thread; on two threads 0.64x and 0.72x, blocks of 4 sharing 20 or 40 particles out more evenly).
+    Measured by ``benchmarks/bench_lanes.py`` (the README's table).
     """
     if lanes is not None:
         if lanes not in LANES:
