@@ -1,13 +1,13 @@
-"""What the kernel's lanes give: the same rollouts with W particles side by side, W = 1, 4, 8 (one source).
+"""What the kernel's lanes give: the same rollouts with W particles side by side, W = 1, 5, 10 (one source).
 
 The compiled kernel (mixflow.model.kernel) advances particles in blocks of W lanes, W a constant it is compiled
-for; ``simulate`` uses 4 lanes from 3 particles up and 1 below (mixflow.model.simulate.lanes_for). This times
+for; ``simulate`` picks one by the particles and threads (mixflow.model.simulate.lanes_for). This times
 one rollout of P particles from warmed states of a scenario, by route and compact, on one thread and on all
 threads, for each W in turn (the median of ``--repeats`` rounds), checks that every W gives bit for bit the
 same TTS and final state, and prints microseconds per particle-step and each W's ratio to one lane.
 
     python benchmarks/bench_lanes.py [--scenario scenarios/paper.toml] [--P 40] [--steps 60] [--repeats 9]
-                                     [--lanes 1,4,8]
+                                     [--lanes 1,5,10]
 
 Compiling each lane count takes 30-40 s the first time (cached afterwards).
 """
@@ -38,7 +38,7 @@ def main() -> None:
     ap.add_argument("--P", type=int, default=40)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=9)
-    ap.add_argument("--lanes", default="1,4,8", help="comma-separated lane counts (default 1,4,8)")
+    ap.add_argument("--lanes", default="1,5,10", help="comma-separated lane counts (default 1,5,10)")
     args = ap.parse_args()
     try:
         lanes = [int(x) for x in args.lanes.split(",")]

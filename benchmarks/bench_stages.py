@@ -96,7 +96,7 @@ def main() -> None:
         state = (st.n, st.K, st.Kon, st.Koff, st.queue, st.cum)
         mod.rollout_serial(
             T,
-            (0,) * lanes_for(P, 1, kernel.lane_doubles(T)),
+            (0,) * lanes_for(P, 1),
             ro,
             *state,
             ctrl,

@@ -44,7 +44,7 @@ def _run(spec, s, ctrl, lanes, parallel, record, compact=False):
 
 
 @pytest.mark.parametrize("name", ["paper", "grid4"])
-@pytest.mark.parametrize("P", [1, 2, 5, 8])
+@pytest.mark.parametrize("P", [1, 2, 5, 13])
 def test_every_lane_count_gives_the_same_run(name, P, rng):
     spec = _spec(name)
     s = _mixed_batch(spec, P, rng)
@@ -69,7 +69,7 @@ def test_lanes_do_not_leak_into_each_other(seed, P, nan_row):
     if 0 <= nan_row < P:
         s.n[nan_row, int(rng.integers(s.n.shape[1]))] = np.nan
     ctrl = rng.uniform(0, 1, (P, 60 // spec.steps_per_control, spec.n_controls))
-    batch = _run(spec, s, ctrl, 4, False, True)
+    batch = _run(spec, s, ctrl, 10, False, True)  # one block: every particle in it
     for i in range(P):
         alone = _run(spec, s.row(i), ctrl[i : i + 1], 1, False, True)
         for x, y in zip(batch, alone, strict=True):
@@ -81,9 +81,13 @@ def test_lanes_do_not_leak_into_each_other(seed, P, nan_row):
 
 
 def test_lane_count_rule_and_refusal(paper_spec):
-    small, large = 100, 10**5  # doubles per lane: 8 lanes of them fit in 256 KiB, or not
-    assert [lanes_for(P, 1, small) for P in (1, 2, 3, 7, 8, 40)] == [1, 1, 4, 4, 8, 8]
-    assert [lanes_for(40, 1, large), lanes_for(40, 2, small), lanes_for(2, 2, small)] == [4, 4, 1]
-    assert lanes_for(40, 1, small, lanes=1) == 1
+    # the busiest thread's blocks times a block's cost (1, 2.6, 4.6 for 1, 5, 10 lanes), by hand:
+    # P = 3 on one thread: 3 lanes' worth one by one, or one block of 5 (2.6); P = 13: 13, 3 x 2.6 or 2 x 4.6
+    assert [lanes_for(P, 1) for P in (1, 2, 3, 5, 6, 13, 20, 40)] == [1, 1, 5, 5, 10, 5, 10, 10]
+    # two threads: 4 particles are two each one by one (2 < 2.6); 8 are a block of 5 each (2.6 < 4.6);
+    # 20 a block of 10 each; sixteen threads: 20 particles are at most two each one by one
+    assert [lanes_for(P, 2) for P in (2, 4, 8, 20, 40)] == [1, 1, 5, 10, 10]
+    assert [lanes_for(20, 16), lanes_for(100, 16)] == [1, 10]
+    assert lanes_for(40, 1, lanes=1) == 1
     with pytest.raises(ValueError, match="lanes must be one of"):
-        simulate(paper_spec, initial_state(paper_spec), n_steps=2, lanes=3)
+        simulate(paper_spec, initial_state(paper_spec), n_steps=2, lanes=4)

@@ -10,7 +10,7 @@ Particles advance in *blocks of W lanes*: every work table has a last axis of W,
 per particle, and every stage's innermost loop runs over the lanes, so that W particles take
 each element's load, index and arithmetic side by side (SIMD across particles). W is
 ``len(lanes)``, a tuple's length and so a constant the code is compiled for: the same source
-runs one particle at a time (W = 1, plants) and swarms four or eight at a time
+runs one particle at a time (W = 1, plants) and swarms five or ten at a time
 (:func:`mixflow.model.simulate.lanes_for`).
 Each lane does exactly its particle's arithmetic, in the same order as any other W, so the results
 do not depend on W, bit for bit (tests/test_lanes.py); where particles branch apart (an empty
@@ -47,9 +47,9 @@ from numba.core import config as numba_config
 from mixflow.model import equations as _eq
 from mixflow.model.pipeline import KernelCompiler, NoAliasKernelCompiler
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
-from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, RECORDS, REGION, ROUTE, SLOT, KernelTables
+from mixflow.model.tables import BOUNDARY, CELL, EXPRESSWAY, LEG, OD, RAMP, REGION, ROUTE, SLOT, KernelTables
 
-__all__ = ["rollout_serial", "rollout_parallel", "lane_doubles"]
+__all__ = ["rollout_serial", "rollout_parallel"]
 
 _MIN_SPEED = _eq.MIN_SPEED
 _PHI_MIN = _eq.MIN_ADMITTED
@@ -200,18 +200,6 @@ if OW[:4] != FW[:4] or OW._fields[:4] != FW._fields[:4]:  # _ramp_cell_state fil
 #: lane vectors (one value per lane) are rows of ``tmp`` [row, lane]: rows 0 .. 3 are any stage's scratch, these
 #: the step's own
 KW = namedtuple("StepWork", ("tts", "err", "generated", "done", "exited"))(4, 5, 6, 7, 8)
-
-
-def lane_doubles(T) -> int:
-    """The doubles one lane of a block holds (its work tables and state) for the kernel tables ``T``
-    (:class:`~mixflow.model.tables.KernelTables`): a block of W lanes works on W times as many."""
-    n = {name: getattr(T, name).view(RECORDS[name]).shape[0] for name in RECORDS}
-    n_on_cls, n_off_cls = T.o_cls_slot.shape[1], T.f_cls_leg.shape[1]
-    return (
-        len(RW) * n["region"] + (len(LW) + 1) * n["leg"] + len(BW) * n["boundary"] + (len(CW) + 1) * n["cell"]
-        + len(SW) * n["slot"] + (len(OW) + 2 * n_on_cls) * n["onramp"] + (len(FW) + 2 * n_off_cls) * n["offramp"]
-        + (len(YW) + 1) * n["route"] + T.max_routes + len(EW) * n["exp"] + KW.exited + 1
-    )  # fmt: skip
 
 
 @njit(inline="always")

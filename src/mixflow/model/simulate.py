@@ -48,30 +48,33 @@ def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) ->
 
 
 #: the lane counts simulate compiles the kernel for: W particles advance side by side (mixflow.model.kernel)
-LANES = (1, 4, 8)
-#: eight lanes where a block's work fits in this (bytes), so that it stays in a core's cache
-_LANES_8_BYTES = 256 * 1024
+LANES = (1, 5, 10)
+#: a block's time relative to one lane's, per lane count (bench_lanes, one thread: 5 lanes take 0.51-0.53x
+#: one lane's time per particle on the paper's network and a 3x3 grid, 10 lanes 0.45-0.47x)
+_BLOCK_COST = {1: 1.0, 5: 2.6, 10: 4.6}
 
 
-def lanes_for(P: int, threads: int, lane_doubles: int, lanes: int | None = None) -> int:
-    """The kernel's lane count for P particles on ``threads`` threads, a lane holding ``lane_doubles``
-    doubles (:func:`mixflow.model.kernel.lane_doubles`), unless ``lanes`` is given.
+def lanes_for(P: int, threads: int, lanes: int | None = None) -> int:
+    """The kernel's lane count for P particles on ``threads`` threads, unless ``lanes`` is given.
 
-    One below 3 particles, where padding a block would cost more than a particle at a time; eight on one
-    thread where 8 lanes' work fits in 256 KiB (the paper's network: 8 lanes 0.47x the time of one lane,
-    4 lanes 0.55x); four otherwise (a 3x3 grid's work does not fit: 4 lanes 0.54x, 8 lanes 0.54-0.57x on
-    one thread; on two threads 0.64x and 0.72x, blocks of 4 sharing 20 or 40 particles out more evenly).
-    Measured by ``benchmarks/bench_lanes.py`` (the README's table).
+    The count whose busiest thread finishes first: ``rollout_parallel`` deals the ceil(P / W) blocks out to
+    the threads in equal runs, so the busiest takes ceil(ceil(P / W) / threads) of them, each costing
+    :data:`_BLOCK_COST` [W]. Padding counts: a block that the particles do not fill costs a full one. So one
+    lane below 3 particles (or while there are threads for each), 5 lanes for a few particles, and 10 for a
+    swarm: 20 particles on two threads are one block of 10 each, where blocks of 4 made five, three on one
+    thread and two on the other (their busiest thread took 1.3x as long).
     """
     if lanes is not None:
         if lanes not in LANES:
             raise ValueError(f"lanes must be one of {LANES}, not {lanes!r}")
         return lanes
-    if P < 3:
-        return 1
-    if threads == 1 and P >= 8 and 8 * 8 * lane_doubles <= _LANES_8_BYTES:
-        return 8
-    return 4
+    threads = max(int(threads), 1)
+
+    def busiest(W: int) -> float:  # the time of the busiest thread, in one lane's
+        blocks = -(-P // W)
+        return -(-blocks // threads) * _BLOCK_COST[W]
+
+    return min(LANES, key=lambda W: (busiest(W), -W))
 
 
 def simulate(
@@ -166,7 +169,7 @@ def simulate(
     fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
     fn(
         tables,
-        (0,) * lanes_for(P, numba.get_num_threads() if parallel else 1, kernel.lane_doubles(tables), lanes),
+        (0,) * lanes_for(P, numba.get_num_threads() if parallel else 1, lanes),
         offsets,
         st.n,
         st.K,
