@@ -62,7 +62,8 @@ def lanes_for(P: int, threads: int, lanes: int | None = None) -> int:
     :data:`_BLOCK_COST` [W]. Padding counts: a block that the particles do not fill costs a full one. So one
     lane below 3 particles (or while there are threads for each), 5 lanes for a few particles, and 10 for a
     swarm: 20 particles on two threads are one block of 10 each, where blocks of 4 made five, three on one
-    thread and two on the other (their busiest thread took 1.3x as long).
+    thread and two on the other (that thread's 12 lanes at 0.55x of one lane's time each took 1.4x as long
+    as 10 at 0.47x; a 3x3 grid's CGC decisions take 0.73x the time).
     """
     if lanes is not None:
         if lanes not in LANES:
