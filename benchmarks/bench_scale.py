@@ -8,7 +8,7 @@ the two timed in turn), the wall time and peak memory of a whole `mixflow run --
 --decisions decisions (the scenario's MPC settings, one thread), with per-OD guidance and with regional
 guidance (`[control.mpc] guidance = "regional"`, control/guidance.py).
 
-    python benchmarks/bench_scale.py [--sizes row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16]
+    python benchmarks/bench_scale.py [--sizes row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16,grid:25,grid:36]
                                      [--repeats 5] [--decisions 2] [--cgc-max-controls 400] [--json]
 
 CGC is skipped (printed as -) for a scenario with more than --cgc-max-controls control variables.
@@ -29,13 +29,20 @@ from pathlib import Path
 
 import numpy as np
 
+# the child's own peak: Linux's VmHWM, of this process image; ru_maxrss would keep the high-water mark of the
+# image before exec, a fork of this (larger) benchmark process
 CHILD = r"""
 import resource, sys, time
 t0 = time.perf_counter()
 from mixflow.cli import main
 rc = main(sys.argv[1:])
 wall = time.perf_counter() - t0
-print("BENCH", rc, wall, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+try:
+    with open("/proc/self/status") as f:
+        peak = next(int(x.split()[1]) for x in f if x.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print("BENCH", rc, wall, peak)
 """
 
 
@@ -95,7 +102,7 @@ def _cgc_per_decision(data: dict, decisions: int, guidance: str = "od") -> float
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16")
+    ap.add_argument("--sizes", default="row:2,row:4,grid:4,row:6,grid:9,row:9,grid:16,row:16,grid:25,grid:36")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--decisions", type=int, default=2)
     ap.add_argument("--cgc-max-controls", type=int, default=400)

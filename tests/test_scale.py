@@ -89,6 +89,32 @@ def test_a_grid_of_16_regions_compiles_with_bounded_routes(capsys):
     assert len(chosen.routes) <= 4 * len(sc.demand)
 
 
+def test_a_pair_that_rule_1_makes_unreachable_costs_no_search(monkeypatch):
+    """From one expressway to the other takes a second expressway leg (rule 1): no route, found without expanding a
+    single partial route (the lower bounds keep rule 1), and the exhaustive enumeration agrees."""
+    from mixflow.model import topology
+
+    sc = _scenario("row", 3)
+    assert not [r for r in all_routes(sc) if (r.origin, r.destination) == ("E_fwd", "E_back")]
+    monkeypatch.setattr(topology, "MAX_PARTIAL_ROUTES", 0)  # a single expansion would raise
+    assert choose_routes(sc, {("E_fwd", "E_back"), ("E_back", "E_fwd")}).routes == ()
+
+
+def test_a_grid_of_25_regions_compiles_with_bounded_routes(monkeypatch):
+    """5 x 5: every OD pair with demand keeps one to four routes, each timed as the free-flow time says, and the
+    searches of the whole scenario stay far inside their budget (14,630 expansions when measured)."""
+    from mixflow.model import topology
+
+    sc = _scenario("grid", 25)
+    monkeypatch.setattr(topology, "MAX_PARTIAL_ROUTES", 50_000)
+    chosen = choose_routes(sc)
+    by_od = od_routes(list(chosen.routes))
+    assert set(by_od) == {(d.origin, d.destination) for d in sc.demand}
+    assert max(len(r) for r in by_od.values()) == 4
+    times = zip(chosen.routes, chosen.times, strict=True)
+    assert all(t == pytest.approx(free_flow_time(sc, r), rel=1e-12) for r, t in times)
+
+
 def test_generate_writes_a_valid_reproducible_scenario(tmp_path, capsys):
     a, b = tmp_path / "a.toml", tmp_path / "b.toml"
     assert main(["generate", "grid", "9", "--seed", "3", "--out", str(a)]) == 0

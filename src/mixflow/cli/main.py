@@ -189,7 +189,10 @@ def cmd_routes(args) -> int:
         for r, t, why in cut.get((o, d), []):
             print(f"  cut: {' -> '.join(r.nodes)}   ({t:.0f} s: {why})")
     if chosen.cut:
-        print(f"{len(chosen.cut)} routes cut; routes slower still were not enumerated")
+        print(
+            f"{len(chosen.cut)} OD pairs have more than {kmax} routes within max_detour: each shows the fastest it "
+            "cut; routes slower still, or slower than max_detour allows, were not searched"
+        )
     return 0
 
 

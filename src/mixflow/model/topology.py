@@ -19,10 +19,13 @@ of Table I (rule 2 is why there is no SR1 -> SR2 -> E21).
 On a larger network the allowed routes grow exponentially (a grid of 4 x 4 regions has
 375,058), so :func:`enumerate_routes` keeps a bounded set per OD pair (``[routes]`` of the
 scenario): the ``max_per_od`` fastest by free-flow time among those at most ``max_detour``
-(relative) slower than the fastest. It finds them by a best-first search over partial routes,
-in the order of their free-flow time, that drops a partial route once no destination it could
-still reach would keep it (a lower bound of the time left from each place to each destination,
-from a Dijkstra search without the rules above). :func:`all_routes` is the exhaustive
+(relative) slower than the fastest. It finds them by an A* search per OD pair over partial
+routes, in the order of their free-flow time so far plus a lower bound of the time left (from a
+Dijkstra search backwards from the destination over the places a route can be and whether it
+has used the expressway: rule 1 kept, rule 2 dropped). Finished routes therefore come out
+fastest first, and the search stops at the first that is not kept, or once no partial route can
+come within ``max_detour``; a pair that rule 1 alone makes unreachable (one expressway's
+end to the other's) costs no search. :func:`all_routes` is the exhaustive
 enumeration, kept as the reference the bounded search is tested against. Free-flow time: a
 region leg takes its trip length over the region's v_f (ATL / v_f, eq. (21) at n = 0), a ramp
 its length over its free-flow speed, the mainline L_s / V_f per cell driven (eqs. (22)-(24)).
@@ -207,7 +210,8 @@ class RouteChoiceSet:
 
     routes     the kept routes, in the order of :func:`all_routes`
     times      free-flow time of each kept route, s (same order)
-    cut        [(route, free-flow time, why)] routes the search reached and left out, fastest first
+    cut        [(route, free-flow time, why)] for each OD pair with more than ``max_per_od`` routes within
+               ``max_detour``, the fastest left out (where the search stopped), by origin
     bounds     the ``max_per_od`` and ``max_detour`` that were applied
     """
 
@@ -217,8 +221,9 @@ class RouteChoiceSet:
     bounds: tuple[int, float]
 
 
-# the most partial routes one search may expand: a 4 x 4 grid of `mixflow generate` needs about 57,000; a
-# network past this would take minutes and gigabytes, and is refused with a message saying what to lower
+# the most partial routes the searches of one scenario may expand: `mixflow generate`'s 4 x 4 grid needs 5,840, its
+# 5 x 5 14,630, its 7 x 7 60,677; a network past this would take minutes, and is refused with a message saying
+# what to lower
 MAX_PARTIAL_ROUTES = 500_000
 
 
@@ -240,19 +245,21 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
     region_leg, ramp, cells = _speeds(sc)
 
     # the places a partial route can be: ("R", region, start, start_ref) or ("X", expressway, entry cell, from ramp);
-    # their moves without the rules (for the lower bounds), each (cost, next place or ("END", destination))
-    def moves(place):
+    # a state is a place and whether the expressway was used; the states' moves under rule 1 but not rule 2 (for
+    # the lower bounds), each (cost, next state or ("END", destination))
+    def moves(state):
+        place, used = state
         if place[0] == "R":
             _, r, start, sref = place
             yield region_leg(r, start, "interior"), ("END", r)
             for nb in adj[r]:
-                yield region_leg(r, start, "boundary"), ("R", nb, "boundary", r)
-            if start == "offramp":  # the expressway was used: at most once (rule 1)
+                yield region_leg(r, start, "boundary"), (("R", nb, "boundary", r), used)
+            if used:  # the expressway at most once (rule 1)
                 return
             for e in exp_names:
                 for cell, reg, kind in ramps[e]:
                     if kind == "on" and reg == r:
-                        yield region_leg(r, start, "onramp") + ramp(e), ("X", e, cell, True)
+                        yield region_leg(r, start, "onramp") + ramp(e), (("X", e, cell, True), True)
         else:
             _, e, entry, from_onramp = place
             L = exps[e].cells
@@ -260,9 +267,11 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
             yield cells(e, max(entry, 1), L), ("END", e)
             for cell, reg, kind in ramps[e]:
                 if kind == "off" and cell > a:
-                    yield cells(e, max(entry, 1), cell) + ramp(e), ("R", reg, "offramp", e)
+                    yield cells(e, max(entry, 1), cell) + ramp(e), (("R", reg, "offramp", e), True)
 
-    places, todo = set(), [("R", r, "interior", None) for r in region_names] + [("X", e, 1, False) for e in exp_names]
+    starts = [(("R", r, "interior", None), False) for r in region_names]
+    starts += [(("X", e, 1, False), True) for e in exp_names]
+    places, todo = set(), list(starts)
     back: dict = {}
     while todo:
         p = todo.pop()
@@ -274,7 +283,7 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
             if q[0] != "END" and q not in places:
                 todo.append(q)
     dests = sorted({d for _, d in ods})
-    h: dict[str, dict] = {}  # h[d][place]: the least free-flow time from place to d, rules ignored
+    h: dict[str, dict] = {}  # h[d][state]: the least free-flow time from a state to d, rule 2 ignored
     for d in dests:
         dist = {("END", d): 0.0}
         heap = [(0.0, 0, ("END", d))]
@@ -290,96 +299,90 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
                     heapq.heappush(heap, (c + w, n, p))
         h[d] = dist
 
+    def children(t, place, nodes, legs, visited, used):
+        """The partial routes one move longer (a finished route has place None), under the rules."""
+        if place[0] == "R":
+            _, region, s0, sref = place
+            leg = RegionLeg(region, s0, sref, "interior", None)
+            yield t + region_leg(region, s0, "interior"), None, nodes, (*legs, leg), visited, used
+            for nb in adj[region]:
+                if nb not in visited:
+                    leg = RegionLeg(region, s0, sref, "boundary", nb)
+                    yield (t + region_leg(region, s0, "boundary"), ("R", nb, "boundary", region), (*nodes, nb),
+                           (*legs, leg), visited | {nb}, used)  # fmt: skip
+            if not used:
+                for e in exp_names:
+                    for cell, reg, kind in ramps[e]:
+                        if kind == "on" and reg == region:
+                            leg = RegionLeg(region, s0, sref, "onramp", e)
+                            yield (t + region_leg(region, s0, "onramp") + ramp(e), ("X", e, cell, True),
+                                   (*nodes, e), (*legs, leg), visited, True)  # fmt: skip
+        else:
+            _, e, entry, from_onramp = place
+            L = exps[e].cells
+            a = entry if from_onramp else 0
+            passed = {reg for cell, reg, _ in ramps[e] if a < cell < L + 1}
+            if not (passed & visited):
+                leg = ExpresswayLeg(e, max(entry, 1), from_onramp, L, False, None)
+                yield t + cells(e, max(entry, 1), L), None, nodes, (*legs, leg), visited, True
+            for cell, reg, kind in ramps[e]:
+                if kind != "off" or cell <= a or reg in visited:
+                    continue
+                p = {r2 for c2, r2, _ in ramps[e] if a < c2 < cell} - {reg}
+                if p & visited:
+                    continue
+                leg = ExpresswayLeg(e, max(entry, 1), from_onramp, cell, True, reg)
+                yield (t + cells(e, max(entry, 1), cell) + ramp(e), ("R", reg, "offramp", e), (*nodes, reg),
+                       (*legs, leg), visited | p | {reg}, True)  # fmt: skip
+
     kept: list[tuple[Route, float]] = []
     cut: list[tuple[Route, float, str]] = []
-    tie = 0
     expanded = 0
-
-    def open_for(t, place, wanted, count, best) -> bool:
-        """Could a partial route at ``place`` after ``t`` seconds still be kept for some destination?"""
-        for d in wanted:
-            if count[d] >= kmax:
-                continue
-            rest = h[d].get(place)
-            if rest is None:
-                continue
-            limit = best[d] * (1.0 + detour) if d in best else math.inf
-            if t + rest <= limit * (1.0 + 1e-12):
-                return True
-        return False
-
-    def push(heap, t2, place2, nodes2, legs2, visited2, used2) -> None:
-        nonlocal tie
-        tie += 1
-        heapq.heappush(heap, (t2, tie, place2, nodes2, legs2, visited2, used2))
-
-    for origin in sorted({o for o, _ in ods}, key=(region_names + exp_names).index):
-        wanted = {d for o, d in ods if o == origin}
-        best: dict[str, float] = {}
-        count: dict[str, int] = {d: 0 for d in wanted}
+    names = region_names + exp_names
+    # one A* search per OD pair: partial routes in the order of their time so far plus the lower bound of the
+    # time left (h), so finished routes come out fastest first and the search stops at the first that is not kept
+    for origin, dest in sorted(ods, key=lambda od: (names.index(od[0]), names.index(od[1]))):
+        hd = h[dest]
         start = ("R", origin, "interior", None) if origin in adj else ("X", origin, 1, False)
-        # (time, tie, place or None for a finished route, nodes, legs, visited, used_exp)
-        heap = [(0.0, tie, start, (origin,), (), frozenset([origin]) if origin in adj else frozenset(), False)]
-
+        if (start, origin not in adj) not in hd:  # no route even without rule 2
+            continue
+        tie = 0
+        # (lower bound, time, tie, place or None for a finished route, nodes, legs, visited, used_exp)
+        visited0 = frozenset([origin]) if origin in adj else frozenset()
+        heap = [(hd[start, origin not in adj], 0.0, tie, start, (origin,), (), visited0, origin not in adj)]
+        best, count = None, 0
         while heap:
-            t, _, place, nodes, legs, visited, used = heapq.heappop(heap)
+            f, t, _, place, nodes, legs, visited, used = heapq.heappop(heap)
             expanded += 1
             if expanded > MAX_PARTIAL_ROUTES:
                 raise RouteSearchTooLarge(
-                    f"the route search passed {MAX_PARTIAL_ROUTES:,} partial routes from {origin} (max_per_od = "
-                    f"{kmax}, max_detour = {detour:g}); lower max_detour (or max_per_od) for a network this large"
+                    f"the route search passed {MAX_PARTIAL_ROUTES:,} partial routes by {origin} -> {dest} (max_per_od "
+                    f"= {kmax}, max_detour = {detour:g}); lower max_detour (or max_per_od) for a network this large"
                 )
+            if best is not None and f > best * (1.0 + detour) * (1.0 + 1e-12):
+                break  # nothing left can come within max_detour of the fastest
             if place is None:  # a finished route, popped in the order of its free-flow time
                 rt = Route(nodes, legs)
-                d = rt.destination
-                if d not in wanted:
-                    continue
-                if d not in best:
-                    best[d] = t
-                if count[d] >= kmax:
+                if best is None:
+                    best = t
+                if count >= kmax:
                     cut.append((rt, t, f"more than max_per_od = {kmax} routes as fast or faster"))
-                elif t > best[d] * (1.0 + detour) * (1.0 + 1e-12):
-                    cut.append((rt, t, f"{t / best[d] - 1:.0%} slower than the fastest, over max_detour = {detour:g}"))
+                    break
+                kept.append((rt, t))
+                count += 1
+                continue
+            for t2, place2, nodes2, legs2, visited2, used2 in children(t, place, nodes, legs, visited, used):
+                if place2 is None:
+                    if nodes2[-1] != dest:
+                        continue
+                    f2 = t2
                 else:
-                    kept.append((rt, t))
-                    count[d] += 1
-                continue
-            if not open_for(t, place, wanted, count, best):
-                continue
-
-            if place[0] == "R":
-                _, region, s0, sref = place
-                push(heap, t + region_leg(region, s0, "interior"), None, nodes,
-                     (*legs, RegionLeg(region, s0, sref, "interior", None)), visited, used)  # fmt: skip
-                for nb in adj[region]:
-                    if nb not in visited:
-                        leg = RegionLeg(region, s0, sref, "boundary", nb)
-                        push(heap, t + region_leg(region, s0, "boundary"), ("R", nb, "boundary", region), (*nodes, nb),
-                             (*legs, leg), visited | {nb}, used)  # fmt: skip
-                if not used:
-                    for e in exp_names:
-                        for cell, reg, kind in ramps[e]:
-                            if kind == "on" and reg == region:
-                                leg = RegionLeg(region, s0, sref, "onramp", e)
-                                push(heap, t + region_leg(region, s0, "onramp") + ramp(e), ("X", e, cell, True),
-                                     (*nodes, e), (*legs, leg), visited, True)  # fmt: skip
-            else:
-                _, e, entry, from_onramp = place
-                L = exps[e].cells
-                a = entry if from_onramp else 0
-                passed = {reg for cell, reg, _ in ramps[e] if a < cell < L + 1}
-                if not (passed & visited):
-                    leg = ExpresswayLeg(e, max(entry, 1), from_onramp, L, False, None)
-                    push(heap, t + cells(e, max(entry, 1), L), None, nodes, (*legs, leg), visited, True)
-                for cell, reg, kind in ramps[e]:
-                    if kind != "off" or cell <= a or reg in visited:
+                    rest = hd.get((place2, used2))
+                    if rest is None:  # dest cannot be reached from there
                         continue
-                    p = {r2 for c2, r2, _ in ramps[e] if a < c2 < cell} - {reg}
-                    if p & visited:
-                        continue
-                    leg = ExpresswayLeg(e, max(entry, 1), from_onramp, cell, True, reg)
-                    push(heap, t + cells(e, max(entry, 1), cell) + ramp(e), ("R", reg, "offramp", e), (*nodes, reg),
-                         (*legs, leg), visited | p | {reg}, True)  # fmt: skip
+                    f2 = t2 + rest
+                tie += 1
+                heapq.heappush(heap, (f2, t2, tie, place2, nodes2, legs2, visited2, used2))
     order = {rt: i for i, rt in enumerate(_sorted(sc, [rt for rt, _ in kept]))}
     kept.sort(key=lambda x: order[x[0]])
     cut.sort(key=lambda x: ((region_names + exp_names).index(x[0].origin), x[1]))
