@@ -16,6 +16,7 @@ from mixflow.generate import generate
 from mixflow.model import kernel
 from mixflow.model.compact import compact_model, compact_state
 from mixflow.model.records import record_offsets
+from mixflow.model.simulate import lanes_for
 from mixflow.model.topology import RegionLeg
 
 from .conftest import CORRIDOR, PAPER
@@ -139,7 +140,7 @@ def test_a_compact_rollout_is_the_per_route_rollout(name, seed, start):
     dem = np.ascontiguousarray(spec.demand[start : start + steps])
     eps = np.array(np.broadcast_to(spec.compliance, (len(spec.od_pairs),)), dtype=float)
     kernel.rollout_serial(
-        cm.arguments, (0,) * 4, ro, *c.arrays(), np.ascontiguousarray(ctrl), spec.steps_per_control, dem,
+        cm.arguments, (0,) * lanes_for(P, 1), ro, *c.arrays(), np.ascontiguousarray(ctrl), spec.steps_per_control, dem,
         spec.mu_per_s, eps, True, rec, tts, err,
     )  # fmt: skip
     np.testing.assert_allclose(tts, a.tts_veh_s, rtol=1e-9)
