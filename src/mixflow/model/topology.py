@@ -343,13 +343,14 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
     # time left (h), so finished routes come out fastest first and the search stops at the first that is not kept
     for origin, dest in sorted(ods, key=lambda od: (names.index(od[0]), names.index(od[1]))):
         hd = h[dest]
-        start = ("R", origin, "interior", None) if origin in adj else ("X", origin, 1, False)
-        if (start, origin not in adj) not in hd:  # no route even without rule 2
+        on_exp = origin not in adj  # a trip that starts on an expressway has used it
+        start = ("X", origin, 1, False) if on_exp else ("R", origin, "interior", None)
+        if (start, on_exp) not in hd:  # no route even without rule 2
             continue
         tie = 0
         # (lower bound, time, tie, place or None for a finished route, nodes, legs, visited, used_exp)
-        visited0 = frozenset([origin]) if origin in adj else frozenset()
-        heap = [(hd[start, origin not in adj], 0.0, tie, start, (origin,), (), visited0, origin not in adj)]
+        visited0 = frozenset() if on_exp else frozenset([origin])
+        heap = [(hd[start, on_exp], 0.0, tie, start, (origin,), (), visited0, on_exp)]
         best, count = None, 0
         while heap:
             f, t, _, place, nodes, legs, visited, used = heapq.heappop(heap)
