@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
+import tomllib
 
 import pytest
 import tomli_w
 
 from mixflow.cli import main
 
-from .conftest import PAPER, corridor_one_region
+from .conftest import CORRIDOR, PAPER, corridor_one_region
 
 
 def _write(tmp_path, data, name="bad.toml"):
@@ -187,7 +189,42 @@ def test_bad_cli_value_one_line(capsys, tmp_path):
         main(["run", str(PAPER), "--policy", "nonsense", "--out", str(tmp_path)])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
-    assert "\n" not in err and "invalid choice" in err
+    assert "\n" not in err and "unknown policy 'nonsense'" in err and "known: ngnc, fixed" in err
+
+
+def test_a_policy_is_named_in_any_case_and_a_typo_gets_a_did_you_mean(capsys, tmp_path):
+    """NGNC, as the paper's tables spell it, is ngnc; a near miss is named."""
+    assert (
+        main(["run", str(PAPER), "--policy", "NGNC", "--out", str(tmp_path / "o"), "--no-plots", "--no-progress"]) == 0
+    )
+    assert json.loads((tmp_path / "o" / "summary.json").read_text())["policy"] == "ngnc"
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["run", str(PAPER), "--policy", "ngcn", "--out", str(tmp_path / "p")])
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 2 and "\n" not in err and "did you mean 'ngnc'" in err
+    rc = main(["sweep", str(PAPER), "--policy", "NGNC,cgx", "--grid", "demand.scale=1", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "did you mean 'cgc'" in err
+
+
+@pytest.mark.parametrize("key", ["times_s", "rates_veh_s"])
+def test_empty_demand_arrays_are_refused_in_one_line(capsys, tmp_path, key):
+    """times_s = [] with rates_veh_s = [] (or either empty): refused, naming the field, for every scenario."""
+    for src in (PAPER, CORRIDOR):
+        data = tomllib.loads(src.read_text())
+        d = data["demand"][0]
+        d.pop("profile", None), d.pop("rate_veh_s", None)
+        d["times_s"], d["rates_veh_s"] = [0.0], [1.0]
+        d[key] = []
+        if key == "times_s":
+            d["rates_veh_s"] = []
+        f = tmp_path / f"{src.stem}.toml"
+        f.write_text(tomli_w.dumps(data))
+        rc = main(["check", str(f)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and err and all(line.startswith(f"mixflow: {f}: demand[0].") for line in err), err
+        assert any("at least 1 item" in line for line in err)
 
 
 def test_unwritable_out(capsys, tmp_path):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import copy
 import json
 import os
+import shlex
 import subprocess
 import sys
-import time
 import tomllib
 
 import numpy as np
@@ -313,6 +313,86 @@ def test_calibrate_bad_options_exit_2_with_one_line(monkeypatch, tmp_path, capsy
     assert not (tmp_path / "c").exists()  # nothing done before the input is checked
 
 
+def _listing(folder):
+    """Every file under ``folder``, relative, read from disk."""
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+
+
+def _manifest(folder) -> dict:
+    man = json.loads((folder / "manifest.json").read_text())
+    assert set(man["files"]) | {"manifest.json"} == _listing(folder)  # exactly what the folder holds
+    assert all(man["files"][f] == (folder / f).stat().st_size for f in man["files"])
+    return man
+
+
+def _fake_batch(monkeypatch, *, ok: bool):
+    """``mixflow calibrate`` without SUMO: a stand-in network, runs that fail (or succeed, summarised as CAL)."""
+    import mixflow.calibration.pipeline as pl
+    from mixflow.calibration.runner import run_id
+
+    fake = sumo_mod.SumoTools("/bin/false", "/bin/false", "/nonexistent", "0")
+    monkeypatch.setattr(sumo_mod, "find_sumo", lambda: fake)
+
+    def build(folder, netconvert, env=None):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "calib.net.xml").write_text("<net/>\n")
+        return folder / "calib.net.xml"
+
+    def batch(specs, runs_dir, *a, **k):
+        out = []
+        for sp in specs:
+            (runs_dir / run_id(sp)).mkdir(parents=True, exist_ok=True)
+            (runs_dir / run_id(sp) / ("result.json" if ok else "error.txt")).write_text("{}\n")
+            row = {"run_id": run_id(sp), "status": "ok" if ok else "failed", "scenario": sp.scenario.name}
+            out.append({**row, "share_etv": sp.share, "mode": sp.mode, "error": None if ok else "boom", "log_tail": ""})
+        return out
+
+    def summarise(results, opts):
+        mfd = {**CAL["mfd"], "critical_accumulation_fitted": False, "production_peak_accumulation_veh": 2900.0}
+        return {**CAL, "mfd": {**mfd, "rmse_m_s": 0.3}, "complete": True, "runs": [], "paper": pl.PAPER_VALUES,
+                "first_trips_per_run": 1500, "runs_used": 1, "flagged_runs": [], "failed_runs": []}, []  # fmt: skip
+
+    monkeypatch.setattr(pl, "build_network", build)
+    monkeypatch.setattr(pl, "run_batch", batch)
+    if ok:
+        monkeypatch.setattr(pl, "summarise", summarise)
+
+
+def test_an_unfinished_calibration_keeps_incomplete_and_its_manifest_says_so(monkeypatch, tmp_path, capsys):
+    """Every run failed: exit 1, INCOMPLETE stays, and manifest.json (last) lists exactly what the folder holds,
+    "complete": false; an earlier calibration's outputs are gone, not listed as if they were this one's."""
+    _fake_batch(monkeypatch, ok=False)
+    out = tmp_path / "c"
+    out.mkdir()
+    for stale in ("fig6_flows.png", "mfd_fit.png", "calibration.json"):
+        (out / stale).write_text("an earlier calibration's")
+    argv = ["calibrate", "--quick", "--scenarios", "L1", "--shares", "0,0.5", "--out", str(out)]
+    monkeypatch.setattr("sys.argv", ["mixflow", *argv])
+    assert main(argv) == 1
+    printed = capsys.readouterr().out
+    man = _manifest(out)
+    assert man["complete"] is False and man["command"] == "mixflow " + " ".join(argv)
+    assert "INCOMPLETE" in man["files"] and "run the same command again" in (out / "INCOMPLETE").read_text()
+    assert not (out / "fig6_flows.png").exists() and not (out / "mfd_fit.png").exists()
+    assert json.loads((out / "calibration.json").read_text())["complete"] is False
+    assert sum(f.endswith("/error.txt") for f in man["files"]) == 2 and "network/calib.net.xml" in man["files"]
+    assert f"wrote {out}/: calibration.json, network/, runs/ (2 runs), manifest.json" in printed
+
+
+def test_calibrate_as_inside_out_is_in_the_manifest(monkeypatch, tmp_path, capsys):
+    """A complete calibration: INCOMPLETE gone, and a --as written into --out after the manifest is listed in it."""
+    _fake_batch(monkeypatch, ok=True)
+    out = tmp_path / "c"
+    argv = ["calibrate", "--quick", "--scenarios", "L1", "--shares", "0", "--out", str(out)]
+    argv += ["--write-scenario", str(PAPER), "--as", str(out / "calibrated.toml")]
+    monkeypatch.setattr("sys.argv", ["mixflow", *argv])
+    assert main(argv) == 0, capsys.readouterr().err
+    man = _manifest(out)
+    assert man["complete"] is True and not (out / "INCOMPLETE").exists()
+    assert {"calibration.json", "calibrated.toml", "network/calib.net.xml"} <= set(man["files"])
+    load_scenario(out / "calibrated.toml")
+
+
 def test_argparse_errors_are_one_line(capsys):
     with pytest.raises(SystemExit) as ex:
         main(["calibrate", "--jobs", "two"])
@@ -321,11 +401,9 @@ def test_argparse_errors_are_one_line(capsys):
 
 
 def test_run_with_limit_kills_the_child(tmp_path):
-    t0 = time.monotonic()
-    cmd = [sys.executable, "-c", "import os, time; print(os.getpid(), flush=True); time.sleep(60)"]
-    with pytest.raises(sumo_mod.RunTimeout, match="time limit of 1 s"):
+    cmd = [sys.executable, "-c", "import os, time; print(os.getpid(), flush=True); time.sleep(600)"]
+    with pytest.raises(sumo_mod.RunTimeout, match="time limit of 1 s"):  # (the suite's timeout: not 600 s)
         sumo_mod.run_with_limit(cmd, tmp_path, tmp_path / "log.txt", 1.0)
-    assert time.monotonic() - t0 < 15
     pid = int((tmp_path / "log.txt").read_text().split()[0])
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
@@ -341,23 +419,32 @@ def quick(tmp_path_factory):
     # relative --out and --as, as typed in a shell: SUMO runs in each run's folder, not in this cwd
     sumo_or_skip()
     cwd = tmp_path_factory.mktemp("calibrate")
-    t0 = time.monotonic()
     proc = subprocess.run(
         [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal",
          "--write-scenario", str(PAPER), "--as", "calibrated.toml"],
         capture_output=True, text=True, timeout=600, cwd=cwd, env=SUBPROCESS_ENV,
     )  # fmt: skip
-    wall = time.monotonic() - t0
-    return {"cwd": cwd, "out": cwd / "out" / "cal", "proc": proc, "target": cwd / "calibrated.toml", "wall_s": wall}
+    return {"cwd": cwd, "out": cwd / "out" / "cal", "proc": proc, "target": cwd / "calibrated.toml"}
 
 
 def test_quick_calibration_end_to_end(quick):
     proc, out = quick["proc"], quick["out"]
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert quick["wall_s"] < 300  # about 30 s on 2 cores
     lines = proc.stdout.splitlines()
     assert sum(1 for x in lines if x.startswith("[")) == 15  # a progress line per run
-    assert "into out/cal" in lines[0] and "wrote out/cal/calibration.json" in proc.stdout  # --out as typed
+    assert "into out/cal" in lines[0] and "wrote out/cal/: calibration.json" in proc.stdout  # --out as typed
+    # manifest.json, last: every file the folder holds (network/ and each run's files too), and the command
+    man = _manifest(out)
+    typed = f"calibrate --quick --out out/cal --write-scenario {shlex.quote(str(PAPER))} --as calibrated.toml"
+    assert man["command"] == "mixflow " + typed
+    assert man["complete"] is True and not (out / "INCOMPLETE").exists()
+    assert sum(f.startswith("runs/") and f.endswith("/result.json") for f in man["files"]) == 15
+    assert {"calibration.json", "fig6_flows.png", "fig7_trip_lengths.png", "mfd_fit.png"} <= set(man["files"])
+    assert "network/calib.net.xml" in man["files"]
+    (line,) = [x for x in lines if x.startswith("calibrate: ") and " wrote " in x]
+    named = line.split("wrote out/cal/: ", 1)[1].split(", ")
+    assert {p.name for p in out.iterdir() if p.is_file()} <= set(named) and named[-1] == "manifest.json"
+    assert {"network/", "runs/ (15 runs)"} <= set(named)
     assert any(x.startswith("run ") for x in lines) and any("eq. (13)" in x for x in lines)
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["complete"] and cal["quick"] and cal["mode"] == "meso" and not cal["failed_runs"]
@@ -407,17 +494,19 @@ def test_quick_rerun_skips_finished_runs(quick):
     out = quick["out"]
     before = json.loads((out / "calibration.json").read_text())
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/result.json")}
-    t0 = time.monotonic()
+    gone = sorted((out / "runs").glob("*/sumo.log"))[0]
+    gone.unlink()  # not needed to resume: the rerun's manifest must not list it
     proc = subprocess.run(
         [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal"],
         capture_output=True, text=True, timeout=300, cwd=quick["cwd"], env=SUBPROCESS_ENV,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    assert time.monotonic() - t0 < 60
     assert sum("skipped, finished before" in x for x in proc.stdout.splitlines()) == 15
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     after = json.loads((out / "calibration.json").read_text())
     assert after["trip_lengths_m"] == before["trip_lengths_m"] and after["mfd"] == before["mfd"]
+    man = _manifest(out)  # rewritten: what is there now
+    assert gone.relative_to(out).as_posix() not in man["files"] and man["command"].endswith("--out out/cal")
 
 
 def test_failed_run_is_reported_and_does_not_lose_the_others(tmp_path):

@@ -89,7 +89,16 @@ def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):
     assert rc == 2 and "--scales: only with --network" in err, err
 
 
-def test_calibrate_network_end_to_end(tmp_path, capsys):
+def _manifest(folder) -> dict:
+    """manifest.json, checked to list exactly the files the folder holds, read from disk."""
+    man = json.loads((folder / "manifest.json").read_text())
+    assert set(man["files"]) | {"manifest.json"} == {
+        p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()
+    }
+    return man
+
+
+def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     """Short SUMO runs of the paper's network: a valid calibrated scenario, the fit per region, the NRMSE file,
     and a rerun that reuses the finished runs."""
     sumo_or_skip()
@@ -97,6 +106,7 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     out = tmp_path / "cal"
     argv = ["calibrate", "--network", str(PAPER), "--scales", "0.45", "--holdout-scale", "0.4", "--quick"]
     argv += ["--seed", "1", "--out", str(out)]
+    monkeypatch.setattr("sys.argv", ["mixflow", *argv])  # the command line the manifest records
     rc = main(argv)
     cap = capsys.readouterr()
     assert rc == 0, cap.err
@@ -117,8 +127,20 @@ def test_calibrate_network_end_to_end(tmp_path, capsys):
     )
     for f in ("mfd_fit.png", "model_vs_sumo.png"):
         assert (out / f).stat().st_size > 0
+    man = _manifest(out)  # every file, the runs' too, and the command
+    assert {"runs/fit-x0.45.json", "runs/holdout-x0.4.json", "calibration.json", "model_vs_sumo.json"} <= set(
+        man["files"]
+    )
+    assert man["command"] == "mixflow " + " ".join(argv) and man["runs"] == ["fit-x0.45", "holdout-x0.4"]
+    (line,) = [x for x in cap.out.splitlines() if x.startswith("wrote ")]  # wrote DIR/calibrated.toml and DIR/: ...
+    named = line.split(f"{out}/: ", 1)[1].split(", ")
+    assert f"wrote {out / 'calibrated.toml'} and " in line and named[-1] == "manifest.json"
+    assert {p.name for p in out.iterdir() if p.is_file()} - {"calibrated.toml"} <= set(named)
+    assert "runs/ (2 runs)" in named
+    (out / "runs" / "fit-x9.json").write_text("{}")  # a file the folder holds now: the rerun lists it
     rc = main(argv)
     assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
+    assert "runs/fit-x9.json" in _manifest(out)["files"]
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:

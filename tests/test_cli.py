@@ -13,7 +13,7 @@ import pytest
 from mixflow.cli import main
 from mixflow.scenario import load_scenario
 
-from .conftest import CORRIDOR, PAPER
+from .conftest import CORRIDOR, PAPER, SUBPROCESS_ENV
 
 
 @pytest.fixture(scope="module")
@@ -198,22 +198,53 @@ def test_progress_without_a_terminal_is_plain_lines():
     assert lines[0].startswith("cgc: 1/5 control steps, ") and lines[-1].startswith("cgc: 5/5 control steps")
 
 
-def test_first_decision_time_leaves_out_the_compilation(monkeypatch, small_spec):
-    """The numba compile before the first MPC decision is warmup_s, not part of max_solve_s."""
-    import time
+class _Clock:
+    """A clock that moves only when told: what a run reports as compiling, simulating and deciding can then be
+    checked exactly, whatever the machine's load."""
 
-    from mixflow.control.mpc import MPCPolicy
+    def __init__(self):
+        self.t = 0.0
+
+    def perf_counter(self):
+        return self.t
+
+    def sleep(self, s):
+        self.t += s
+
+
+def test_compiling_is_counted_apart_from_the_run_and_its_decisions(monkeypatch, capsys, small_spec):
+    """A kernel missing from numba's cache is compiled before the first step, said on stderr, and its time is
+    compile_s: not in the simulation's wall_s, not in the MPC's first decision (warmup_s is what is left)."""
+    from mixflow.control import mpc
     from mixflow.loop import run_policy
+    from mixflow.model import compiled
 
-    real = MPCPolicy._warm_up
+    clock = _Clock()
+    for mod in (mpc, compiled):
+        monkeypatch.setattr(mod, "time", clock)
+    monkeypatch.setattr("mixflow.loop.time", clock)
+    real_load, real_compile, seen = compiled._load, compiled._compile, []
 
-    def slow_warm_up(self):
-        time.sleep(1.0)  # as a cold numba cache would
-        return real(self) + 1.0
+    def load(spec, k):  # every kernel missing once
+        if k not in seen:
+            seen.append(k)
+            return False
+        return real_load(spec, k)
 
-    monkeypatch.setattr(MPCPolicy, "_warm_up", slow_warm_up)
-    s = run_policy(small_spec, "ncgc", progress=False).summary()["mpc"]
-    assert s["warmup_s"] >= 1.0 and s["max_solve_s"] < 1.0
+    def compile_(spec, k):
+        real_compile(spec, k)  # (from the cache: the suite compiled it)
+        clock.sleep(100.0)  # as a cold cache would
+
+    monkeypatch.setattr(compiled, "_load", load)
+    monkeypatch.setattr(compiled, "_compile", compile_)
+    monkeypatch.setattr(compiled, "_compile_in_children", lambda ks: [compile_(compiled._any_spec(), k) for k in ks])
+    s = run_policy(small_spec, "ncgc", progress=False).summary()
+    kernels = sorted({compiled.Kernel(False, 1), compiled.kernel_for(small_spec.scenario.control.mpc.particles)})
+    assert seen == kernels  # the plant's and the swarm's, each looked for once
+    assert s["compile_s"] == 100.0 * len(kernels)
+    assert s["wall_s"] == 0.0 and s["mpc"]["max_solve_s"] == 0.0 and s["mpc"]["warmup_s"] == 0.0
+    err = capsys.readouterr().err
+    assert err.count("compiling the model for this machine, once") == 1 and compiled.describe(kernels) in err
 
 
 def test_tasks_installs_only_what_a_job_needs():
@@ -230,3 +261,85 @@ def test_tasks_installs_only_what_a_job_needs():
     assert tasks.plan(have, "k", tasks.EXTRAS["case-study"]) is None  # nothing to install
     assert tasks.plan({"pyproject": "k", "extras": []}, "k", ("dev", "sumo")) == ("dev", "sumo")
     assert tasks.plan({"pyproject": "old", "extras": ["dev"]}, "k", ()) == ("dev",)  # keep what was there
+
+
+def test_run_check_and_routes_take_scenario_keys_and_a_demand_scale(tmp_path, capsys):
+    """--override KEY=VALUE (the dotted keys of sweep --grid) and --demand-scale X change the scenario as run;
+    scenario.resolved.toml holds the result and names them; a bad key is one line."""
+    base = load_scenario(PAPER)
+    out = tmp_path / "o"
+    args = ["--override", "simulation.horizon_s=1800", "--override", "regions.SR1.xi=1.5", "--demand-scale", "0.5"]
+    assert main(["run", str(PAPER), *args, "--out", str(out), "--no-plots", "--no-progress"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["horizon_s"] == 1800.0 and len(pd.read_csv(out / "timeseries.csv")) == 180
+    text = (out / "scenario.resolved.toml").read_text()
+    assert "# command-line values: --override simulation.horizon_s=1800 --override regions.SR1.xi=1.5 " in text
+    run = tomllib.loads(text)
+    assert run["regions"][0]["xi"] == 1.5 and run["regions"][1]["xi"] == base.regions[1].xi
+    for d0, d1 in zip(base.demand, run["demand"], strict=True):  # demand and initial load halved, by hand
+        assert d1["rate_veh_s"] == pytest.approx(0.5 * d0.rate_veh_s)
+    assert run["regions"][0]["initial_accumulation_veh"] == pytest.approx(
+        0.5 * base.regions[0].initial_accumulation_veh
+    )
+    capsys.readouterr()
+    assert main(["check", str(PAPER), "--override", "simulation.horizon_s=1800"]) == 0
+    assert "180 steps" in capsys.readouterr().out
+    assert main(["routes", str(PAPER), "--override", "routes.max_per_od=1"]) == 0
+    assert "alternatives" not in capsys.readouterr().out  # one route per OD pair
+    for bad, words in (
+        ("simulation.horizn_s=3", "simulation.horizn_s: unknown key (did you mean 'horizon_s'?)"),
+        ("regions.SR3.xi=1", "--override regions.SR3.xi: regions has no entry named 'SR3'"),
+        ("behaviour.compliance=2", "behaviour.compliance: "),
+        ("plant:demand.scale=2", "plant: and controller: keys are for `mixflow sweep`"),
+        ("simulation.horizon_s", "expected KEY=VALUE"),
+    ):
+        assert main(["check", str(PAPER), "--override", bad]) == 2, bad
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and words in err, (bad, err)
+    assert main(["run", str(PAPER), "--demand-scale", "-1", "--out", str(tmp_path / "x")]) == 2
+    assert "--demand-scale: must be a positive number" in capsys.readouterr().err
+
+
+def test_a_packaged_scenario_is_named_where_a_file_goes(tmp_path, capsys, monkeypatch):
+    """`mixflow scenarios` lists them; a name (paper, readings/...) goes where a scenario file does; a file of
+    that name wins; an unknown one is one line naming the packaged ones."""
+    import mixflow.scenarios
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["scenarios"]) == 0
+    listing = capsys.readouterr().out
+    assert all(f"  {n} " in listing for n in mixflow.scenarios.names())
+    assert main(["scenarios", "corridor3"]) == 0
+    assert capsys.readouterr().out.strip() == str(mixflow.scenarios.path("corridor3"))
+    assert main(["scenarios", "corridor3", "--out", "mine/city.toml"]) == 0
+    assert (tmp_path / "mine/city.toml").read_text() == mixflow.scenarios.path("corridor3").read_text()
+    assert main(["scenarios", "corridor3", "--out", "mine/city.toml"]) == 2  # never overwritten
+    assert main(["scenarios", "papr"]) == 2
+    assert "did you mean 'paper'?" in capsys.readouterr().err
+    assert main(["check", "readings/queue-aware-mu-per-s"]) == 0
+    assert main(["run", "paper", "--override", "simulation.horizon_s=600", "--out", "o", "--no-plots"]) == 0
+    assert json.loads((tmp_path / "o/summary.json").read_text())["scenario"] == "paper"
+    (tmp_path / "paper").write_text("not = [toml")  # a file of that name is the file
+    capsys.readouterr()
+    assert main(["check", "paper"]) == 2 and "paper: (toml): invalid TOML" in capsys.readouterr().err
+    assert main(["check", "no-such"]) == 2
+    err = capsys.readouterr().err
+    assert "no such file (nor a scenario that comes with mixflow: corridor3, paper" in err and err.count("\n") == 1
+
+
+def test_the_summary_says_what_the_wall_time_covers(tmp_path):
+    """wall_s counts from the start of the process (Python and the imports), and its parts add up to it."""
+    out = tmp_path / "o"
+    r = subprocess.run(
+        [sys.executable, "-m", "mixflow.cli", "run", str(PAPER), "--out", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        env=SUBPROCESS_ENV,
+    )
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    t = s["timing"]
+    assert t["start_s"] > 0 and t["writing_s"] > 0 and t["compile_s"] > 0  # (loading the compiled model)
+    assert sum(t.values()) == pytest.approx(s["wall_s"], abs=0.05)  # (run_policy's own set-up, a few ms)
+    assert "from the start of the process" in s["wall_s_covers"]
+    assert f"wall {s['wall_s']:.2f} s = start {t['start_s']:.2f} + scenario" in r.stdout

@@ -457,3 +457,98 @@ def test_record_columns_are_unique(paper_spec, corridor_spec):
     for spec in (paper_spec, corridor_spec):
         _, cols, _ = record_layout(spec)
         assert len(cols) == len(set(cols))
+
+
+# --------------------------------------------------------------------------- empty index spaces
+def _no_initial_load(d: dict) -> dict:
+    for r in d["regions"]:
+        r["initial_accumulation_veh"] = 0.0
+    for e in d.get("expressways", []):
+        e["initial_density_veh_km"] = 0.0
+    return d
+
+
+def _demand(d: dict, keep) -> dict:
+    d["demand"] = [x for x in d["demand"] if keep(x["origin"], x["destination"])]
+    return d
+
+
+def _variant(name: str) -> dict:
+    """two_regions (conftest) with one index space emptied."""
+    d = two_regions(horizon=600.0)
+    d["control"] = {"mpc": {"particles": 8, "iterations": 3, "patience": 2, "prediction_steps": 3}}
+    regions = {"A", "B"}
+    if name == "no region legs":  # expressway through traffic only
+        _demand(_no_initial_load(d), lambda o, t: o == t == "EAB")
+    elif name == "no ramps":
+        for e in d["expressways"]:
+            e["on_ramps"], e["off_ramps"] = [], []
+        _demand(d, lambda o, t: (o in regions and t in regions) or o == t == "EAB" or o == t == "EBA")
+    elif name == "no boundaries":
+        d["boundaries"] = []
+    elif name == "no guided OD pair":  # every OD pair has one route
+        _demand(d, lambda o, t: o == t)
+    elif name == "no expressway":
+        d["expressways"] = []
+        _demand(d, lambda o, t: o in regions and t in regions)
+    elif name == "no demand (rates 0)":
+        for x in d["demand"]:
+            x["rates_veh_s"] = [0.0, 0.0]
+    elif name == "one region alone":
+        d["regions"], d["boundaries"], d["expressways"] = d["regions"][:1], [], []
+        _demand(d, lambda o, t: o == t == "A")
+    return d
+
+
+EMPTY = ["no region legs", "no ramps", "no boundaries", "no guided OD pair", "no expressway", "no demand (rates 0)",
+         "one region alone"]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", EMPTY)
+def test_every_policy_runs_where_an_index_space_is_empty(tmp_path, capsys, name):
+    """What check accepts runs, under every policy: finite results, every vehicle counted. The CLI writes
+    the whole run (figures included) for ngnc and cgc; the others run in the closed loop and write their series."""
+    from mixflow import POLICIES, run_policy
+
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(_variant(name)))
+    assert main(["check", str(p)]) == 0, capsys.readouterr().err
+    spec = compile_spec(load_scenario(p))
+    for policy in POLICIES:
+        if policy in ("ngnc", "cgc"):
+            out = tmp_path / policy
+            assert main(["run", str(p), "--policy", policy, "--out", str(out), "--no-progress"]) == 0, policy
+            s = json.loads((out / "summary.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+            assert (out / "overview.png").exists() and (out / "manifest.json").exists()
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # (nothing to act on: said in one line, tested elsewhere)
+                res = run_policy(spec, policy, progress=False)
+            res.write_timeseries(tmp_path / policy)
+            s = json.loads(json.dumps(res.summary(), allow_nan=False))
+        assert math.isfinite(s["tts_veh_h"]) and s["tts_veh_h"] >= 0, policy
+        assert abs(s["conservation_error_veh"]) < 1e-8, policy
+    assert "Traceback" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        (lambda d: d.update(demand=[]), "demand: List should have at least 1 item"),
+        (lambda d: _demand(d, lambda o, t: o == t == "EAB"), "regions[0].initial_accumulation_veh: 800 veh in A"),
+        (lambda d: _demand(_no_initial_load(d), lambda o, t: o == t == "EAB").update(
+            expressways=[{**e, "initial_density_veh_km": 10.0} for e in d["expressways"]]),
+         "expressways[1].initial_density_veh_km: no route with demand passes cells 1-12 of EBA"),
+    ],
+)  # fmt: skip
+def test_no_demand_or_an_initial_load_nowhere_to_go_is_refused_in_one_line(tmp_path, capsys, edit, words):
+    """No OD pair at all, or vehicles at t = 0 where no route with demand goes (they could not be placed
+    on a route: they would be lost): refused, one line per problem, naming the field."""
+    d = _variant("no boundaries")
+    edit(d)
+    p = tmp_path / "s.toml"
+    p.write_text(tomli_w.dumps(d))
+    assert main(["run", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = [x for x in capsys.readouterr().err.strip().splitlines() if not x.startswith("mixflow: warning: ")]
+    assert all(line.startswith(f"mixflow: {p}: ") for line in err) and any(words in line for line in err), err
+    assert not (tmp_path / "o").exists()

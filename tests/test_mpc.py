@@ -46,7 +46,7 @@ def test_same_seed_same_summary():
     np.testing.assert_array_equal(a.controls, b.controls)
     sa, sb = a.summary(), b.summary()
     for s in (sa, sb):
-        s.pop("wall_s")
+        s.pop("wall_s"), s.pop("compile_s")  # (the machine's times)
         for k in ("mean_solve_s", "max_solve_s", "warmup_s"):
             s["mpc"].pop(k)
     assert sa == sb

@@ -154,7 +154,13 @@ def test_run_folder_removes_its_staging_on_error(tmp_path):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals to a process group")
-def test_ctrl_c_during_mpc_exits_130_and_writes_nothing(tmp_path):
+@pytest.mark.parametrize(
+    ("sig", "rc_expected", "line"),
+    [(signal.SIGINT, 130, "mixflow: interrupted\n"), (signal.SIGTERM, 143, "mixflow: terminated\n")],
+)
+def test_ctrl_c_or_sigterm_during_mpc_exits_quietly_and_writes_nothing(tmp_path, sig, rc_expected, line):
+    """Ctrl-C (SIGINT to the process group) exits 130, SIGTERM to the process (``kill PID``) 143: each with one
+    line, the staging folder removed, nothing written."""
     out = tmp_path / "cgc"
     p = subprocess.Popen(
         [sys.executable, "-m", "mixflow.cli", "run", str(PAPER), "--policy", "cgc", "--out", str(out)],
@@ -168,15 +174,48 @@ def test_ctrl_c_during_mpc_exits_130_and_writes_nothing(tmp_path):
         while not list(tmp_path.glob(".cgc.staging-*")) and time.monotonic() < t_end and p.poll() is None:
             time.sleep(0.1)
         time.sleep(2.0)  # into the MPC loop
-        os.killpg(p.pid, signal.SIGINT)
+        if sig == signal.SIGINT:
+            os.killpg(p.pid, sig)
+        else:
+            os.kill(p.pid, sig)
         rc = p.wait(timeout=60)
         err = p.stderr.read().decode()
     finally:
         if p.poll() is None:
             p.kill()
-    assert rc == 130 and err.endswith("mixflow: interrupted\n") and "Traceback" not in err, err
+    assert rc == rc_expected and err.endswith(line) and "Traceback" not in err, err
     assert not out.exists()
     assert leftovers(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------ manifests of whole folders
+
+
+def test_a_folder_manifest_lists_every_file_it_holds(tmp_path):
+    """write_folder_manifest (calibrate, calibrate --network, sweep): every plain file, nested ones by their
+    relative path, with its size; not the manifest itself, hidden temp files of writes in progress, or what is
+    left out; rewritten, it matches the folder as it is then."""
+    from mixflow.outdir import folder_files, write_folder_manifest
+
+    out = tmp_path / "f"
+    (out / "runs" / "a").mkdir(parents=True)
+    (out / "runs" / "a" / "result.json").write_text("{}")
+    (out / "runs" / "b.json").write_text("[1]")
+    (out / "table.csv").write_text("x\n1\n")
+    (out / "INCOMPLETE").write_text("busy")
+    (out / ".table.csv.abc.tmp").write_text("half")  # an atomic write in progress
+    (out / ".hidden").mkdir()
+    (out / ".hidden" / "x").write_text("")
+    files = write_folder_manifest(out, command="mixflow test", extra={"runs": 2}, leave_out=("INCOMPLETE",))
+    assert files == ["runs/a/result.json", "runs/b.json", "table.csv"]
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["files"] == {"runs/a/result.json": 2, "runs/b.json": 3, "table.csv": 4}
+    assert man["command"] == "mixflow test" and man["runs"] == 2 and man["complete"] is True and "mixflow" in man
+    (out / "runs" / "b.json").unlink()
+    (out / "fig.png").write_bytes(b"\x89PNG")
+    assert folder_files(out) == ["INCOMPLETE", "fig.png", "runs/a/result.json", "table.csv"]
+    write_folder_manifest(out, command="mixflow test")
+    assert set(json.loads((out / "manifest.json").read_text())["files"]) == set(folder_files(out))
 
 
 # ------------------------------------------------------------------------------ reproduce: resumable folders

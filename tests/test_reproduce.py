@@ -54,10 +54,10 @@ def test_reproduce_quick_and_resume(tmp_path, capsys):
     assert s["cgc"]["mpc"]["decisions"] == 180
     assert s["cgc"]["avg_accumulation"]["total"] < s["ngnc"]["avg_accumulation"]["total"]
     capsys.readouterr()
-    t0 = time.perf_counter()
+    stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/**/summary.json")}
     assert main(["reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)]) == 0
     assert "27 run(s) already finished" in capsys.readouterr().out  # 9 + 3 other readings x 6
-    assert time.perf_counter() - t0 < 60  # only the figures are redrawn
+    assert len(stamps) == 27 and {p: p.stat().st_mtime_ns for p in stamps} == stamps  # none run again
     # a run whose inputs changed is not reused: its fingerprint differs
     meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())
     assert len(meta["fingerprint"]) == 16

@@ -57,11 +57,35 @@ def _rows(path):
         return list(csv.DictReader(fh))
 
 
-def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, capsys):
+def _listing(folder):
+    """Every file under ``folder``, relative, read from disk."""
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+
+
+def _check_manifest_and_line(out, stdout, argv):
+    """manifest.json lists exactly the files the folder holds (each with its size) and the command; the last
+    line printed names every file at the top of the folder and runs/."""
+    man = json.loads((out / "manifest.json").read_text())
+    assert set(man["files"]) | {"manifest.json"} == _listing(out)
+    assert all(man["files"][f] == (out / f).stat().st_size for f in man["files"])
+    assert man["command"] == "mixflow " + " ".join(argv) and man["complete"] is True and "mixflow" in man
+    assert {f for f in man["files"] if f.startswith("runs/")} == {f"runs/{p.name}" for p in (out / "runs").iterdir()}
+    (line,) = [x for x in stdout.splitlines() if x.startswith("sweep: ") and " wrote " in x]
+    named = line.split(f"wrote {out}/: ", 1)[1].split(", ")
+    top = {p.name for p in out.iterdir() if p.is_file()}
+    assert top <= set(named) and named[-1] == "manifest.json"
+    assert f"runs/ ({len(list((out / 'runs').iterdir()))} run records)" in named
+    assert not (out / "INCOMPLETE").exists()
+
+
+def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, capsys, monkeypatch):
     out = tmp_path / "sw"
     argv = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,1.0"]
     argv += ["--grid", "behaviour.compliance=0.5,2", "--jobs", "2", "--out", str(out)]
+    monkeypatch.setattr("sys.argv", ["mixflow", *argv])  # the command line the manifest records
     assert main(argv) == 0, capsys.readouterr().err
+    _check_manifest_and_line(out, capsys.readouterr().out, argv)
+    assert {"runs.csv", "sweep_demand_scale.png", "sweep_behaviour_compliance.png"} <= _listing(out)
     rows = _rows(out / "runs.csv")
     assert [(float(r["demand.scale"]), float(r["behaviour.compliance"])) for r in rows] == [
         (0.8, 0.5),
@@ -80,15 +104,26 @@ def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, cap
     assert abs(float(rows[0]["conservation_error_veh"])) < 1e-6
     assert (out / "sweep_demand_scale.png").exists() and (out / "sweep_behaviour_compliance.png").exists()
     capsys.readouterr()
-    # a rerun does nothing; a lost run file is run again, alone
+    # a rerun does nothing; a lost run file is run again, alone; each rewrites the manifest
     assert main(argv) == 0
-    assert "4 finished before, 0 to do" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    assert "4 finished before, 0 to do" in log
+    _check_manifest_and_line(out, log, argv)
     (out / "runs" / f"{rows[2]['fingerprint']}.json").unlink()
     assert main(argv) == 0
-    assert "3 finished before, 1 to do" in capsys.readouterr().out
+    log = capsys.readouterr().out
+    assert "3 finished before, 1 to do" in log
+    _check_manifest_and_line(out, log, argv)
     again = _rows(out / "runs.csv")
     assert again[2]["tts_veh_h"] == rows[2]["tts_veh_h"]
     assert json.loads((out / "runs" / f"{rows[2]['fingerprint']}.json").read_text())["error"] == ""
+    # another sweep into the same folder: the earlier one's figures go (its run records stay, to resume it)
+    one = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,0.9", "--out", str(out)]
+    monkeypatch.setattr("sys.argv", ["mixflow", *one])
+    assert main(one) == 0
+    _check_manifest_and_line(out, capsys.readouterr().out, one)
+    assert not (out / "sweep_behaviour_compliance.png").exists() and len(_rows(out / "runs.csv")) == 2
+    assert len(list((out / "runs").iterdir())) == 6
 
 
 @pytest.mark.parametrize(
@@ -225,15 +260,18 @@ def test_plant_only_and_controller_only_keys(tmp_path, capsys):
     assert told["tts_veh_h"] != pytest.approx(own["tts_veh_h"], rel=1e-6)  # the belief made a difference
 
 
-def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(tmp_path, capsys):
+def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(tmp_path, capsys, monkeypatch):
     """NGNC has no model, so controller: values give it one run, written under each case; a plant: value, or
     a policy with a model (the PI perimeter controller), still gives a run per value."""
     path = _toml(tmp_path / "two.toml", two_regions())
     out = tmp_path / "sw"
     argv = ["sweep", str(path), "--policy", "ngnc,perimeter", "--grid", "plant:demand.scale=1.0,1.5"]
     argv += ["--grid", "controller:regions.B.critical_accumulation_veh=300,600", "--out", str(out)]
+    monkeypatch.setattr("sys.argv", ["mixflow", *argv])
     assert main(argv) == 0, capsys.readouterr().err
     log = capsys.readouterr().out
+    _check_manifest_and_line(out, log, argv)  # two keys, two policies: the gain maps too
+    assert {"sweep_gains.md", "sweep_gains.png", "sweep_plant_demand_scale.png"} <= _listing(out)
     # 2 plant values x 2 controller values x 2 policies = 8 cases; NGNC's 4 are 2 runs
     assert "8 to do, 2 of them the same run as another" in log and "(6 computed)" in log
     rows = _rows(out / "runs.csv")
@@ -400,6 +438,89 @@ def test_gain_tables_by_hand():
     assert got[("ncgc", "ngnc")].loc[0.6, 0] == pytest.approx(-10.0)
     assert got[("cgc", "ncgc")].loc[1.0, 0] == pytest.approx(100 * (80 / 90 - 1))
     assert math.isnan(got[("cgc", "ngnc")].loc[1.0, 1])
+
+
+def _axes(fig):
+    """The plot and the read-out table of a sweep figure."""
+    (plot,) = [a for a in fig.axes if a.get_lines()]
+    (table,) = [t for a in fig.axes for t in a.tables]
+    return plot, table
+
+
+def _cells(table) -> dict[tuple[int, int], str]:
+    return {rc: c.get_text().get_text() for rc, c in table.get_celld().items()}
+
+
+def test_the_figure_of_a_one_key_grid_marks_each_point_and_reads_them_out():
+    """Two values of one key, two policies (two seeds, one of them failing once): a marker per point and no
+    line between two points, axes with their units, a legend entry per policy, the means in a table, and the
+    seeds' range as a bar."""
+    import numpy as np
+    import pandas as pd
+
+    from mixflow.experiments.sweep import SweepSpec, key_figure
+
+    spec = SweepSpec("x.toml", "o", ("ngnc", "perimeter"), (("demand.scale", (0.8, 1.0)),), seeds=2)
+    tts = {("ngnc", 0.8): (12819.0, 12819.0), ("ngnc", 1.0): (34362.0, 34362.0)}
+    tts |= {("perimeter", 0.8): (12800.0, 12840.0), ("perimeter", 1.0): (40974.0, None)}  # a failed run
+    rows = [
+        {"policy": p, "seed": k, "demand.scale": v, "error": "" if t is not None else "ValueError: no",
+         "tts_veh_h": t if t is not None else np.nan}
+        for (p, v), pair in tts.items() for k, t in enumerate(pair)
+    ]  # fmt: skip
+    fig = key_figure(spec, pd.DataFrame(rows), "demand.scale")
+    ax, table = _axes(fig)
+    lines = [ln for ln in ax.get_lines() if ln.get_label() in ("NGNC", "PERIMETER")]
+    assert [ln.get_label() for ln in lines] == ["NGNC", "PERIMETER"]
+    for ln in lines:
+        assert ln.get_marker() not in (None, "", "None", " ") and len(ln.get_xdata()) == 2
+        assert ln.get_linestyle() == "None"  # two points: no line implying values in between
+    assert lines[0].get_marker() != lines[1].get_marker()  # told apart without colour
+    assert np.allclose(lines[0].get_ydata(), [12819.0, 34362.0]) and np.allclose(lines[1].get_ydata(), [12820, 40974])
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["NGNC", "PERIMETER"]
+    assert ax.get_ylabel() == "TTS (veh h)" and ax.get_xlabel() == "demand.scale (× the scenario's demand)"
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0.8", "1"]  # ticks only where measured
+    assert len(ax.collections) == 1  # one range bar set: PERIMETER's seeds differ at 0.8
+    assert "mean over 2 seeds" in ax.get_title(loc="left") and "failed runs left out" in ax.get_title(loc="left")
+    cells = _cells(table)
+    assert [cells[(0, 0)], cells[(0, 1)]] == ["0.8", "1"]
+    assert [cells[(1, -1)], cells[(1, 0)], cells[(1, 1)]] == ["NGNC", "12,819", "34,362"]
+    assert [cells[(2, -1)], cells[(2, 0)], cells[(2, 1)]] == ["PERIMETER", "12,820", "40,974"]
+
+
+def test_the_figure_of_more_values_and_of_categories():
+    """Three numeric values: a thin dotted line through the markers; a value whose runs all failed is in the
+    table as 'failed', not on the axis; a string key's values are categories; every key's unit is named."""
+    import pandas as pd
+
+    from mixflow.experiments.sweep import SweepSpec, axis_label, key_figure
+
+    grid = (("behaviour.compliance", (0, 0.5, 1, 2)),)
+    spec = SweepSpec("x.toml", "o", ("ngnc",), grid)
+    rows = [{"policy": "ngnc", "seed": 0, "behaviour.compliance": c, "error": "", "tts_veh_h": 100.0 - 10 * c}
+            for c in (0, 0.5, 1)]  # fmt: skip
+    rows.append({"policy": "ngnc", "seed": 0, "behaviour.compliance": 2, "error": "ScenarioError: >1"})
+    ax, table = _axes(key_figure(spec, pd.DataFrame(rows), "behaviour.compliance"))
+    (ln,) = [x for x in ax.get_lines() if x.get_label() == "NGNC"]
+    assert ln.get_linestyle() == ":" and ln.get_linewidth() < 1.0 and ln.get_marker() == "o"
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "0.5", "1"]
+    assert [_cells(table)[(1, j)] for j in range(4)] == ["100", "95", "90", "failed"]
+    assert "one run per value" in ax.get_title(loc="left") and not ax.collections  # nothing to range over
+    cat = SweepSpec("x.toml", "o", ("ngnc", "alinea"), (("behaviour.travel_time", ("instantaneous", "queue_aware")),))
+    rows = [{"policy": p, "seed": 0, "behaviour.travel_time": v, "error": "", "tts_veh_h": t}
+            for p, v, t in (("ngnc", "instantaneous", 7.0e4), ("ngnc", "queue_aware", 3.4e4),
+                            ("alinea", "instantaneous", 7.1e4), ("alinea", "queue_aware", 4.1e4))]  # fmt: skip
+    ax, _ = _axes(key_figure(cat, pd.DataFrame(rows), "behaviour.travel_time"))
+    lines = [x for x in ax.get_lines() if x.get_label() in ("NGNC", "ALINEA")]
+    assert [x.get_linestyle() for x in lines] == ["None", "None"]  # categories: dots, never joined
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["instantaneous", "queue_aware"]
+    assert lines[0].get_xdata()[0] < 0 < lines[1].get_xdata()[0]  # side by side at each category
+    assert axis_label("regions.SR1.critical_accumulation_veh") == "regions.SR1.critical_accumulation_veh (veh)"
+    assert axis_label("plant:demand.scale") == "demand.scale (× the scenario's demand; plant only)"
+    assert axis_label("controller:regions.*.xi*") == "regions.*.xi* (× the scenario's value; controller's model only)"
+    assert axis_label("plant.sumo.gate_cycle_s") == "plant.sumo.gate_cycle_s (s)"
+    assert axis_label("control.mpc.particles") == "control.mpc.particles (count)"
+    assert axis_label("behaviour.logit_mu_per_min") == "behaviour.logit_mu_per_min (1/min)"
 
 
 def test_robustness_script_pairs_each_seed_with_its_own_ngnc(tmp_path):

@@ -19,20 +19,53 @@ The package, by layer:
   ``mixflow.env`` -- a gymnasium environment; ``mixflow.cli`` -- the command line.
 """
 
-from mixflow import scenarios  # the scenarios that come with mixflow
 from mixflow._version import __version__
-from mixflow.control.factory import make_policy  # noqa: E402
-from mixflow.control.policy import POLICIES, Policy
-from mixflow.loop import run_policy  # noqa: E402
-from mixflow.model.controls import Controls, controls, no_control  # noqa: E402
-from mixflow.model.simulate import Rollout, simulate  # noqa: E402
-from mixflow.model.spec import NetworkSpec, compile_spec  # noqa: E402
-from mixflow.model.state import State, initial_state  # noqa: E402
-from mixflow.model.topology import Route, enumerate_routes  # noqa: E402
-from mixflow.plants.base import Observation, Plant  # noqa: E402
-from mixflow.plants.model import ModelPlant  # noqa: E402
-from mixflow.results import RunResult  # noqa: E402
-from mixflow.scenario import Scenario, ScenarioError, load_scenario, parse_scenario  # noqa: E402
+
+# What ``mixflow.NAME`` is, imported on first use (PEP 562): ``import mixflow`` itself costs nothing, so that
+# the command line starts at once (and is quiet on Ctrl-C from its first instruction: mixflow.cli).
+_LAZY = {
+    "scenarios": "mixflow.scenarios",  # the scenarios that come with mixflow
+    "make_policy": "mixflow.control.factory",
+    "POLICIES": "mixflow.control.policy",
+    "Policy": "mixflow.control.policy",
+    "run_policy": "mixflow.loop",
+    "Controls": "mixflow.model.controls",
+    "controls": "mixflow.model.controls",
+    "no_control": "mixflow.model.controls",
+    "Rollout": "mixflow.model.simulate",
+    "simulate": "mixflow.model.simulate",
+    "NetworkSpec": "mixflow.model.spec",
+    "compile_spec": "mixflow.model.spec",
+    "State": "mixflow.model.state",
+    "initial_state": "mixflow.model.state",
+    "Route": "mixflow.model.topology",
+    "enumerate_routes": "mixflow.model.topology",
+    "Observation": "mixflow.plants.base",
+    "Plant": "mixflow.plants.base",
+    "ModelPlant": "mixflow.plants.model",
+    "RunResult": "mixflow.results",
+    "Scenario": "mixflow.scenario",
+    "ScenarioError": "mixflow.scenario",
+    "load_scenario": "mixflow.scenario",
+    "parse_scenario": "mixflow.scenario",
+}
+
+
+def __getattr__(name: str):
+    import importlib
+
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mixflow' has no attribute {name!r}")
+    mod = importlib.import_module(module)
+    value = mod if name == "scenarios" else getattr(mod, name)
+    globals()[name] = value  # once
+    return value
+
+
+def __dir__():
+    return sorted({*globals(), *_LAZY})
+
 
 __all__ = [
     "__version__",

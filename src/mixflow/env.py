@@ -22,7 +22,9 @@ try:
     import gymnasium as gym
     from gymnasium import spaces
 except ImportError as exc:  # pragma: no cover - the message is the point
-    raise ImportError("mixflow.env needs gymnasium: pip install 'mixflow[rl]' (or pip install gymnasium)") from exc
+    from mixflow.errors import install_hint
+
+    raise ImportError(f"mixflow.env needs gymnasium, the optional extra rl: {install_hint('rl')}") from exc
 
 from mixflow.model.records import record_layout
 from mixflow.model.spec import NetworkSpec

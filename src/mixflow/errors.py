@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
-__all__ = ["UsageError", "ScenarioError", "ScenarioWarning"]
+from pathlib import Path
+
+__all__ = ["UsageError", "ScenarioError", "ScenarioWarning", "install_hint"]
+
+
+def install_hint(extra: str) -> str:
+    """The command that installs mixflow's optional extra ``extra``, as this mixflow was installed: from a
+    checkout (an editable install, or its ``src`` on the path) ``pip install -e 'CHECKOUT[extra]'``, from a
+    package ``pip install 'mixflow[extra]'``."""
+    root = Path(__file__).resolve().parents[2]
+    if (root / "pyproject.toml").is_file() and (root / "src" / "mixflow" / "errors.py").is_file():
+        return f"pip install -e '{root}[{extra}]'"
+    return f"pip install 'mixflow[{extra}]'"
 
 
 class UsageError(Exception):

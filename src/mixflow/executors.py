@@ -27,7 +27,11 @@ __all__ = ["EXECUTORS", "executor_problem", "open_executor"]
 
 EXECUTORS = ("processes", "dask")  # or tcp://HOST:PORT
 
-DASK_MISSING = "needs Dask: pip install -e '.[distributed]' (the optional extra distributed)"
+
+def _dask_missing() -> str:
+    from mixflow.errors import install_hint
+
+    return f"needs Dask: {install_hint('distributed')} (the optional extra distributed)"
 
 
 def executor_problem(name: str) -> str | None:
@@ -44,16 +48,26 @@ def executor_problem(name: str) -> str | None:
         import importlib.util
 
         if importlib.util.find_spec("distributed") is None:
-            return f"{name} {DASK_MISSING}"
+            return f"{name} {_dask_missing()}"
     return None
 
 
 @contextlib.contextmanager
-def open_executor(name: str, jobs: int, *, tasks: int | None = None, initializer=None, initargs=(), mp_context=None):
+def open_executor(
+    name: str, jobs: int, *, tasks: int | None = None, initializer=None, initargs=(), mp_context=None, kernels=()
+):
     """A context manager giving ``submit(fn, *args)`` -> a ``concurrent.futures.Future`` on the executor ``name``
     (see the module docstring); ``jobs`` workers for the local ones. The process pool starts no more workers
-    than the ``tasks`` to come (a Dask cluster keeps its ``jobs``: a dead worker's runs need another)."""
+    than the ``tasks`` to come (a Dask cluster keeps its ``jobs``: a dead worker's runs need another).
+
+    ``kernels`` (:class:`mixflow.model.compiled.Kernel`) are the compiled models the runs use: on this machine's
+    executors they are loaded, or compiled (each once, side by side), before any worker starts, so that the
+    workers load them from numba's cache instead of each compiling the same ones at once."""
     jobs = max(1, int(jobs))
+    if kernels and not name.startswith("tcp://"):
+        from mixflow.model.compiled import ensure
+
+        ensure(None, kernels, jobs=jobs)
     if name == "processes":
         if tasks is not None:
             jobs = max(1, min(jobs, int(tasks)))
@@ -66,7 +80,7 @@ def open_executor(name: str, jobs: int, *, tasks: int | None = None, initializer
         import dask
         from distributed import Client, LocalCluster
     except ImportError:
-        raise RuntimeError(f"--executor {name} {DASK_MISSING}") from None
+        raise RuntimeError(f"--executor {name} {_dask_missing()}") from None
     if name == "dask":
         with (
             warnings.catch_warnings(),

@@ -134,7 +134,11 @@ def generate(layout: str, k: int, seed: int = 0) -> dict:
     one = {"origin": names[0], "destination": names[0], "profile": "trapezoid", "rate_veh_s": 1.0}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # (trip lengths this one OD pair leaves unused)
-        sc = parse_scenario({**data, "demand": [one]})
+        empty = {  # (its initial load where this one OD pair does not go would be refused)
+            "regions": [{**r, "initial_accumulation_veh": 0.0} for r in regions],
+            "expressways": [{**e, "initial_density_veh_km": 0.0} for e in data["expressways"]],
+        }
+        sc = parse_scenario({**data, **empty, "demand": [one]})
     nodes = names + [fwd, back]
     pairs = [(o, d) for o in nodes for d in nodes]
     # the routes of every pair (a pair without one gets no demand); they are the scenario's routes, the same

@@ -8,6 +8,7 @@ import numpy as np
 
 from mixflow.control.factory import make_policy
 from mixflow.control.policy import Policy
+from mixflow.model.compiled import CompileClock, ensure
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 from mixflow.plants.base import Plant
@@ -38,6 +39,9 @@ def run_policy(
     ``obs = plant.observe()``, ``plant.apply(policy.decide(spec, obs, k), guided)``,
     ``plant.advance(T_c / T_s)``. ``on_step(k, n)`` is called after each of the n control steps.
     A plant with a ``stats()`` method adds what it returns to the result's ``extra`` (and so to the summary).
+    The compiled kernels the plant and the policy name (their ``kernels``) are loaded, or compiled for this
+    machine, before the first step (:func:`mixflow.model.compiled.ensure`); that time, and any compiling a
+    kernel nobody named needs on the way, is the result's ``compile_s``, and ``wall_s`` is the rest.
     Raises :class:`mixflow.model.records.NonFiniteError` as soon as the plant produces NaN or inf.
     """
     if isinstance(policy, str):
@@ -49,12 +53,16 @@ def run_policy(
         plant = ModelPlant(spec, state=state, mu_per_s=mu, compliance=eps)
     elif state is not None:
         raise ValueError("give either a plant or an initial state of the model plant, not both")
+    compile_s = ensure(spec, {*getattr(plant, "kernels", ()), *getattr(policy, "kernels", ())})
     obs = plant.reset()
     policy.reset(spec, mu_per_s=mu, compliance=eps)
     guided = np.asarray(policy.guided(spec), bool)
     spc, nck = spec.steps_per_control, spec.n_control_steps
     chunks, applied = [], []
-    with Progress(nck, label or policy.name, unit="control step", enabled=progress and not policy.open_loop) as bar:
+    with (
+        CompileClock() as clock,
+        Progress(nck, label or policy.name, unit="control step", enabled=progress and not policy.open_loop) as bar,
+    ):
         for kc in range(nck):
             c = np.asarray(policy.decide(spec, obs, kc), float)
             plant.apply(c, guided)
@@ -75,7 +83,8 @@ def run_policy(
         records=np.concatenate(chunks),
         controls=np.concatenate(applied),
         conservation_error_veh=plant.conservation_error_veh,
-        wall_s=time.perf_counter() - t0,
+        wall_s=time.perf_counter() - t0 - compile_s - clock.seconds,
+        compile_s=compile_s + clock.seconds,
         mu_per_min=mu * 60.0,
         compliance=eps,
         extra=extra,

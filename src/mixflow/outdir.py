@@ -31,7 +31,17 @@ from pathlib import Path
 from mixflow._version import __version__
 from mixflow.io import write_json
 
-__all__ = ["OutputError", "locked", "RunFolder", "prepare_resumable", "write_manifest", "command_line", "MANIFEST"]
+__all__ = [
+    "OutputError",
+    "locked",
+    "RunFolder",
+    "prepare_resumable",
+    "write_manifest",
+    "folder_files",
+    "write_folder_manifest",
+    "command_line",
+    "MANIFEST",
+]
 
 MANIFEST = "manifest.json"
 STAGING = ".staging-"
@@ -146,6 +156,29 @@ def write_manifest(folder: Path, *, command: str, files: list[str], extra: dict 
             **(extra or {}),
         },
     )
+
+
+def folder_files(folder: Path, *, leave_out=()) -> list[str]:
+    """Every plain file under ``folder``, as sorted relative paths (``runs/x/result.json``): what a manifest of
+    the whole folder lists. Leaves out ``manifest.json`` itself, hidden files and folders (the temp files of
+    atomic writes in progress) and the relative paths in ``leave_out``."""
+    folder = Path(folder)
+    skip = {MANIFEST, *leave_out}
+    out = []
+    for p in folder.rglob("*"):
+        rel = p.relative_to(folder)
+        if any(part.startswith(".") for part in rel.parts) or rel.as_posix() in skip or not p.is_file():
+            continue
+        out.append(rel.as_posix())
+    return sorted(out)
+
+
+def write_folder_manifest(folder: Path, *, command: str, extra: dict | None = None, leave_out=()) -> list[str]:
+    """:func:`write_manifest` of every file ``folder`` holds now (:func:`folder_files`), written last, for the
+    folders that resumable commands fill run by run; return the files it lists."""
+    files = folder_files(folder, leave_out=leave_out)
+    write_manifest(folder, command=command, files=files, extra=extra)
+    return files
 
 
 class RunFolder:

@@ -2,9 +2,15 @@
 
 Conventions shared by every figure here and in ``casestudy_plots``: lines in one panel
 never share a colour and a line style (:func:`line_styles`), legends sit outside the
-data area (:func:`legend_outside`, :func:`legend_below`), panels without data are left
-out, and expressway densities are drawn as discrete space-time cells
-(:func:`plot_density`).
+data area (:func:`legend_outside`, :func:`legend_below`) and name at most
+:data:`MAX_LEGEND` entries (:func:`plot_series`: the largest series, the rest grey as
+"others (N)"), panels without data are left out, expressway densities are drawn as
+discrete space-time cells (:func:`plot_density`), and trajectories in a plane show the
+direction of time (:func:`time_arrows`, :func:`mark_ends`).
+
+Figures are laid out by matplotlib's constrained layout, which makes room for the
+legends outside the axes; :func:`save_figure` then writes them as laid out, in one
+rendering (``bbox_inches="tight"`` would render them twice).
 """
 
 from __future__ import annotations
@@ -22,11 +28,23 @@ __all__ = [
     "guided_ods",
     "route_shares",
     "cell_ticks",
+    "MAX_LEGEND",
+    "split_series",
+    "plot_series",
+    "others_lines",
+    "time_arrows",
+    "mark_ends",
+    "legend_with_ends",
 ]
 
 LINESTYLES = ("-", "--", ":", "-.")
 ON_RAMP_COLOUR = "#1b7837"  # green: traffic enters the mainline
 OFF_RAMP_COLOUR = "#762a83"  # purple: traffic leaves it
+OTHERS_COLOUR = "0.7"  # the series a legend does not name
+# Densities: viridis is perceptually uniform (equal steps in density look like equal steps in colour, and its
+# lightness rises monotonically, so it reads in greyscale too) and stays distinct under the common colour-vision
+# deficiencies; turbo, jet and rainbow have neither property and invent bands where the density is smooth.
+DENSITY_CMAP = "viridis"
 
 
 def _plt():
@@ -40,11 +58,18 @@ def _plt():
 
 
 def save_figure(fig, path) -> None:
-    """Write a figure atomically (temp file, then rename)."""
+    """Write a figure atomically (temp file, then rename) and close it.
+
+    A figure with constrained layout is written as laid out (it already holds its legends and titles); others
+    are cropped to what they draw (``bbox_inches="tight"``, which renders the figure twice).
+    """
+    from matplotlib.layout_engine import ConstrainedLayoutEngine
+
     from mixflow.io import atomic_path
 
+    tight = None if isinstance(fig.get_layout_engine(), ConstrainedLayoutEngine) else "tight"
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=str(path).rsplit(".", 1)[-1])
+        fig.savefig(tmp, dpi=120, bbox_inches=tight, format=str(path).rsplit(".", 1)[-1])
     _plt().close(fig)
 
 
@@ -97,6 +122,95 @@ def legend_below(ax, handles=None, labels=None, *, below_pt: float = 30.0, **kw)
     )
     opts.update(kw)
     return ax.legend(handles, labels, **opts)
+
+
+#: the most entries one legend names; a panel of more series names the largest, the rest drawn grey as one entry
+MAX_LEGEND = 8
+
+
+def split_series(series: list, n: int = MAX_LEGEND, by: str = "peak") -> tuple[list[int], list[int]]:
+    """(named, others): indices into ``series`` ((label, values) pairs), each in order. All are named when there
+    are at most ``n``; else the ``n - 1`` largest, leaving the ``n``-th legend entry to the others: largest by
+    ``by="peak"`` (the largest absolute value: accumulations, flows, queues) or ``"span"`` (the widest range:
+    control rates and route shares, which all lie in [0, 1])."""
+    if len(series) <= n:
+        return list(range(len(series))), []
+
+    def score(y) -> float:
+        y = np.asarray(y, float)
+        y = y[np.isfinite(y)]
+        return 0.0 if not y.size else float(np.ptp(y) if by == "span" else np.abs(y).max())
+
+    keep = set(np.argsort([-score(y) for _, y in series], kind="stable")[: n - 1].tolist())
+    return sorted(keep), [i for i in range(len(series)) if i not in keep]
+
+
+def others_lines(ax, xy: list, *, step: bool = False, linestyles="-", label: str | None = None):
+    """The (x, y) lines a legend does not name, thin and grey under the named ones, as one artist (one legend
+    entry ``label``); ``step`` draws them as steps held from each x to the next (``where="post"``)."""
+    from matplotlib.collections import LineCollection
+
+    segs = []
+    for x, y in xy:
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if step and len(x):
+            x, y = np.repeat(x, 2)[1:], np.repeat(y, 2)[:-1]
+        segs.append(np.column_stack([x, y]))
+    lc = LineCollection(segs, colors=OTHERS_COLOUR, linewidths=0.8, linestyles=linestyles, zorder=1.5, label=label)
+    ax.add_collection(lc)
+    return lc
+
+
+def plot_series(ax, x, series: list, *, step: bool = False, by: str = "peak", split=None, lw: float = 1.4):
+    """Draw ``series`` ((label, y) pairs) against ``x``: those :func:`split_series` names (or ``split``, a
+    (named, others) pair of index lists) as lines of distinct styles, the others grey, labelled "others (N)".
+    Returns the split."""
+    named, others = split_series(series, by=by) if split is None else split
+    for i, (c, ls) in zip(named, line_styles(len(named)), strict=True):
+        label, y = series[i]
+        if step:
+            ax.step(x, y, where="post", color=c, ls=ls, lw=lw, label=label)
+        else:
+            ax.plot(x, y, color=c, ls=ls, lw=lw, label=label)
+    if others:
+        others_lines(ax, [(x, series[i][1]) for i in others], step=step, label=f"others ({len(others)})")
+    return named, others
+
+
+def time_arrows(ax, x, y, colour, at=(0.2, 0.4, 0.6, 0.8)) -> None:
+    """Arrowheads on the trajectory (x(t), y(t)) at the fractions ``at`` of its time, pointing the way time runs:
+    each from the last earlier point at least 1% of the trajectory's extent away (none where it stands still)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    sx, sy = (float(np.ptp(v[np.isfinite(v)])) if np.isfinite(v).any() else 0.0 for v in (x, y))
+    sx, sy = sx or 1.0, sy or 1.0
+    for f in at:
+        j = int(round(f * (len(x) - 1)))
+        far = np.flatnonzero(np.hypot((x[:j] - x[j]) / sx, (y[:j] - y[j]) / sy) > 0.01)
+        if far.size:
+            i = int(far[-1])
+            ax.annotate(
+                "",
+                xy=(x[j], y[j]),
+                xytext=(x[i], y[i]),
+                arrowprops=dict(arrowstyle="-|>", color=colour, lw=0, mutation_scale=15, shrinkA=0, shrinkB=0),
+            )
+
+
+def mark_ends(ax, starts, ends) -> tuple:
+    """Black circles at the trajectories' starts, black squares at their ends (each an (x, y) pair of sequences);
+    returns the two markers, one legend handle for both (:func:`legend_with_ends`)."""
+    start = ax.scatter(*starts, s=22, marker="o", color="k", zorder=4, label="start of the run", gid="start")
+    end = ax.scatter(*ends, s=22, marker="s", color="k", zorder=4, label="end of the run", gid="end")
+    return start, end
+
+
+def legend_with_ends(ax, handles: list, labels: list, ends: tuple, **kw):
+    """:func:`legend_outside` naming ``handles`` and, last, the markers of :func:`mark_ends` side by side."""
+    from matplotlib.legend_handler import HandlerTuple
+
+    return legend_outside(
+        ax, [*handles, ends], [*labels, "start, end of the run"], handler_map={tuple: HandlerTuple(ndivide=None)}, **kw
+    )
 
 
 def _horizon_h(res) -> float:
@@ -182,10 +296,13 @@ def _ramps(spec, ei: int) -> list[tuple[int, str, str]]:
 def plot_density(res, axes=None):
     """Space-time density of every expressway direction as discrete cells (as Figs. 10(a), (d)).
 
-    One quadrilateral per (time step, cell); cell 1 (the upstream end) at the bottom, so
-    traffic travels up the cell axis; the ramps are marked at the right edge; the colour
-    scale runs from 0 to the jam density (veh/km).
+    One uniform block per (time step, cell), unsmoothed (an image: steps and cells are
+    uniform); cell 1 (the upstream end) at the bottom, so traffic travels up the cell axis;
+    the ramps are marked at the right edge; the colour scale (:data:`DENSITY_CMAP`) runs
+    from 0 to the jam density (veh/km), one colour bar for all panels where they share it.
     """
+    from matplotlib.colors import Normalize
+
     plt = _plt()
     spec = res.spec
     A = spec.arrays
@@ -196,21 +313,21 @@ def plot_density(res, axes=None):
         fig.suptitle(f"{spec.scenario.meta.name}: {res.policy}, expressway mainline densities")
     fig = axes[0].figure
     dens = res.group("density")
-    n = dens.shape[0]
-    t_edges = np.arange(n + 1) * float(A.ts) / 3600.0
+    t_end = dens.shape[0] * float(A.ts) / 3600.0
+    kj = [float(A.e_kj1[ei]) * 1000.0 for ei in range(len(E))]
+    shared = Normalize(0.0, kj[0]) if len(set(kj)) == 1 else None
     for ei, name in enumerate(E):
         ax = axes[ei]
         first, last = int(A.e_first[ei]), int(A.e_last[ei])
         L = last - first + 1
-        mesh = ax.pcolormesh(
-            t_edges,
-            np.arange(L + 1) + 0.5,
+        cells = ax.imshow(  # a pcolormesh of uniform cells, drawn in a fraction of its time
             dens[:, first : last + 1].T,
-            shading="flat",
-            cmap="turbo",
-            vmin=0.0,
-            vmax=float(A.e_kj1[ei]) * 1000.0,
-            rasterized=True,
+            origin="lower",
+            extent=(0.0, t_end, 0.5, L + 0.5),
+            aspect="auto",
+            interpolation="nearest",
+            cmap=DENSITY_CMAP,
+            norm=shared or Normalize(0.0, kj[ei]),
         )
         ax.set_gid(f"density:{name}")
         ax.set_ylim(0.5, L + 0.5)
@@ -219,14 +336,15 @@ def plot_density(res, axes=None):
         ax.set_xlabel("time (h)")
         ax.set_ylabel("cell  (direction of travel →)")
         _mark_ramps(ax, _ramps(spec, ei))
-        cb = fig.colorbar(mesh, ax=ax, pad=0.02)
-        cb.set_label("density (veh/km)")
+        if shared is None or ei == len(E) - 1:
+            cb = fig.colorbar(cells, ax=ax if shared is None else axes, pad=0.02, aspect=20 if shared is None else 30)
+            cb.set_label("density (veh/km)")
     return fig
 
 
 def _mark_ramps(ax, ramps) -> None:
     """Ramps at the right edge of a density panel: a triangle pointing into the panel for an
-    on-ramp (traffic enters), out of it for an off-ramp, and labels "on R" / "off R"."""
+    on-ramp (traffic enters), out of it for an off-ramp, and labels "on R" / "off R" beside it."""
     if not ramps:
         return
     import matplotlib.transforms as mtransforms
@@ -253,13 +371,12 @@ def _mark_ramps(ax, ramps) -> None:
                 label=f"{kind}-ramp",
                 gid=f"{kind}-ramps",
             )
-    sec = ax.secondary_yaxis("right")
-    cells = sorted(by_cell)
-    sec.set_yticks(cells, [" / ".join(f"{k} {r}" for k, r in by_cell[c]) for c in cells])
-    sec.tick_params(axis="y", length=0, pad=7, labelsize=8)
-    for c, lbl in zip(cells, sec.get_yticklabels(), strict=True):
-        kinds = {k for k, _ in by_cell[c]}
-        lbl.set_color("black" if len(kinds) > 1 else ON_RAMP_COLOUR if "on" in kinds else OFF_RAMP_COLOUR)
+    beside = mtransforms.offset_copy(edge, fig=ax.figure, x=7, units="points")
+    for c, here in sorted(by_cell.items()):
+        kinds = {k for k, _ in here}
+        colour = "black" if len(kinds) > 1 else ON_RAMP_COLOUR if "on" in kinds else OFF_RAMP_COLOUR
+        text = " / ".join(f"{k} {r}" for k, r in here)
+        ax.text(1.0, c, text, transform=beside, ha="left", va="center", fontsize=8, color=colour, gid="ramp-label")
 
 
 # ------------------------------------------------------------------------------ overview
@@ -329,20 +446,6 @@ def _overview_panels(res) -> list[dict]:
     return panels
 
 
-#: the most lines an overview panel draws and names; past it, the ones that vary most
-MAX_LINES = 16
-
-
-def _most_varying(series: list, n: int = MAX_LINES) -> list:
-    """``series`` ((label, values) pairs) if there are at most ``n``, else the ``n`` whose values span the
-    widest range, in their order."""
-    if len(series) <= n:
-        return series
-    span = np.array([float(np.ptp(y)) if len(y) else 0.0 for _, y in series])
-    keep = np.sort(np.argsort(-span, kind="stable")[:n])
-    return [series[i] for i in keep]
-
-
 def _overview(res):
     plt = _plt()
     spec = res.spec
@@ -353,15 +456,11 @@ def _overview(res):
     )
     for ax, p in zip(axs[:, 0], panels, strict=True):
         ax.set_gid(f"overview:{p['key']}")
-        series, title = _most_varying(p["series"]), p["title"]
-        if len(series) < len(p["series"]):  # a city's hundreds of route shares: name the ones that move
-            title += f"; the {len(series)} of {len(p['series'])} that vary most (all: the run's time series)"
-        for (label, y), (c, ls) in zip(series, line_styles(len(series)), strict=True):
-            if p.get("control"):
-                ax.step(t, y, where="post", color=c, ls=ls, lw=1.4, label=label)
-            else:
-                ax.plot(t, y, color=c, ls=ls, lw=1.4, label=label)
-        if p.get("control"):
+        control, title = bool(p.get("control")), p["title"]
+        named, others = plot_series(ax, t, p["series"], step=control, by="span" if control else "peak")
+        if others:  # a city's many regions, exits or route shares: name the largest, or those that move most
+            title += f"; named: the {len(named)} {'that vary most' if control else 'largest'} of {len(p['series'])}"
+        if control:
             ax.set_ylim(-0.05, 1.05)
         ax.set_title(title, loc="left", fontsize=10)
         ax.set_ylabel(p["ylabel"])
@@ -378,27 +477,43 @@ def _overview(res):
 
 
 def _mfd(res, ax=None):
+    """Each region's trajectory in the (accumulation, outflow) plane: M (trips ended + boundary) solid, G = M + F
+    (all outflow) dashed, one colour per region; arrowheads point the way time runs, from a circle at the start
+    to a square at the end. Past :data:`MAX_LEGEND` entries the regions of the largest peak accumulation are
+    named, the others drawn grey."""
+    from matplotlib.lines import Line2D
+
     plt = _plt()
     spec = res.spec
     if ax is None:
         fig, ax = plt.subplots(figsize=(7, 4.2), layout="constrained")
     else:
         fig = ax.figure
-    styles = line_styles(len(spec.region_names))
     n = res.group("region_acc")
     M, G = res.group("region_M"), res.completion_flow()
-    for i, r in enumerate(spec.region_names):
-        c = styles[i][0]
-        ax.plot(n[:, i], M[:, i], color=c, ls="-", label=f"{r}: M (trips ended + boundary)")
-        ax.plot(n[:, i], G[:, i], color=c, ls="--", label=f"{r}: G = M + F (all outflow)")
-    x0 = np.concatenate([n[0], n[0]]) if len(n) else []
-    y0 = np.concatenate([M[0], G[0]]) if len(n) else []
-    ax.plot(x0, y0, "ko", ms=4, ls="none", label="start of the run")
+    # a legend entry per named region, one for the others, three for the key: M, G, start and end
+    named, others = split_series([(r, n[:, i]) for i, r in enumerate(spec.region_names)], MAX_LEGEND - 3)
+    handles = []
+    for i, (c, _) in zip(named, line_styles(len(named)), strict=True):
+        handles += ax.plot(n[:, i], M[:, i], color=c, ls="-", label=spec.region_names[i])
+        ax.plot(n[:, i], G[:, i], color=c, ls="--", label=f"_{spec.region_names[i]}: G")
+        time_arrows(ax, n[:, i], M[:, i], c)
+        time_arrows(ax, n[:, i], G[:, i], c)
+    if others:
+        xy = [(n[:, i], M[:, i]) for i in others] + [(n[:, i], G[:, i]) for i in others]
+        k = len(others)
+        handles.append(others_lines(ax, xy, linestyles=["-"] * k + ["--"] * k, label=f"others ({k})"))
+    handles += [
+        Line2D([], [], color="k", ls="-", label="M (trips ended + boundary)"),
+        Line2D([], [], color="k", ls="--", label="G = M + F (all outflow)"),
+    ]
+    first_last = [(np.tile(n[j, named], 2), np.r_[M[j, named], G[j, named]]) for j in (0, -1)] if len(n) else []
+    ends = mark_ends(ax, *(first_last or [([], [])] * 2))  # the named trajectories' first and last points
     ax.set_xlabel("accumulation (veh)")
     ax.set_ylabel("outflow (veh/s)")
-    ax.set_title(f"{res.policy}: region outflow against accumulation")
+    ax.set_title(f"{res.policy}: region outflow against accumulation (arrows: time)")
     ax.grid(alpha=0.3)
-    legend_outside(ax)
+    legend_with_ends(ax, handles, [h.get_label() for h in handles], ends)
     return fig
 
 

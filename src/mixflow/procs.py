@@ -60,8 +60,10 @@ __all__ = [
     "end_pool",
     "interrupts_deferred",
     "no_interrupts",
-    "term_as_interrupt",
+    "terms_as_exception",
+    "Terminated",
     "worker_pool",
+    "process_age_s",
 ]
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
@@ -113,7 +115,8 @@ def worker_init(parent_pid: int | None = None) -> None:
     Call it from the worker's main thread (initializers run there).
     """
     expected = _expected_parent(parent_pid)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # (discards a Ctrl-C pending since the start)
+    _unblock()  # the parent started this process with both held back (interrupts_deferred)
     if os.getppid() != expected and _alive(expected):
         raise RuntimeError(
             f"worker_init: this process's parent is {os.getppid()}, not {expected}: the forkserver start method "
@@ -153,6 +156,7 @@ def child_preexec(parent_pid: int | None = None) -> None:
     :func:`popen_kwargs` passes it) a child whose parent ended before the signal was set ends at once.
     """
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+    _unblock()
     if set_parent_death_signal(signal.SIGKILL) and parent_pid is not None and os.getppid() != parent_pid:
         os._exit(1)
 
@@ -166,29 +170,47 @@ def popen_kwargs(new_session: bool = True) -> dict:
     return {"preexec_fn": functools.partial(child_preexec, os.getpid()), "start_new_session": new_session}
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where it arrived (:func:`terms_as_exception`): it unwinds as Ctrl-C does, through every
+    ``except KeyboardInterrupt`` and ``finally`` on the way, and the command line exits 143 instead of 130."""
+
+
+def _raise_terminated(signum, frame):  # noqa: ARG001
+    raise Terminated
+
+
 @contextmanager
-def term_as_interrupt():
-    """While the batch runs, SIGTERM to this process unwinds like Ctrl-C (so the workers are ended too)."""
+def terms_as_exception():
+    """While the block runs, SIGTERM to this process raises :class:`Terminated` (in the main thread)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def handler(signum, frame):  # noqa: ARG001
-        raise KeyboardInterrupt
-
-    old = signal.signal(signal.SIGTERM, handler)
+    old = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
 
 
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
+def _unblock() -> None:
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
+
+
 @contextmanager
 def interrupts_deferred():
     """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then raise KeyboardInterrupt.
 
-    A process forked meanwhile (a pool worker, before its initializer has run) inherits the handler: there
-    a SIGTERM ends the process at once and a SIGINT is ignored.
+    A process started meanwhile (a pool worker, before its initializer has run) must not be interrupted
+    either: a spawned worker is a new interpreter that would print a traceback for a Ctrl-C that reached it
+    while it imports. So the block also runs with both signals blocked (``pthread_sigmask``), a mask that a
+    child process keeps across ``exec``: the worker starts with them blocked, and :func:`worker_init` ignores
+    SIGINT (discarding one pending) before it unblocks them. This process gets what arrived when the block
+    ends. (A forked worker also inherits the handler: there a SIGTERM ends the process at once and a SIGINT
+    is ignored.)
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -202,14 +224,17 @@ def interrupts_deferred():
         elif signum == signal.SIGTERM:
             os._exit(143)
 
-    old = {s: signal.signal(s, hold) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, hold) for s in _HELD}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD) if hasattr(signal, "pthread_sigmask") else None
     try:
         yield
     finally:
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # what arrived meanwhile is delivered to hold now
         for s, h in old.items():
             signal.signal(s, h)
     if got:
-        raise KeyboardInterrupt
+        raise Terminated if signal.SIGTERM in got else KeyboardInterrupt
 
 
 @contextmanager
@@ -251,12 +276,12 @@ def worker_pool(jobs: int, *, mp_context=None, initializer=None, initargs=()):
 
     The block gets ``submit(fn, *args)`` -> a future; each submit runs while SIGINT and SIGTERM are held
     back (a submit may start a worker, which is not interrupt-safe), in this thread (see the module's
-    caveat). SIGTERM to this process unwinds like Ctrl-C; on any exit with an exception the workers are
-    terminated and waited for, without being interrupted again.
+    caveat). SIGTERM to this process unwinds like Ctrl-C (:class:`Terminated`); on any exit with an exception
+    the workers are terminated and waited for, without being interrupted again.
     """
     from concurrent.futures import ProcessPoolExecutor
 
-    with term_as_interrupt():
+    with terms_as_exception():
         pool = None
         try:
             with interrupts_deferred():
@@ -278,3 +303,16 @@ def worker_pool(jobs: int, *, mp_context=None, initializer=None, initargs=()):
                 with no_interrupts():
                     end_pool(pool)
             raise
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (its interpreter's start, imports included), from the kernel's own
+    record (Linux ``/proc``, to 10 ms); None where there is none."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))  # field 22: starttime, in ticks
+    except (OSError, ValueError, IndexError):
+        return None

@@ -36,6 +36,7 @@ class RunResult:
     extra: dict = field(default_factory=dict)
     guided: np.ndarray | None = None
     plant: str = "model"  # what the run was simulated on (mixflow.plants)
+    compile_s: float = 0.0  # loading or compiling the model for this machine (mixflow.model.compiled), not in wall_s
 
     # ----------------------------------------------------------------- access
     @property
@@ -189,6 +190,7 @@ class RunResult:
             "vehicles_total": self.vehicles_total(),
             "conservation_error_veh": float(self.conservation_error_veh),
             "wall_s": float(self.wall_s),
+            "compile_s": float(self.compile_s),
         }
         if window_s is not None:
             out["window_s"] = list(window_s)

@@ -214,8 +214,8 @@ class Demand(_Model):
     destination: Name
     rate_veh_s: NonNeg | None = None
     profile: Name | None = None
-    times_s: list[NonNeg] | None = None
-    rates_veh_s: list[NonNeg] | None = None
+    times_s: Annotated[list[NonNeg], Field(min_length=1)] | None = None
+    rates_veh_s: Annotated[list[NonNeg], Field(min_length=1)] | None = None
 
 
 class FixedControl(_Model):
@@ -557,6 +557,17 @@ def _prescan(text: str, max_parts: int) -> tuple[int, int] | None:
     return None
 
 
+def _packaged_hint(path: Path) -> str:
+    """For a missing file: the scenarios that come with mixflow, which the command line takes by name."""
+    try:
+        import mixflow.scenarios
+
+        names = mixflow.scenarios.names()
+    except (ImportError, OSError):
+        return ""
+    return f" (nor a scenario that comes with mixflow: {', '.join(names)}; `mixflow scenarios` lists them)"
+
+
 def load_scenario(path: str | Path, *, limits=None) -> Scenario:
     """Read and validate a scenario TOML file (a UTF-8 byte-order mark is allowed)."""
     from mixflow.limits import Limits
@@ -567,7 +578,7 @@ def load_scenario(path: str | Path, *, limits=None) -> Scenario:
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
-        raise ScenarioError(src, "(file)", "no such file") from None
+        raise ScenarioError(src, "(file)", f"no such file{_packaged_hint(path)}") from None
     except IsADirectoryError:
         raise ScenarioError(src, "(file)", "is a directory, not a scenario file") from None
     except OSError as exc:
@@ -826,6 +837,9 @@ def _check_times(times: list[float], horizon: float, field: str, fail) -> None:
     import numpy as np
 
     t = np.asarray(times, float)
+    if not t.size:  # (the schema refuses an empty list first; a list built in Python may still be one)
+        fail(field, "is empty: give at least one time (a single point is a constant rate)")
+        return
     if t[0] != 0:
         fail(field, f"must start at 0 (starts at {t[0]:g})")
         return
@@ -860,6 +874,7 @@ def _route_problems(sc: Scenario, by_od: dict, source: str) -> list[tuple[str, s
                     if getattr(sc.regions[ri].trip_lengths_m, leg.trip_length_key) is None:
                         missing.setdefault(f"regions[{ri}].trip_lengths_m.{leg.trip_length_key}", rt.label)
     out += [(field, f"missing: route {label} needs it") for field, label in missing.items()]
+    out += _initial_load_problems(sc, by_od)
     for ri, r in enumerate(sc.regions):
         for key, val in r.trip_lengths_m.model_dump().items():
             if val is not None and (r.name, key) not in used:
@@ -871,6 +886,56 @@ def _route_problems(sc: Scenario, by_od: dict, source: str) -> list[tuple[str, s
                 )
     out += fixed_control_problems(sc, sc.fixed_control.model_dump(), by_od, prefix="fixed_control.")
     return out
+
+
+def _initial_load_problems(sc: Scenario, by_od: dict) -> list[tuple[str, str]]:
+    """An initial load where no route with demand goes could not be placed: the vehicles would be lost.
+
+    ``mixflow.model.state.initial_state`` splits a region's n_i(0) over the route legs in it and a cell's
+    initial density over the routes passing the cell; with none there, the scenario is refused."""
+    from mixflow.model.topology import ExpresswayLeg, RegionLeg
+
+    in_region: set[str] = set()
+    cells: dict[str, set[int]] = {}
+    for routes in by_od.values():
+        for rt in routes:
+            for leg in rt.legs:
+                if isinstance(leg, RegionLeg):
+                    in_region.add(leg.region)
+                elif isinstance(leg, ExpresswayLeg):
+                    cells.setdefault(leg.expressway, set()).update(range(leg.entry_cell, leg.exit_cell + 1))
+    out = []
+    for ri, r in enumerate(sc.regions):
+        if r.initial_accumulation_veh > 0 and r.name not in in_region:
+            out.append(
+                (
+                    f"regions[{ri}].initial_accumulation_veh",
+                    f"{r.initial_accumulation_veh:g} veh in {r.name}, but no route with demand passes {r.name}: "
+                    "they would have nowhere to go (set it to 0, or give demand that uses the region)",
+                )
+            )
+    for ei, e in enumerate(sc.expressways):
+        empty = sorted(set(range(1, e.cells + 1)) - cells.get(e.name, set()))
+        if e.initial_density_veh_km > 0 and empty:
+            which = f"cells {_spans(empty)}" if len(empty) > 1 else f"cell {empty[0]}"
+            out.append(
+                (
+                    f"expressways[{ei}].initial_density_veh_km",
+                    f"no route with demand passes {which} of {e.name}: the initial vehicles there would have nowhere "
+                    "to go (set it to 0, or give demand that uses those cells)",
+                )
+            )
+    return out
+
+
+def _spans(values: list[int]) -> str:
+    """[1, 2, 3, 7, 9, 10] -> "1-3, 7, 9-10"."""
+    parts, start = [], values[0]
+    for a, b in zip(values, [*values[1:], None], strict=True):
+        if b != a + 1:
+            parts.append(f"{start}-{a}" if a != start else f"{a}")
+            start = b
+    return ", ".join(parts)
 
 
 def fixed_control_problems(sc: Scenario, fc: dict, by_od: dict, *, prefix: str = "") -> list[tuple[str, str]]:

@@ -8,6 +8,7 @@ runs into the average trip lengths of the path types (eqs. 14-17) and the parame
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from mixflow.io import write_json, write_text
 __all__ = [
     "Options",
     "calibrate",
+    "finish_folder",
     "make_specs",
     "summarise",
     "write_calibrated_scenario",
@@ -244,9 +246,21 @@ def _network_info(lay: NetworkLayout) -> dict:
 def calibrate(
     opts: Options, tools: SumoTools, log: Callable[[str], None] = print
 ) -> tuple[dict, list[dict], list[dict]]:
-    """Run (or resume) the whole calibration into ``opts.out``; return (calibration, all results, used)."""
+    """Run (or resume) the whole calibration into ``opts.out``; return (calibration, all results, used).
+
+    The folder ends with ``manifest.json``: every file it holds then (:func:`finish_folder`). ``INCOMPLETE``
+    marks it until the calibration is complete (a killed or failed one keeps it; a rerun finishes it).
+    """
     t0 = time.monotonic()
     out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (*OUTPUTS, MANIFEST):  # a rerun writes them anew: none of an earlier one may stay behind
+        (out / name).unlink(missing_ok=True)
+    write_text(
+        out / INCOMPLETE,
+        f"mixflow calibrate (pid {os.getpid()}) is writing this folder; if it is not running any more, run the "
+        "same command again to finish it (finished runs are kept).\n",
+    )
     net_path = out / "network" / "calib.net.xml"
     stamp = out / "network" / "VERSION"
     if not net_path.exists() or not stamp.exists() or stamp.read_text().strip() != NETWORK_VERSION:
@@ -296,7 +310,33 @@ def calibrate(
         note = f"{opts.sim_mode}{', quick' if opts.quick else ''}; {len(used)} runs"
         cal["figures"] = write_figures(out, used, opts.n_first, cal["mfd"], note)
     write_json(out / "calibration.json", cal)
+    finish_folder(opts, cal)
     return cal, results, used
+
+
+#: what a calibration writes at the top of its folder (besides network/ and runs/)
+OUTPUTS = ("calibration.json", "fig6_flows.png", "fig7_trip_lengths.png", "mfd_fit.png")
+MANIFEST = "manifest.json"
+INCOMPLETE = "INCOMPLETE"
+
+
+def finish_folder(opts: Options, cal: dict) -> list[str]:
+    """Write ``manifest.json`` last, listing every file ``opts.out`` holds now (relative paths: the outputs,
+    ``network/``, every run's files under ``runs/``), with the command; remove ``INCOMPLETE`` when the
+    calibration is complete (an incomplete one keeps it, and its manifest says ``"complete": false``).
+    Called again after another file is written into the folder (``--as`` inside ``--out``). Returns the list."""
+    from mixflow.outdir import command_line, write_folder_manifest
+
+    done = bool(cal.get("complete"))
+    files = write_folder_manifest(
+        opts.out,
+        command=opts.command or command_line(),
+        extra={"complete": done, "runs": [r["run_id"] for r in cal.get("runs", [])]},
+        leave_out=(INCOMPLETE,) if done else (),
+    )
+    if done:
+        (opts.out / INCOMPLETE).unlink(missing_ok=True)
+    return files
 
 
 def load_calibration(path: Path) -> dict:

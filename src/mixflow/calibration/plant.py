@@ -32,7 +32,8 @@ model (calibrated, and the scenario as it was) against SUMO, as the NRMSE of eac
 and each expressway's vehicles (RMSE over the run / SUMO's mean), in ``model_vs_sumo.json``.
 
 Every run is written to ``runs/NAME.json`` atomically with a fingerprint of its inputs; a rerun with the
-same ``out`` skips the finished ones.
+same ``out`` skips the finished ones. The folder ends with ``manifest.json``, written last: every file it
+holds (``runs/`` included) and the command.
 """
 
 from __future__ import annotations
@@ -316,7 +317,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     jobs = [(f"fit-x{s:g}", scaled_scenario(base, s, opts.horizon_s), opts.seed + i) for i, s in enumerate(opts.scales)]
     hold = (f"holdout-x{opts.holdout_scale:g}", scaled_scenario(base, opts.holdout_scale, opts.horizon_s))
     jobs.append((hold[0], hold[1], opts.seed + 1000))
-    for name in (*_OUTPUTS, "manifest.json"):
+    for name in (*_OUTPUTS, "calibrated.toml", "manifest.json"):  # none of an earlier run's may stay behind
         (out / name).unlink(missing_ok=True)
     write_text(
         out / "INCOMPLETE",
@@ -373,10 +374,12 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     }
     write_json(out / "calibration.json", cal)
     _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
-    from mixflow.outdir import command_line, write_manifest
+    from mixflow.outdir import command_line, write_folder_manifest
 
-    files = list(_OUTPUTS) + ([target.name] if target.parent == out else [])
-    write_manifest(out, command=command_line(), files=files, extra={"runs": [r["name"] for r in results]})
+    # last: every file the folder holds (the outputs, calibrated.toml where --as leaves it there, runs/*.json)
+    write_folder_manifest(
+        out, command=command_line(), extra={"runs": [r["name"] for r in results]}, leave_out=("INCOMPLETE",)
+    )
     (out / "INCOMPLETE").unlink()
     return cal
 
@@ -403,11 +406,14 @@ def _check_scenario(data: dict) -> list[str]:
 
 
 def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) -> None:
+    """``mfd_fit.png`` (each region's production n v_G in SUMO, the eq. (13) fit with its parameters and n_cr, the
+    scenario's MFD) and ``model_vs_sumo.png`` (accumulations in SUMO and in the model, calibrated or not)."""
+    from mixflow.calibration.plots import fit_label, mark_accumulations
     from mixflow.calibration.stats import mfd_speed
-    from mixflow.plotting import _plt, save_figure
+    from mixflow.plotting import _plt, legend_below, save_figure
 
     plt = _plt()
-    fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 4.6), squeeze=False, layout="constrained")
     for i, name in enumerate(regions):
         ax = axes[0, i]
         n, v = points[name]
@@ -415,16 +421,17 @@ def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) 
         f = fit["mfd"][name]
         x = np.linspace(0, max(1.0, 1.2 * float(n.max()) if len(n) else 1.0), 200)
         ax.plot(x, x * mfd_speed(x, f["free_flow_speed_m_s"], f["xi"], f["gamma"], f["critical_accumulation_veh"]),
-                "k-", label="eq. (13) fit")  # fmt: skip
+                "k-", label=fit_label(f).replace(", γ", ",\nγ"))  # fmt: skip
+        mark_accumulations(ax, f, colour="k")
         rb = next(r for r in base["regions"] if r["name"] == name)
         ax.plot(x, x * mfd_speed(x, rb["free_flow_speed_m_s"], rb.get("xi", 1.0), rb.get("gamma", 1.0),
-                                 rb["critical_accumulation_veh"]), "k:", label="scenario")  # fmt: skip
+                                 rb["critical_accumulation_veh"]), "C0:", label="scenario")  # fmt: skip
         ax.set(title=name, xlabel="accumulation n (veh)", ylabel="n v_G (veh m/s)")
-        ax.legend(fontsize=7)
+        legend_below(ax, ncol=1, fontsize=7)
     save_figure(fig, out / "mfd_fit.png")
     ts = float(base["simulation"]["time_step_s"])
     series = [(n, i, "region_acc") for i, n in enumerate(regions)] + [(n, i, "exp_acc") for i, n in enumerate(exps)]
-    fig, axes = plt.subplots(1, len(series), figsize=(3.6 * len(series), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(series), figsize=(3.6 * len(series), 3.2), squeeze=False, layout="constrained")
     for ax, (name, i, key) in zip(axes[0], series, strict=True):
         for lab, src, style in (("SUMO", held, "k-"), ("model, calibrated", model_cal, "C0-"),
                                 ("model, scenario", model_raw, "C1:")):  # fmt: skip

@@ -11,7 +11,7 @@ import numpy as np
 from mixflow.calibration.stats import mfd_points, mfd_speed, run_first_trips
 from mixflow.plotting import save_figure
 
-__all__ = ["fig6", "fig7", "fig_mfd", "write_figures"]
+__all__ = ["fig6", "fig7", "fig_mfd", "fit_label", "mark_accumulations", "write_figures"]
 
 
 def _plt():
@@ -48,7 +48,7 @@ def fig6(runs: list[dict], title_note: str = ""):
     Points are the aggregation intervals of every run; lines are their means in accumulation bins.
     """
     plt = _plt()
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), sharex=True)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.4), sharex=True, layout="constrained")
     groups = _by_share(runs)
     cmap = plt.get_cmap("viridis")
     n_all = np.concatenate([np.asarray(r["timeseries"]["accumulation_veh"], float) for r in runs]) if runs else [1]
@@ -73,7 +73,6 @@ def fig6(runs: list[dict], title_note: str = ""):
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     fig.suptitle("Fig. 6: trip completion flows against accumulation" + (f" ({title_note})" if title_note else ""))
-    fig.tight_layout()
     return fig
 
 
@@ -87,7 +86,7 @@ def fig7(runs: list[dict], n_first: int, means: dict[str, float] | None = None):
         etv.append(f["etv"])
     atv = np.concatenate(atv) if atv else np.zeros(0)
     etv = np.concatenate(etv) if etv else np.zeros(0)
-    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    fig, ax = plt.subplots(figsize=(7.5, 4.4), layout="constrained")
     top = max(float(np.percentile(np.concatenate([atv, etv]), 99.5)) if atv.size + etv.size else 1.0, 1000.0)
     bins = np.arange(0, top + 100, 100)
     for x, lab, col in ((atv, "ATV", "tab:blue"), (etv, "ETV (to on-ramp)", "tab:red")):
@@ -101,27 +100,40 @@ def fig7(runs: list[dict], n_first: int, means: dict[str, float] | None = None):
     ax.set_title(f"Fig. 7: trip lengths of the first {n_first} completed trips per run ({len(runs)} runs)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig
 
 
+def fit_label(fit: dict) -> str:
+    """The parameters of an eq. (13) fit, in the paper's symbols."""
+    return (
+        f"eq. (13): v_f = {fit['free_flow_speed_m_s']:.2f} m/s, ξ = {fit['xi']:.3f}, "
+        f"γ = {fit['gamma']:.3f}, n_cr = {fit['critical_accumulation_veh']:.0f} veh"
+    )
+
+
+def mark_accumulations(ax, fit: dict, colour="tab:red") -> None:
+    """Vertical lines, in the legend with their values, at the fit's critical accumulation n_cr and at the
+    accumulation of peak production n* = n_cr (ξ γ)^(-1/γ) (the two coincide where ξ γ = 1)."""
+    n_cr, n_star = fit["critical_accumulation_veh"], fit["production_peak_accumulation_veh"]
+    ax.axvline(n_cr, color=colour, ls="--", lw=1, label=f"n_cr = {n_cr:.0f} veh")
+    ax.axvline(n_star, color=colour, ls=":", lw=1.2, label=f"peak production at n* = {n_star:.0f} veh")
+
+
 def fig_mfd(runs: list[dict], fit: dict | None):
-    """The (accumulation, space-mean speed) data and the fit of eq. (13); production P = n v beside it."""
+    """The (accumulation, space-mean speed) data and the fit of eq. (13); production P = n v beside it, with the
+    fit's n_cr and its accumulation of peak production marked."""
     plt = _plt()
     n, v = mfd_points(runs)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
     axes[0].scatter(n, v, s=3, alpha=0.3, color="0.4", label="60-s intervals" if n.size else None)
     axes[1].scatter(n, n * v, s=3, alpha=0.3, color="0.4")
     if fit is not None and n.size:
         x = np.linspace(0, max(float(n.max()), fit["critical_accumulation_veh"]) * 1.1, 200)
         y = mfd_speed(x, fit["free_flow_speed_m_s"], fit["xi"], fit["gamma"], fit["critical_accumulation_veh"])
-        lab = (
-            f"eq. (13): v_f = {fit['free_flow_speed_m_s']:.2f} m/s, xi = {fit['xi']:.3f}, "
-            f"gamma = {fit['gamma']:.3f}, n_cr = {fit['critical_accumulation_veh']:.0f}"
-        )
-        axes[0].plot(x, y, color="tab:red", lw=2, label=lab)
+        axes[0].plot(x, y, color="tab:red", lw=2, label=fit_label(fit))
         axes[1].plot(x, x * y, color="tab:red", lw=2)
-        axes[1].axvline(fit["production_peak_accumulation_veh"], color="tab:red", ls=":", lw=1)
+        mark_accumulations(axes[1], fit)
+        axes[1].legend(fontsize=7)
     axes[0].set_ylabel("space-mean speed v (m/s)")
     axes[1].set_ylabel("production P = n v (veh m/s)")
     for ax in axes:
@@ -129,7 +141,6 @@ def fig_mfd(runs: list[dict], fit: dict | None):
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Arterial MFD of the calibration network and the fit of eq. (13)")
-    fig.tight_layout()
     return fig
 
 

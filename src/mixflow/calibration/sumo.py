@@ -1,6 +1,6 @@
 """Finding SUMO and running it as a child process with a time limit (the SUMO-specific edge).
 
-SUMO comes from the optional extra ``sumo`` (``pip install -e '.[sumo]'``: the ``eclipse-sumo``
+SUMO comes from the optional extra ``sumo`` (``pip install 'mixflow[sumo]'``: the ``eclipse-sumo``
 and ``sumolib`` wheels).  Nothing here is imported by the statistics, so the pure parts of the
 calibration work (and are tested) without SUMO.
 """
@@ -16,10 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import mixflow.procs as procs
+from mixflow.errors import install_hint
 
 __all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "run_with_limit", "RunTimeout"]
 
-INSTALL_HINT = "SUMO is not installed: install the optional extra with pip install -e '.[sumo]' (eclipse-sumo, sumolib)"
+INSTALL_HINT = (
+    f"SUMO is not installed: install the optional extra sumo with {install_hint('sumo')} (eclipse-sumo, sumolib)"
+)
 
 
 class SumoMissing(RuntimeError):

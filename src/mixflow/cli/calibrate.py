@@ -13,7 +13,8 @@ from pathlib import Path
 
 from mixflow.calibration import sumo as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
-from mixflow.cli.common import add_executor_argument, checked_executor
+from mixflow.cli.common import add_executor_argument, checked_executor, scenario_arg
+from mixflow.errors import install_hint
 
 __all__ = ["add_calibrate_parser", "cmd_calibrate"]
 
@@ -23,8 +24,9 @@ DESCRIPTION = (
     "dissolve) at several shares s of expressway-bound demand, and derive the average trip lengths of ATVs "
     "(interior_interior) and ETVs (interior_onramp) and the parameters of eq. (13) "
     "v(n) = v_f exp(-xi (n/n_cr)^gamma). Writes DIR/calibration.json, fig6_flows.png, fig7_trip_lengths.png, "
-    "mfd_fit.png and one folder per run under DIR/runs; rerunning with the same --out skips finished runs. "
-    "Needs SUMO: pip install -e '.[sumo]'."
+    "mfd_fit.png, one folder per run under DIR/runs and, last, DIR/manifest.json (every file the folder holds "
+    "and the command); rerunning with the same --out skips finished runs. "
+    f"Needs SUMO, the optional extra sumo: {install_hint('sumo')}."
 )
 
 
@@ -38,6 +40,7 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument(
         "--network",
         default=None,
+        type=scenario_arg,
         metavar="SCENARIO",
         help="calibrate instead the controller's model of SCENARIO to its own SUMO network (the plant of "
         "`mixflow run --plant sumo`): uncontrolled SUMO runs at --scales of its demand, eq. (13) per region and the "
@@ -128,6 +131,7 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument(
         "--write-scenario",
         default=None,
+        type=scenario_arg,
         metavar="IN.toml",
         help="also write a copy of this scenario with the calibrated trip lengths and MFD parameters (needs --as)",
     )
@@ -259,8 +263,15 @@ def cmd_calibrate(args) -> int:
         with locked(opts.out):
             prepare_resumable(opts.out)  # writable, and no temp files of killed writers left
             cal, _results, _used = calibrate(opts, tools, log=lambda s: print(s, flush=True))
+            return _report(args, opts, cal)  # in the lock: --as may lie inside --out, and its manifest then lists it
     except OutputError as exc:
         raise UsageError(str(exc).replace(str(opts.out), opts.out_shown, 1)) from None
+
+
+def _report(args, opts, cal: dict) -> int:
+    """Print what ``calibrate`` found and wrote, and write ``--as``; the exit status."""
+    from mixflow.calibration.pipeline import MANIFEST, finish_folder
+
     print(_table(cal))
     paper = cal["paper"]
     if cal.get("trip_lengths_m"):
@@ -286,10 +297,8 @@ def cmd_calibrate(args) -> int:
         print(f"flagged, left out: {f['run_id']}: {'; '.join(f['reasons'])}")
     for f in cal["failed_runs"]:
         print(f"failed: {f['run_id']}: {f['error']}; rerun with the same --out to retry it")
-    print(
-        f"calibrate: {cal['runtime_s']:.1f} s; wrote {Path(opts.out_shown) / 'calibration.json'}"
-        + (", " + ", ".join(cal.get("figures", [])) if cal.get("figures") else "")
-    )
+    wrote = ["calibration.json", *cal.get("figures", []), "network/", f"runs/ ({len(cal['runs'])} runs)", MANIFEST]
+    print(f"calibrate: {cal['runtime_s']:.1f} s; wrote {opts.out_shown.rstrip('/')}/: " + ", ".join(wrote))
     if cal.get("error"):
         print(f"calibrate: {cal['error']}", file=sys.stderr)
     if not cal["complete"]:
@@ -298,6 +307,8 @@ def cmd_calibrate(args) -> int:
         return 1
     if args.write_scenario is not None:
         changes = write_calibrated_scenario(args.write_scenario, args.write_as, cal)
+        if Path(args.write_as).resolve().is_relative_to(opts.out.resolve()):
+            finish_folder(opts, cal)  # the folder holds one more file: the manifest lists it
         print(f"wrote {args.write_as} ({len(changes)} values changed from {args.write_scenario})")
     return 0
 
@@ -377,8 +388,8 @@ def _calibrate_network(args) -> int:
     for k, v in cmp["nrmse"].items():
         print(f"  {k}: {100 * v:.1f}% ({100 * cmp['nrmse_uncalibrated'][k]:.1f}%)")
     shown = args.write_as if args.write_as is not None else f"{args.out.rstrip('/')}/calibrated.toml"
-    print(f"wrote {shown} and {args.out}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
-          "model_vs_sumo.png, runs/")  # fmt: skip
+    print(f"wrote {shown} and {args.out.rstrip('/')}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
+          f"model_vs_sumo.png, runs/ ({len(cal['runs'])} runs), manifest.json")  # fmt: skip
     return 0
 
 

@@ -1,10 +1,25 @@
-"""What the commands share: loading a scenario with the command line's overrides and limits."""
+"""What the commands share: naming a scenario, loading it with the command line's values and limits, policies."""
 
 from __future__ import annotations
 
+import argparse
+import difflib
 import warnings
+from pathlib import Path
 
-__all__ = ["add_executor_argument", "check_controller_model", "checked_executor", "limits_from", "load"]
+__all__ = [
+    "add_executor_argument",
+    "add_scenario_values",
+    "command_values",
+    "check_controller_model",
+    "checked_executor",
+    "limits_from",
+    "load",
+    "policy_arg",
+    "scenario_arg",
+    "scenario_values",
+    "toml_value",
+]
 
 
 def limits_from(args):
@@ -13,14 +28,105 @@ def limits_from(args):
     return Limits(allow_large=bool(getattr(args, "allow_large", False)))
 
 
-def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
-    """Load, apply command-line overrides, validate again; return (scenario, spec)."""
+def scenario_arg(text: str) -> str:
+    """argparse ``type`` of a scenario: a file, or the name of a scenario that comes with mixflow (``paper``,
+    ``corridor3``, ``readings/...``: ``mixflow scenarios``) where no such file exists; its file's path."""
+    if Path(text).exists() or not text or text.endswith(".toml"):
+        return text
+    import mixflow.scenarios
+
+    try:
+        return str(mixflow.scenarios.path(text))
+    except KeyError:
+        return text  # (loading it says "no such file", naming the scenarios that come with mixflow)
+
+
+def policy_arg(text: str) -> str:
+    """argparse ``type`` of a policy: its name in any case (``NGNC``, as the tables spell it), did-you-mean."""
+    from mixflow.control.policy import POLICIES
+
+    name = text.strip().lower()
+    if name in POLICIES:
+        return name
+    close = difflib.get_close_matches(name, POLICIES, n=2, cutoff=0.6)
+    hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+    raise argparse.ArgumentTypeError(f"unknown policy {text!r}{hint}; known: {', '.join(POLICIES)}")
+
+
+def add_scenario_values(p, *, demand_scale: bool = True) -> None:
+    """``--override KEY=VALUE`` (repeatable) and ``--demand-scale X``: the scenario as the command runs it."""
+    p.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set a scenario key, dotted as in `mixflow sweep --grid` (simulation.horizon_s=1800, "
+        "behaviour.compliance=0.25, regions.SR1.critical_accumulation_veh=4000, regions.*.xi*=1.1: every "
+        'region\'s xi times 1.1, demand.scale=0.8: the demand alone); the value in TOML (0.5, true, "pso"); '
+        "repeatable, applied in order",
+    )
+    if demand_scale:
+        p.add_argument(
+            "--demand-scale",
+            type=float,
+            default=None,
+            metavar="X",
+            help="every OD rate and the initial load (regions, expressways) times X, as `reproduce --demand-scale`",
+        )
+
+
+def toml_value(text: str):
+    """A TOML value: 0.5, 3, true, "name"; a bare word is a string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def scenario_values(args) -> list[tuple[str, object]]:
+    """The (dotted key, value) pairs of ``--override``, parsed; a UsageError naming a malformed one."""
+    from mixflow.errors import UsageError
+
+    out = []
+    for item in getattr(args, "override", None) or []:
+        key, sep, val = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not val.strip():
+            raise UsageError(f"--override {item!r}: expected KEY=VALUE, e.g. simulation.horizon_s=1800")
+        if key.startswith(("plant:", "controller:")):
+            raise UsageError(f"--override {key}: plant: and controller: keys are for `mixflow sweep`")
+        out.append((key, toml_value(val.strip())))
+    return out
+
+
+def load(path: str, *, limits=None, mu=None, compliance=None, seed=None, overrides=(), demand_scale=None, spec=True):
+    """Load, apply command-line values (``overrides``: dotted keys; ``demand_scale``), validate again; return
+    (scenario, spec), the spec None unless ``spec``. A problem with a value is reported as the scenario's own,
+    "with command-line values"."""
+    import math
+
+    from mixflow.errors import UsageError
     from mixflow.model.spec import compile_spec
     from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
     sc = load_scenario(path, limits=limits)
-    if mu is not None or compliance is not None or seed is not None:
+    if demand_scale is not None and not (math.isfinite(demand_scale) and demand_scale > 0):
+        raise UsageError(f"--demand-scale: must be a positive number (got {demand_scale:g})")
+    if mu is not None or compliance is not None or seed is not None or overrides or demand_scale is not None:
+        from mixflow.experiments.sweep import apply_setting
+
         data = scenario_to_dict(sc)
+        if demand_scale is not None:
+            from mixflow.calibration.plant import scaled_scenario
+
+            data = scaled_scenario(data, demand_scale)
+        for key, value in overrides:
+            try:
+                apply_setting(data, key, value)
+            except KeyError as exc:
+                raise UsageError(f"--override {key}: {exc.args[0]}") from None
         if mu is not None:
             data["behaviour"][sc.behaviour.mu_key()] = mu  # in the scenario's own unit
         if compliance is not None:
@@ -30,7 +136,17 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the file's warnings were given once already
             sc = parse_scenario(data, source=f"{path} (with command-line values)", limits=limits)
-    return sc, compile_spec(sc, source=path)
+    return sc, compile_spec(sc, source=path) if spec else None
+
+
+def command_values(args) -> list[str]:
+    """The command-line values that changed the scenario, as typed (for the resolved scenario's header)."""
+    out = [f"--override {x}" for x in getattr(args, "override", None) or []]
+    for opt in ("demand_scale", "mu", "compliance", "seed"):
+        v = getattr(args, opt, None)
+        if v is not None:
+            out.append(f"--{opt.replace('_', '-')} {v:g}")
+    return out
 
 
 def add_executor_argument(p) -> None:

@@ -1,4 +1,4 @@
-"""Command line: ``mixflow run | routes | check | sumo-net | reproduce | calibrate``.
+"""Command line: ``mixflow run | routes | check | scenarios | generate | sumo-net | reproduce | sweep | calibrate``.
 
 Every problem with the input -- a malformed scenario, an impossible parameter, a busy or
 unwritable output folder, a missing optional dependency -- ends with one line per problem on
@@ -10,15 +10,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import difflib
 import json
 import os
+import signal
 import sys
 import time
 import warnings
 from pathlib import Path
 
 from mixflow._version import __version__
-from mixflow.cli.common import limits_from, load
+from mixflow.cli.common import (
+    add_scenario_values,
+    command_values,
+    limits_from,
+    load,
+    policy_arg,
+    scenario_arg,
+    scenario_values,
+)
 from mixflow.errors import UsageError
 from mixflow.scenario import ScenarioError
 
@@ -37,9 +47,10 @@ def _policies() -> tuple[str, ...]:
 
 
 PLANTS = ("model", "sumo")  # mixflow.plants
+SCENARIO_HELP = "a scenario file (TOML), or the name of one that comes with mixflow (`mixflow scenarios`)"
 
 
-def _resolved_toml(spec, policy, fixed_ov) -> str:
+def _resolved_toml(spec, policy, fixed_ov, values=()) -> str:
     import tomli_w
 
     from mixflow.scenario import scenario_to_dict
@@ -53,6 +64,8 @@ def _resolved_toml(spec, policy, fixed_ov) -> str:
                 vals[label] = [float(x) for x in v] if kind == "guidance" else float(v)
             fc[kind] = vals
     header = f"# {spec.scenario.meta.name}: the scenario as run (command-line values applied), policy {policy.name}\n"
+    if values:
+        header += "# command-line values: " + " ".join(values) + "\n"
     return header + tomli_w.dumps(data)
 
 
@@ -63,26 +76,54 @@ def cmd_run(args) -> int:
     from mixflow.loop import run_policy
     from mixflow.outdir import RunFolder, command_line, write_manifest
     from mixflow.plotting import save_figure
+    from mixflow.procs import process_age_s
 
     t0 = time.perf_counter()
+    started = process_age_s()  # the interpreter's start and the imports, before this command began
     limits = limits_from(args)
-    sc, spec = load(args.scenario, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
+    sc, spec = load(
+        args.scenario,
+        limits=limits,
+        mu=args.mu,
+        compliance=args.compliance,
+        seed=args.seed,
+        overrides=scenario_values(args),
+        demand_scale=args.demand_scale,
+    )
     fixed_ov = parse_assignments(args.set) if args.set else {}
     model, estimator = _controller_model(args, spec, limits)
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario, model=model, estimator=estimator)
     check_policy(spec, args.policy, args.scenario, limits)
     plant = _make_plant(args, spec, policy)
     with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder:
+        t1 = time.perf_counter()
         res = run_policy(spec, policy, plant=plant, progress=not args.no_progress)
+        t2 = time.perf_counter()
         d = folder.path
         summary = res.summary()
         files = [*res.write_timeseries(d), "summary.json", "scenario.resolved.toml"]
-        write_text(d / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov))
+        write_text(d / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov, command_values(args)))
         if not args.no_plots:
             for kind in ("overview", "density", "mfd") if spec.expressway_names else ("overview", "mfd"):
                 save_figure(res.plot(kind), d / f"{kind}.png")
                 files.append(f"{kind}.png")
-        summary["wall_s"] = time.perf_counter() - t0  # the whole command, writing included
+        t3 = time.perf_counter()
+        timing = {
+            "start_s": started if started is not None else 0.0,
+            "scenario_s": t1 - t0,  # loading and compiling the scenario, making the policy and the plant
+            "compile_s": res.compile_s,
+            "simulation_s": res.wall_s,
+            "writing_s": t3 - t2,
+        }
+        summary["wall_s"] = timing["start_s"] + (t3 - t0)  # the whole command, from the start of the process
+        summary["wall_s_covers"] = (
+            "the whole command, from the start of the process (Python and the imports: timing.start_s) to the "
+            "files written, but summary.json and manifest.json themselves"
+            if started is not None
+            else "the command from its first instruction (this system does not say when the process started) to "
+            "the files written, but summary.json and manifest.json themselves"
+        )
+        summary["timing"] = timing
         summary["simulation_wall_s"] = res.wall_s
         write_json(d / "summary.json", summary)
         write_manifest(d, command=command_line(), files=files, extra={"policy": policy.name})
@@ -157,15 +198,24 @@ def _print_summary(s: dict, out: Path, files: list[str]) -> None:
             f"SUMO ({m['mode']}, seed {m['seed']}): {m['vehicles_generated']} vehicles, {m['trips_completed']} trips "
             f"completed, {m['never_inserted']} never inserted, {m['teleports']} teleports"
         )
-    print(f"wall {s['wall_s']:.2f} s (simulation {s['simulation_wall_s']:.2f} s, the rest writing)")
+    t = s["timing"]
+    print(
+        f"wall {s['wall_s']:.2f} s = start {t['start_s']:.2f} + scenario {t['scenario_s']:.2f} + compiled model "
+        f"{t['compile_s']:.2f} + simulation {t['simulation_s']:.2f} + writing {t['writing_s']:.2f} s"
+    )
     print(f"wrote {out}/: " + ", ".join(files))
 
 
 def cmd_routes(args) -> int:
     from mixflow.model.topology import choose_routes, od_routes
-    from mixflow.scenario import load_scenario
 
-    sc = load_scenario(args.scenario, limits=limits_from(args))
+    sc, _ = load(
+        args.scenario,
+        limits=limits_from(args),
+        overrides=scenario_values(args),
+        demand_scale=args.demand_scale,
+        spec=False,
+    )
     chosen = choose_routes(sc)
     routes = list(chosen.routes)
     if args.json:
@@ -223,12 +273,53 @@ def cmd_generate(args) -> int:
 
 
 def cmd_check(args) -> int:
-    _, spec = load(args.scenario, limits=limits_from(args))
+    _, spec = load(
+        args.scenario, limits=limits_from(args), overrides=scenario_values(args), demand_scale=args.demand_scale
+    )
     print(
         f"{args.scenario}: ok ({len(spec.region_names)} regions, {len(spec.expressway_names)} expressway "
         f"directions, {len(spec.routes)} routes with demand, {spec.n_controls} control variables, "
         f"{spec.n_steps} steps)"
     )
+    return 0
+
+
+def cmd_scenarios(args) -> int:
+    import shutil
+
+    import mixflow.scenarios
+    from mixflow.scenario import load_scenario
+
+    names = mixflow.scenarios.names()
+    if args.name is None:
+        if args.out is not None:
+            raise UsageError("--out: give the NAME of the scenario to copy")
+        w = max(len(n) for n in names) + 2
+        print("the scenarios that come with mixflow (give a NAME where a scenario file goes):")
+        for n in names:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                meta = load_scenario(mixflow.scenarios.path(n)).meta
+            print(f"  {n:{w}}{meta.description or meta.name}")
+        print("mixflow scenarios NAME prints its file; mixflow scenarios NAME --out FILE copies it (a template)")
+        return 0
+    if args.name not in names:
+        close = difflib.get_close_matches(args.name, names, n=2)
+        hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+        raise UsageError(f"scenarios {args.name}: no scenario of that name{hint}; known: {', '.join(names)}")
+    src = mixflow.scenarios.path(args.name)
+    if args.out is None:
+        print(src)
+        return 0
+    out = Path(args.out)
+    if out.exists():
+        raise UsageError(f"{out}: --out: exists already (remove it, or name another file)")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, out)
+    except OSError as exc:
+        raise UsageError(f"{out}: --out: cannot write it ({exc.strerror or exc})") from None
+    print(f"wrote {out}: a copy of the scenario {args.name} ({src.name}), to edit")
     return 0
 
 
@@ -278,8 +369,14 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario.resolved.toml, figures and manifest.json to --out (written beside it and renamed into "
         "place when complete; an earlier run there is replaced).",
     )
-    r.add_argument("scenario", help="scenario TOML file")
-    r.add_argument("--policy", default="ngnc", choices=_policies(), help="control policy (default: ngnc)")
+    r.add_argument("scenario", type=scenario_arg, help=SCENARIO_HELP)
+    r.add_argument(
+        "--policy",
+        default="ngnc",
+        type=policy_arg,
+        metavar="POLICY",
+        help=f"control policy: {', '.join(_policies())} (any case; default: ngnc)",
+    )
     r.add_argument(
         "--plant",
         default="model",
@@ -303,12 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="override the logit mu (in the scenario's unit: per minute or per second)",
     )
     r.add_argument("--compliance", type=float, default=None, help="override the compliance epsilon")
+    add_scenario_values(r)
     r.add_argument(
         "--seed",
         type=int,
         default=None,
-        help="override the MPC's random seed (control.mpc.seed); with --plant sumo also SUMO's and the trips' "
-        "(default 0)",
+        help="the MPC's random seed (default: the scenario's control.mpc.seed); with --plant sumo also the seed of "
+        "SUMO and of the trips (default there: 0)",
     )
     r.add_argument(
         "--sumo-mode",
@@ -319,6 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--controller-model",
         default=None,
+        type=scenario_arg,
         metavar="SCENARIO",
         help="the network as the controller knows it (default: the plant's scenario): the MPC predicts with it, "
         "ALINEA and the PI perimeter controller take their set-points from it; e.g. one calibrated to the SUMO "
@@ -342,8 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="List the routes of SCENARIO's OD pairs with demand, numbered in the order guidance shares "
         "use, with their free-flow times, and the routes the [routes] bounds cut, with the reason.",
     )
-    q.add_argument("scenario")
+    q.add_argument("scenario", type=scenario_arg, help=SCENARIO_HELP)
     q.add_argument("--json", action="store_true", help="print a JSON list of node-name lists")
+    add_scenario_values(q)
     _add_allow_large(q)
     q.set_defaults(func=cmd_routes)
 
@@ -361,9 +461,20 @@ def build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=cmd_generate)
 
     c = sub.add_parser("check", help="validate a scenario file", description="Validate SCENARIO and compile it.")
-    c.add_argument("scenario")
+    c.add_argument("scenario", type=scenario_arg, help=SCENARIO_HELP)
+    add_scenario_values(c)
     _add_allow_large(c)
     c.set_defaults(func=cmd_check)
+
+    sc_ = sub.add_parser(
+        "scenarios",
+        help="list the scenarios that come with mixflow; print or copy one",
+        description="List the scenarios that come with mixflow (every command takes their NAME where a scenario "
+        "file goes), print the file of one, or copy it to --out as a template for your own network.",
+    )
+    sc_.add_argument("name", nargs="?", default=None, metavar="NAME", help="a scenario's name (paper, corridor3, ...)")
+    sc_.add_argument("--out", default=None, metavar="FILE", help="copy the scenario NAME to FILE")
+    sc_.set_defaults(func=cmd_scenarios)
 
     n = sub.add_parser(
         "sumo-net",
@@ -372,7 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(one signalised grid per region, gated boundaries, expressway carriageways with metered on-ramps; "
         "[plant.sumo] in the scenario sets the grids). Needs the optional extra sumo.",
     )
-    n.add_argument("scenario")
+    n.add_argument("scenario", type=scenario_arg, help=SCENARIO_HELP)
     n.add_argument("--out", required=True, help="output directory")
     _add_allow_large(n)
     n.set_defaults(func=cmd_sumo_net)
@@ -410,7 +521,30 @@ def _quiet_stdout() -> None:
         pass
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, starting=None) -> int:
+    """The command line: parse ``argv``, run the command, turn every expected failure into one line and a status.
+
+    Ctrl-C ends a command with status 130 and SIGTERM with 143, each with one line, after the command has
+    cleaned up (staging folders removed, workers ended: both unwind as :class:`KeyboardInterrupt`).
+    ``starting`` is the SIGINT handler :func:`mixflow.cli.main` installed while importing, replaced here by
+    Python's own once the handling below is in place.
+    """
+    from mixflow.procs import Terminated, terms_as_exception
+
+    try:
+        if starting is not None and signal.getsignal(signal.SIGINT) is starting:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        with terms_as_exception():
+            return _command(argv)
+    except Terminated:
+        print("mixflow: terminated", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print("mixflow: interrupted", file=sys.stderr)
+        return 130
+
+
+def _command(argv: list[str] | None) -> int:
     from mixflow.model.records import NonFiniteError
     from mixflow.outdir import OutputError
 
@@ -437,9 +571,6 @@ def main(argv: list[str] | None = None) -> int:
     except MemoryError:
         print("mixflow: out of memory (the run is larger than this machine can hold)", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("mixflow: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # e.g. `mixflow routes x.toml | head`
         _quiet_stdout()
         return 141

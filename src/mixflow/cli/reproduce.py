@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor
+from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor, scenario_arg
 from mixflow.experiments import casestudy as _casestudy
 from mixflow.experiments.casestudy import (
     READING_RUNS,
@@ -27,7 +27,12 @@ def add_reproduce_parser(sub) -> None:
         description=_casestudy.__doc__.split("\n\n")[1],
     )
     default = str(SCENARIOS / "paper.toml")
-    p.add_argument("--scenario", default=default, help="scenario (default: scenarios/paper.toml)")
+    p.add_argument(
+        "--scenario",
+        default=default,
+        type=scenario_arg,
+        help="a scenario file, or the name of one that comes with mixflow (default: paper)",
+    )
     p.add_argument("--out", default="out/reproduce", help="output directory (default: out/reproduce)")
     p.add_argument("--quick", action="store_true", help="small swarm and short horizons (for tests)")
     p.add_argument("--jobs", type=int, default=None, help="parallel runs (default: 2, or 1 on one core)")
@@ -43,6 +48,7 @@ def add_reproduce_parser(sub) -> None:
     p.add_argument(
         "--controller-model",
         default=None,
+        type=scenario_arg,
         metavar="SCENARIO",
         help="with --plant sumo: the scenario the MPC predicts with (default: the scenario itself), e.g. the "
         "output of `mixflow calibrate --network`",
@@ -93,7 +99,7 @@ def _cmd_sumo(args) -> int:
         raise UsageError("--seeds: non-negative and distinct")
     from mixflow.experiments.sumo_study import SUMO_POLICIES
 
-    policies = tuple(dict.fromkeys(x.strip() for x in (args.policies or ",".join(SUMO_POLICIES)).split(",")))
+    policies = tuple(dict.fromkeys(x.strip().lower() for x in (args.policies or ",".join(SUMO_POLICIES)).split(",")))
     bad = [x for x in policies if x not in SUMO_POLICIES]
     if bad:
         raise UsageError(f"--policies: unknown policy {bad[0]!r} (have {', '.join(SUMO_POLICIES)})")

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import math
-import tomllib
 
-from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor
+from mixflow.cli.common import (
+    add_executor_argument,
+    check_controller_model,
+    checked_executor,
+    policy_arg,
+    scenario_arg,
+    toml_value,
+)
 
 __all__ = ["add_sweep_parser"]
 
@@ -18,7 +25,7 @@ def add_sweep_parser(sub) -> None:
         help="closed-loop runs over a grid of settings, on a process pool or a Dask cluster",
         description=_sweep.__doc__.split("\n\n")[1],
     )
-    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("scenario", type=scenario_arg, help="a scenario file, or the name of one that comes with mixflow")
     p.add_argument("--policy", required=True, metavar="P[,P...]", help="policies, comma-separated")
     p.add_argument(
         "--grid",
@@ -34,6 +41,7 @@ def add_sweep_parser(sub) -> None:
     p.add_argument(
         "--controller-model",
         default=None,
+        type=scenario_arg,
         metavar="SCENARIO",
         help="the scenario the controller's model starts from (default: the scenario itself), e.g. the output of "
         "`mixflow calibrate --network`; controller:KEY changes it",
@@ -51,24 +59,18 @@ def add_sweep_parser(sub) -> None:
     p.set_defaults(func=_cmd)
 
 
-def _value(text: str):
-    """A TOML value: 0.5, 3, true, "name"; a bare word is a string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
 def _cmd(args) -> int:
     from mixflow.control.policy import POLICIES
     from mixflow.errors import UsageError
     from mixflow.experiments.sweep import SweepSpec, run_sweep
     from mixflow.scenario import load_scenario
 
-    policies = tuple(dict.fromkeys(x.strip() for x in args.policy.split(",") if x.strip()))
-    bad = [p for p in policies if p not in POLICIES]
-    if not policies or bad:
-        raise UsageError(f"--policy: unknown policy {bad[0] if bad else ''!r} (known: {', '.join(POLICIES)})")
+    try:
+        policies = tuple(dict.fromkeys(policy_arg(x) for x in args.policy.split(",") if x.strip()))
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"--policy: {exc}") from None
+    if not policies:
+        raise UsageError(f"--policy: give at least one policy (known: {', '.join(POLICIES)})")
     grid = []
     for item in args.grid:
         key, sep, vals = item.partition("=")
@@ -77,7 +79,7 @@ def _cmd(args) -> int:
             raise UsageError(f"--grid {item!r}: expected KEY=V1,V2,..., e.g. behaviour.compliance=0,0.5,1")
         if key in [k for k, _ in grid]:
             raise UsageError(f"--grid {key}: given twice")
-        grid.append((key, tuple(_value(v.strip()) for v in vals.split(","))))
+        grid.append((key, tuple(toml_value(v.strip()) for v in vals.split(","))))
     if args.seeds < 1:
         raise UsageError(f"--seeds: must be at least 1 (got {args.seeds})")
     if args.jobs < 1:

@@ -130,6 +130,13 @@ class MPCPolicy(BasePolicy):
     def guided(self, spec: NetworkSpec) -> np.ndarray:
         return np.ones(len(spec.od_pairs), bool)
 
+    @property
+    def kernels(self) -> tuple:
+        """The compiled kernel the swarm's predictions run (mixflow.model.compiled), loaded before the run."""
+        from mixflow.model.compiled import kernel_for
+
+        return (kernel_for(self.config.particles, self.parallel),)
+
     def stats(self) -> dict:
         s = np.array(self.solve_s) if self.solve_s else np.zeros(1)
         c = self.config

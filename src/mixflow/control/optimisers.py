@@ -34,6 +34,7 @@ Common to both (and to the particle swarm):
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from collections.abc import Callable
 
 import numpy as np
@@ -125,11 +126,25 @@ class _ObjectiveError(Exception):
         self.error = error
 
 
+#: the package each optimiser needs beyond mixflow's own (the optional extra optimisers)
+NEEDS = {"cmaes": "cma", "de": "scipy"}
+
+
+def missing_package(optimiser: str) -> str | None:
+    """What ``optimiser`` lacks on this machine, as a phrase for a one-line message; None: nothing."""
+    package = NEEDS.get(optimiser)
+    if package is None or importlib.util.find_spec(package) is not None:
+        return None
+    from mixflow.errors import install_hint
+
+    return f"{optimiser!r} needs the package {package}, which is not installed: {install_hint('optimisers')}"
+
+
 def _import_cma():
     try:
         return importlib.import_module("cma")
     except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError("the CMA-ES optimiser needs the 'cma' package (pip install cma)") from e
+        raise ImportError(missing_package("cmaes")) from e
 
 
 class CMAES(Optimiser):

@@ -285,9 +285,12 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
     from mixflow.executors import open_executor
 
     try:
-        with open_executor(
-            executor, jobs, tasks=len(todo), mp_context=ctx, initializer=_worker_init, initargs=(queue,)
-        ) as submit:  # on Dask no progress within a run (the queue stays here): each run's end is reported
+        from mixflow.model.compiled import needed
+
+        kernels = set().union(*(needed(run.policy, data["control"]["mpc"]["particles"]) for _, data, run, _ in todo))
+        pool = dict(tasks=len(todo), mp_context=ctx, initializer=_worker_init, initargs=(queue,), kernels=kernels)
+        # on Dask no progress within a run (the queue stays here): each run's end is reported
+        with open_executor(executor, jobs, **pool) as submit:
             futs = {submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
             pending = set(futs)
             while pending:

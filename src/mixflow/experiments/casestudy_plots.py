@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
-from mixflow.plotting import _horizon_h, _plt, legend_below, legend_outside, line_styles, plot_density
+import numpy as np
+
+from mixflow.plotting import (
+    _horizon_h,
+    _plt,
+    legend_outside,
+    legend_with_ends,
+    line_styles,
+    mark_ends,
+    plot_density,
+    plot_series,
+    split_series,
+    time_arrows,
+)
 
 __all__ = ["all_figures"]
 
@@ -57,18 +70,22 @@ def _policy_figure(res, title):
 
 
 def _mu_sweep(res_by_mu):
-    """Fig. 11: accumulations of regions and expressways under NGNC for several logit mu."""
+    """Fig. 11: accumulations of regions and expressways under NGNC for several logit mu (past the legend's
+    entries, the largest over all panels named, in the same colours in every panel)."""
     plt = _plt()
     fig, axs = plt.subplots(
         1, len(res_by_mu), figsize=(5 * len(res_by_mu) + 1.5, 3.8), sharey=True, squeeze=False, layout="constrained"
     )
-    for k, (ax, (mu, res)) in enumerate(zip(axs[0], res_by_mu.items(), strict=True)):
-        t = res.time_s / 3600.0
+
+    def series(res):
         spec = res.spec
-        series = [(r, res.group("region_acc")[:, i]) for i, r in enumerate(spec.region_names)]
-        series += [(f"{e} mainline", res.group("exp_acc")[:, i]) for i, e in enumerate(spec.expressway_names)]
-        for (label, y), (c, ls) in zip(series, line_styles(len(series)), strict=True):
-            ax.plot(t, y, color=c, ls=ls, lw=1.4, label=label)
+        out = [(r, res.group("region_acc")[:, i]) for i, r in enumerate(spec.region_names)]
+        return out + [(f"{e} mainline", res.group("exp_acc")[:, i]) for i, e in enumerate(spec.expressway_names)]
+
+    runs = [series(res) for res in res_by_mu.values()]
+    split = split_series([(lab, np.concatenate([r[k][1] for r in runs])) for k, (lab, _) in enumerate(runs[0])])
+    for k, (ax, (mu, res), ser) in enumerate(zip(axs[0], res_by_mu.items(), runs, strict=True)):
+        plot_series(ax, res.time_s / 3600.0, ser, split=split)
         tot = res.group("region_acc").sum(1) + res.group("exp_acc").sum(1)
         ax.set_title(
             f"({_LETTERS[k]}) NGNC, μ = {mu:g} /min\nmean total accumulation {tot.mean():.0f} veh", fontsize=10
@@ -83,7 +100,8 @@ def _mu_sweep(res_by_mu):
 
 
 def _mfd(res_by_policy):
-    """Fig. 14: each region's trajectory in the (accumulation, outflow) plane per policy."""
+    """Fig. 14: each region's trajectory in the (accumulation, outflow) plane per policy; arrowheads point the
+    way time runs, from a circle at the start to a square at the end."""
     plt = _plt()
     spec = next(iter(res_by_policy.values())).spec
     nR = len(spec.region_names)
@@ -91,19 +109,18 @@ def _mfd(res_by_policy):
     styles = line_styles(len(res_by_policy))
     for i, r in enumerate(spec.region_names):
         ax = axs[0, i]
-        x0, y0 = [], []
         for (name, res), (c, ls) in zip(res_by_policy.items(), styles, strict=True):
             n = res.group("region_acc")[:, i]
             G = res.completion_flow()[:, i]
             ax.plot(n, G, color=c, ls=ls, label=name.upper(), lw=1.3)
-            x0.append(n[0])
-            y0.append(G[0])
-        ax.plot(x0, y0, "ko", ms=4, ls="none", label="start of the run")
+            time_arrows(ax, n, G, c)
+        xy = [ln.get_xydata() for ln in ax.lines]
+        markers = mark_ends(ax, np.array([p[0] for p in xy]).T, np.array([p[-1] for p in xy]).T)
         ax.set_xlabel(f"{r} accumulation (veh)")
         ax.set_ylabel("outflow M + F (veh/s)")
-        ax.set_title(f"({_LETTERS[i]}) {r}: outflow against accumulation")
+        ax.set_title(f"({_LETTERS[i]}) {r}: outflow against accumulation (arrows: time)")
         ax.grid(alpha=0.3)
-    legend_outside(axs[0, -1])
+    legend_with_ends(axs[0, -1], axs[0, -1].lines, [ln.get_label() for ln in axs[0, -1].lines], markers)
     fig.suptitle("Fig. 14: region trajectories under the policies")
     return fig
 
@@ -118,9 +135,11 @@ def _totals(res_by_policy):
 
 
 def _eps_sweep(res_by_eps):
-    """Fig. 16: CGC for several compliance rates epsilon."""
+    """Fig. 16: CGC for several compliance rates epsilon: (a) the total accumulation over time, (b) the TTS and
+    (c) the mean total accumulation against epsilon, each in a panel of its own (the TTS is nearly the mean total
+    accumulation times the horizon, so on two y axes of one panel the two lines would hide each other)."""
     plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(13, 4.2), layout="constrained")
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained", width_ratios=(1.4, 1, 1))
     eps, tts, acc = [], [], []
     items = sorted(res_by_eps.items())
     for (e, res), (c, ls) in zip(items, line_styles(len(items)), strict=True):
@@ -134,20 +153,17 @@ def _eps_sweep(res_by_eps):
     axs[0].set_xlabel("time (h)")
     axs[0].set_ylabel("total accumulation (veh)")
     axs[0].set_xlim(0.0, max(_horizon_h(r) for r in res_by_eps.values()))
-    axs[0].grid(alpha=0.3)
     legend_outside(axs[0])
-    ax2 = axs[1]
-    (h_acc,) = ax2.plot(eps, acc, "o-", color="C0", label="mean total accumulation (veh, left axis)")
-    ax2.set_xlabel("compliance ε")
-    ax2.set_ylabel("mean total accumulation (veh)", color="C0")
-    ax2.tick_params(axis="y", colors="C0")
-    ax3 = ax2.twinx()
-    (h_tts,) = ax3.plot(eps, tts, "s--", color="C3", label="TTS (veh h, right axis)")
-    ax3.set_ylabel("TTS (veh h)", color="C3")
-    ax3.tick_params(axis="y", colors="C3")
-    ax2.set_title("(b) CGC against compliance")
-    ax2.grid(alpha=0.3)
-    legend_below(ax3, [h_acc, h_tts], [h_acc.get_label(), h_tts.get_label()])
+    for ax, y, fmt, colour, what, ylabel in (
+        (axs[1], tts, "s--", "C3", "(b) TTS", "TTS (veh h)"),
+        (axs[2], acc, "o-", "C0", "(c) mean total accumulation", "mean total accumulation (veh)"),
+    ):
+        ax.plot(eps, y, fmt, color=colour, label=ylabel)
+        ax.set_title(f"{what} against ε")
+        ax.set_xlabel("compliance ε")
+        ax.set_ylabel(ylabel)
+    for ax in axs:
+        ax.grid(alpha=0.3)
     fig.suptitle("Fig. 16: CGC for different compliance rates ε")
     return fig
 

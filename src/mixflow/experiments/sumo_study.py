@@ -188,8 +188,13 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
         from mixflow.executors import open_executor
 
         # workers (and their SUMO children) end with this process, Ctrl-C included
+        from mixflow.model.compiled import needed
+
+        kernels = set().union(  # (seed None: the model plant)
+            *(needed(t[2], t[1]["control"]["mpc"]["particles"], "model" if t[3] is None else "sumo") for t in todo)
+        )
         with open_executor(
-            study.executor, study.jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init
+            study.executor, study.jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init, kernels=kernels
         ) as submit:
             futs = [submit(_one, *t) for t in todo]
             for fut in as_completed(futs):
@@ -289,7 +294,7 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
     g = record_layout(spec)[0]
     names = list(spec.region_names) + list(spec.expressway_names)
     plt = _plt()
-    fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False, layout="constrained")
     ts = float(spec.arrays.ts)
     seed = study.seeds[0]
     for j, pol in enumerate(study.policies):

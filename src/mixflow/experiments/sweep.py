@@ -23,7 +23,10 @@ plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FIN
 rerun skips the runs already there. Runs of a policy without a model of the network (NGNC, fixed) that
 differ only in ``controller:`` keys are computed once, and their row written under each one's fingerprint.
 At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
-installed) holds a row per run in grid order, and ``sweep_KEY.png`` a figure per swept key.
+installed) holds a row per run in grid order, and ``sweep_KEY.png`` a figure per swept key (TTS at each value,
+a marker per policy and value, with a read-out of the values where there are few); ``manifest.json``, written
+last, lists every file the folder holds (``runs/`` files included) and the command. ``INCOMPLETE`` marks the
+folder while a sweep fills it.
 
 Executors: ``processes`` (the default: a local process pool, nothing to install), ``dask`` (a local
 ``dask.distributed`` cluster; the optional extra ``distributed``) or ``tcp://HOST:PORT`` (an existing Dask
@@ -36,13 +39,24 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
 import socket
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["SweepSpec", "Case", "cases", "apply_setting", "run_case", "run_sweep", "EXECUTORS"]
+__all__ = [
+    "SweepSpec",
+    "Case",
+    "cases",
+    "apply_setting",
+    "run_case",
+    "run_sweep",
+    "key_figure",
+    "axis_label",
+    "EXECUTORS",
+]
 
 from mixflow.executors import EXECUTORS
 
@@ -265,18 +279,15 @@ def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant:
     return row
 
 
-def _warm_up(base: dict) -> None:
-    import numpy as np
+def _kernels(groups, plant: str) -> set:
+    """The compiled models the runs use (each run's controller model decides the MPC's swarm)."""
+    from mixflow.model.compiled import needed
 
-    from mixflow.model.simulate import simulate
-    from mixflow.model.spec import compile_spec
-    from mixflow.model.state import initial_state
-    from mixflow.scenario import parse_scenario
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        spec = compile_spec(parse_scenario(json.loads(json.dumps(base))))
-    simulate(spec, initial_state(spec), controls=np.ones(spec.n_controls), n_steps=1, record=True, parallel=False)
+    out = set()
+    for g in groups:
+        c = g[0]
+        out |= needed(c.policy, (c.model_data or c.data)["control"]["mpc"]["particles"], plant)
+    return out
 
 
 def _base(path: str, scale: float) -> dict:
@@ -297,7 +308,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
     from concurrent.futures import as_completed
 
-    from mixflow.io import write_json
+    from mixflow.io import write_json, write_text
     from mixflow.outdir import locked, prepare_resumable
 
     base = _base(spec.scenario, spec.demand_scale)
@@ -307,6 +318,12 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     rows: dict[str, dict] = {}
     with locked(out):
         prepare_resumable(out)
+        _remove_outputs(out)  # written anew at the end: none of an earlier sweep's (other keys, say) may stay
+        write_text(
+            out / INCOMPLETE,
+            f"mixflow sweep (pid {os.getpid()}) is filling this folder; if it is not running any more, run the same "
+            "command again to finish it (finished runs are kept).\n",
+        )
         runs = out / "runs"
         runs.mkdir(exist_ok=True)
         todo = []
@@ -326,8 +343,6 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
         log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do{same} "
             f"({spec.executor}, {spec.jobs} workers)")  # fmt: skip
         t0 = time.perf_counter()
-        if todo and spec.executor in ("processes", "dask"):
-            _warm_up(base)  # compile the model once here: local workers load it from numba's cache
         if todo:
             import multiprocessing
 
@@ -340,6 +355,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                 tasks=len(groups),
                 initializer=procs.worker_init,
                 mp_context=multiprocessing.get_context("spawn"),
+                kernels=_kernels(groups.values(), spec.plant),
             ) as submit:
                 futs = {
                     submit(run_case, g[0].data, g[0].model_data, g[0].policy, g[0].seed, spec.plant, spec.sumo_mode): g
@@ -365,13 +381,37 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                             f"{row['wall_s']:.1f} s")  # fmt: skip
         wall = time.perf_counter() - t0
         ordered = [rows[c.fingerprint] for c in all_cases]
-        _write_table(out, ordered)
-        _figures(out, spec, ordered)
-    log(f"sweep: {len(todo)} runs ({len(groups)} computed) in {wall:.1f} s; wrote {spec.out}/runs.csv")
+        wrote = _write_table(out, ordered)
+        wrote += _figures(out, spec, ordered)
+        from mixflow.outdir import MANIFEST, command_line, write_folder_manifest
+
+        files = write_folder_manifest(
+            out,
+            command=command_line(),
+            extra={"scenario": spec.scenario, "runs": [c.fingerprint for c in all_cases]},
+            leave_out=(INCOMPLETE,),
+        )  # last: every file the folder holds, each run's record under runs/ included
+        (out / INCOMPLETE).unlink()
+    n_records = sum(1 for f in files if f.startswith("runs/"))
+    shown = ", ".join([*wrote, f"runs/ ({n_records} run record{'s' * (n_records != 1)})", MANIFEST])
+    log(f"sweep: {len(todo)} runs ({len(groups)} computed) in {wall:.1f} s; wrote {spec.out.rstrip('/')}/: {shown}")
     return ordered
 
 
-def _write_table(out: Path, rows: list[dict]) -> None:
+INCOMPLETE = "INCOMPLETE"
+#: the files of a sweep's folder besides runs/ (sweep_*.png: one per key, and sweep_gains.png)
+_TOP = ("runs.csv", "runs.parquet", "sweep_gains.md", "manifest.json")
+
+
+def _remove_outputs(out: Path) -> None:
+    for name in _TOP:
+        (out / name).unlink(missing_ok=True)
+    for f in out.glob("sweep_*.png"):
+        f.unlink()
+
+
+def _write_table(out: Path, rows: list[dict]) -> list[str]:
+    """``runs.csv`` (and ``runs.parquet`` where pyarrow is installed); the names written."""
     import importlib.util
 
     import pandas as pd
@@ -380,33 +420,177 @@ def _write_table(out: Path, rows: list[dict]) -> None:
 
     df = pd.DataFrame(rows)
     write_text(out / "runs.csv", df.to_csv(index=False))
-    if importlib.util.find_spec("pyarrow") is not None:
-        with atomic_path(out / "runs.parquet") as tmp:
-            df.to_parquet(tmp, index=False)
+    if importlib.util.find_spec("pyarrow") is None:
+        return ["runs.csv"]
+    with atomic_path(out / "runs.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
+    return ["runs.csv", "runs.parquet"]
 
 
-def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> None:
+def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> list[str]:
+    """``sweep_KEY.png`` per key (:func:`key_figure`) and, for two keys and policies, the gain maps; the names
+    written."""
     import pandas as pd
 
-    from mixflow.plotting import _plt, save_figure
+    from mixflow.plotting import save_figure
 
     df = pd.DataFrame(rows)
-    if "tts_veh_h" not in df:
-        return
-    df = df[df["error"] == ""]
-    plt = _plt()
+    if "tts_veh_h" not in df:  # every run failed: nothing to draw
+        return []
+    wrote = []
     for key, _ in spec.grid:
-        if key not in df or df[key].nunique() < 1:  # no successful run to draw
+        fig = key_figure(spec, df, key)
+        if fig is None:
             continue
-        fig, ax = plt.subplots(figsize=(5, 3.4))
-        for pol, g in df.groupby("policy", sort=False):
-            m = g.groupby(key, sort=True)["tts_veh_h"].mean()
-            ax.plot(list(m.index), list(m.values), "o-", label=pol)
-        ax.set(xlabel=key, ylabel="TTS (veh h), mean over the other keys and seeds")
-        ax.legend(fontsize=8)
-        save_figure(fig, out / f"sweep_{key.replace('.', '_').replace(':', '_')}.png")
+        name = f"sweep_{key.replace('.', '_').replace(':', '_')}.png"
+        save_figure(fig, out / name)
+        wrote.append(name)
     if len(spec.grid) == 2 and len(spec.policies) >= 2:
-        _gain_maps(out, spec, df)
+        wrote += _gain_maps(out, spec, df[df["error"] == ""])
+    return wrote
+
+
+#: the unit of a scenario key, by how its name ends (the scenario's keys carry their units)
+_UNITS = (
+    ("_veh_km", "veh/km"),
+    ("_veh_h", "veh/h"),
+    ("_veh_s", "veh/s"),
+    ("_m_s", "m/s"),
+    ("_kmh", "km/h"),
+    ("_per_min", "1/min"),
+    ("_per_s", "1/s"),
+    ("_per_veh", "1/veh"),
+    ("_veh", "veh"),
+    ("_s", "s"),
+    ("_m", "m"),
+)
+_DIMENSIONLESS = {
+    "compliance": "share of drivers, 0–1",
+    "xi": "–",
+    "gamma": "–",
+    "noise_cv": "coefficient of variation, –",
+    "tolerance": "–",
+    "u_min": "–",
+}
+_COUNTS = {"particles", "iterations", "patience", "cells", "grid", "arterial_lanes", "max_per_od", "seed"}
+
+
+def axis_label(key: str) -> str:
+    """The x-axis label of grid key ``key``, with its unit: ``regions.SR1.critical_accumulation_veh (veh)``,
+    ``demand.scale (× the scenario's demand)``; ``plant:`` / ``controller:`` keys say whose."""
+    whose = ""
+    for prefix, what in ((PLANT_ONLY, "plant only"), (CONTROLLER_ONLY, "controller's model only")):
+        if key.startswith(prefix):
+            key, whose = key[len(prefix) :], f"; {what}"
+    if key.endswith("*"):
+        return f"{key} (× the scenario's value{whose})"
+    if key == "demand.scale":
+        return f"demand.scale (× the scenario's demand{whose})"
+    last = key.rsplit(".", 1)[-1]
+    unit = _DIMENSIONLESS.get(last) or ("count" if last in _COUNTS else None)
+    if unit is None:
+        unit = next((u for suffix, u in _UNITS if last.endswith(suffix)), None)
+    if unit is None:
+        return f"{key} ({whose[2:]})" if whose else key
+    return f"{key} ({unit}{whose})"
+
+
+_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "<", ">", "h")
+_READOUT_MAX = 8  # values of a key up to which the figure has a table of them
+
+
+def key_figure(spec: SweepSpec, df, key: str):
+    """TTS against the values of grid key ``key`` (a matplotlib figure; None where no run succeeded): one series
+    per policy, a marker at each value swept (the mean over the seeds and the other keys' values, with their
+    range as a bar where there is more than one run), joined by a thin dotted line only where there are three or
+    more numeric values (two points joined would show an interpolation nobody measured); values that are not
+    numbers are categories, side by side. Up to :data:`_READOUT_MAX` values a table under the plot reads out
+    each mean (``failed`` where every run failed)."""
+    import textwrap
+
+    import numpy as np
+    from matplotlib.ticker import StrMethodFormatter
+
+    from mixflow.plotting import _plt
+
+    ok = df[df["error"] == ""] if "error" in df else df
+    if key not in ok or ok["tts_veh_h"].notna().sum() == 0:
+        return None
+    values = list(dict(spec.grid)[key])
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    pos = {v: (float(v) if numeric else float(i)) for i, v in enumerate(values)}
+    pols = list(dict.fromkeys([*spec.policies, *ok["policy"]]))
+    readout = len(values) <= _READOUT_MAX
+    plt = _plt()
+    fig = plt.figure(figsize=(6.4, 3.6 + (0.24 * (len(pols) + 1) if readout else 0.0)), layout="constrained")
+    if readout:
+        gs = fig.add_gridspec(2, 1, height_ratios=[3.4, 0.3 * (len(pols) + 1)])
+        ax, tab = fig.add_subplot(gs[0]), fig.add_subplot(gs[1])
+    else:
+        ax, tab = fig.add_subplot(), None
+    # the policies side by side at each value, so that neither their markers nor their bars hide each other
+    xs = sorted(set(pos.values()))
+    spacing = min(np.diff(xs)) if len(xs) > 1 else (abs(xs[0]) or 1.0)
+    dodge = spacing * (min(0.25, 0.6 / len(pols)) if not numeric else min(0.06, 0.24 / len(pols)))
+    table, ranged = [], False
+    for i, pol in enumerate(pols):
+        colour = f"C{i % 10}"
+        g = ok[ok["policy"] == pol]
+        stats = g.groupby(key, sort=False)["tts_veh_h"].agg(["mean", "min", "max", "count"])
+        have = [v for v in values if v in stats.index]
+        cells = [f"{stats.loc[v, 'mean']:,.0f}" if v in stats.index else "failed" for v in values]
+        table.append(cells)
+        label = pol.upper() if have else f"{pol.upper()} (every run failed)"
+        if not have:
+            ax.plot([], [], ls="none", marker=_MARKERS[i % len(_MARKERS)], color=colour, label=label)
+            continue
+        x = np.array([pos[v] for v in have]) + (i - (len(pols) - 1) / 2) * dodge
+        mean = stats.loc[have, "mean"].to_numpy(float)
+        lo, hi = stats.loc[have, "min"].to_numpy(float), stats.loc[have, "max"].to_numpy(float)
+        joined = numeric and len(have) >= 3
+        ax.plot(x, mean, ls=":" if joined else "none", lw=0.8, color=colour, marker=_MARKERS[i % len(_MARKERS)],
+                ms=8, mec="white", mew=0.8, label=label, zorder=3)  # fmt: skip
+        if (hi > lo).any():  # seeds or other keys' values that differ
+            ranged = True
+            ax.errorbar(x, mean, yerr=[mean - lo, hi - mean], fmt="none", ecolor=colour, elinewidth=1.0, capsize=3)
+    ax.set_xlabel(axis_label(key))
+    ax.set_ylabel("TTS (veh h)")
+    ax.ticklabel_format(axis="y", style="plain", useOffset=False)
+    measured = [v for v in values if v in set(ok[key])]  # a value whose runs all failed is in the table only
+    if not numeric or len(measured) <= 12:
+        ax.set_xticks([pos[v] for v in measured], [_fmt(v) for v in measured])
+    ax.margins(x=0.18 if len(values) <= 3 else 0.06, y=0.15)
+    if not numeric:
+        ax.set_xlim(-0.5, len(values) - 0.5)
+    elif len(values) == 1:
+        half = 0.5 * abs(pos[values[0]]) or 0.5
+        ax.set_xlim(pos[values[0]] - half, pos[values[0]] + half)
+    ax.grid(axis="y", lw=0.4, alpha=0.5)
+    span = float(ok["tts_veh_h"].max() - ok["tts_veh_h"].min())
+    if span >= 10.0:  # thousands separated; a smaller span keeps the plain labels' decimals
+        ax.yaxis.set_major_formatter(StrMethodFormatter("{x:,.0f}"))
+    others = [k for k, _ in spec.grid if k != key]
+    what = ([f"{spec.seeds} seeds"] if spec.seeds > 1 else []) + [f"every {k}" for k in others]
+    title = f"TTS against {key}: " + (f"mean over {' and '.join(what)}" if what else "one run per value")
+    title += "; bars: their range" if ranged else ""
+    title += "; failed runs left out" if len(ok) < len(df) else ""
+    ax.set_title(textwrap.fill(title, 100), fontsize=8.5, loc="left")
+    ax.legend(fontsize=8, title="policy", title_fontsize=8)
+    if tab is not None:
+        tab.axis("off")
+        t = tab.table(
+            cellText=table,
+            rowLabels=[p.upper() for p in pols],
+            colLabels=[_fmt(v) for v in values],
+            loc="center",
+            cellLoc="center",
+        )
+        t.auto_set_font_size(False)
+        t.set_fontsize(8)
+        for i in range(len(pols)):
+            t[i + 1, -1].get_text().set_color(f"C{i % 10}")
+        tab.set_title(f"TTS (veh h) at each value of {key}", fontsize=8, loc="left")
+    return fig
 
 
 def gain_tables(spec: SweepSpec, df) -> list[tuple[str, str, object]]:
@@ -439,7 +623,7 @@ def _fmt(x) -> str:
     return f"{x:g}" if isinstance(x, int | float) and not isinstance(x, bool) else str(x)
 
 
-def _gain_maps(out: Path, spec: SweepSpec, df) -> None:
+def _gain_maps(out: Path, spec: SweepSpec, df) -> list[str]:
     """``sweep_gains.png`` (a heat map per comparison of :func:`gain_tables`) and ``sweep_gains.md``."""
     import numpy as np
 
@@ -471,3 +655,4 @@ def _gain_maps(out: Path, spec: SweepSpec, df) -> None:
             md.append(f"| {_fmt(a)} | {cells} |")
     save_figure(fig, out / "sweep_gains.png")
     write_text(out / "sweep_gains.md", "\n".join(md) + "\n")
+    return ["sweep_gains.md", "sweep_gains.png"]

@@ -196,9 +196,9 @@ def compact_model(spec: NetworkSpec) -> CompactModel:
     full = T.slot[first_full]
     slot["next"] = np.where(full["next"] >= 0, slot_of[np.maximum(full["next"], 0)], -1)
     f_of_cell = T.cell["offramp"][full["cell"]]
-    slot["offramp_cls"] = np.where(
-        full["offramp_cls"] >= 0, off_of[np.maximum(f_of_cell, 0), np.maximum(full["offramp_cls"], 0)], -1
-    )
+    diverging = full["offramp_cls"] >= 0  # (none where the network has no off-ramp)
+    slot["offramp_cls"] = -1
+    slot["offramp_cls"][diverging] = off_of[f_of_cell[diverging], full["offramp_cls"][diverging]]
 
     cell = np.array(T.cell, CELL)
     cell["slot0"], cell["slot1"] = slot0, slot1

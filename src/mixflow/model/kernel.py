@@ -845,11 +845,18 @@ def _gather(S, pid, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
     """Copy the block's particles' state into its lanes: [element, lane]."""
     for ln in range(pid.shape[0]):
         p = pid[ln]
-        nb[:, ln] = n[p]
-        Konb[:, :, ln] = Kon[p]
-        Koffb[:, :, ln] = Koff[p]
-        queueb[:, ln] = queue[p]
-        cumb[:, ln] = cum[p]
+        for i in range(nb.shape[0]):
+            nb[i, ln] = n[p, i]
+        for i in range(Konb.shape[0]):
+            for j in range(Konb.shape[1]):
+                Konb[i, j, ln] = Kon[p, i, j]
+        for i in range(Koffb.shape[0]):
+            for j in range(Koffb.shape[1]):
+                Koffb[i, j, ln] = Koff[p, i, j]
+        for i in range(queueb.shape[0]):
+            queueb[i, ln] = queue[p, i]
+        for i in range(cumb.shape[0]):
+            cumb[i, ln] = cum[p, i]
         for sl in range(S.slot.shape[0]):
             slot[sl, SW.density, ln] = K[p, S.slot[sl].cell, S.slot[sl].cls]
 
@@ -859,11 +866,18 @@ def _scatter(S, p0, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
     """Copy the lanes of the block's own particles (not the padding) back into the state."""
     for ln in range(min(nb.shape[1], n.shape[0] - p0)):
         p = p0 + ln
-        n[p] = nb[:, ln]
-        Kon[p] = Konb[:, :, ln]
-        Koff[p] = Koffb[:, :, ln]
-        queue[p] = queueb[:, ln]
-        cum[p] = cumb[:, ln]
+        for i in range(nb.shape[0]):
+            n[p, i] = nb[i, ln]
+        for i in range(Konb.shape[0]):
+            for j in range(Konb.shape[1]):
+                Kon[p, i, j] = Konb[i, j, ln]
+        for i in range(Koffb.shape[0]):
+            for j in range(Koffb.shape[1]):
+                Koff[p, i, j] = Koffb[i, j, ln]
+        for i in range(queueb.shape[0]):
+            queue[p, i] = queueb[i, ln]
+        for i in range(cumb.shape[0]):
+            cum[p, i] = cumb[i, ln]
         for sl in range(S.slot.shape[0]):
             K[p, S.slot[sl].cell, S.slot[sl].cls] = slot[sl, SW.density, ln]
 
@@ -925,8 +939,8 @@ def _steps(S, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec,
                 err_b[ln] = e
 
 
-@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
-def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+@njit(inline="always")
+def _block_body(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
     ``dem.shape[0]`` steps in place (:func:`_steps`); set their TTS (veh*s) and max |conservation error|.
     Lanes past the last particle repeat it (their results are dropped)."""
@@ -954,6 +968,12 @@ def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, 
         err[p0 + ln] = sums[1][ln]
 
 
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
+def _block(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """:func:`_block_body` as a function of its own: what each thread of :func:`_rollout_parallel` calls."""
+    _block_body(S, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err)
+
+
 @njit(inline="always")
 def _records(T):
     """The tables of :func:`mixflow.model.tables.kernel_arguments` with their bytes viewed as records again."""
@@ -965,13 +985,13 @@ def _records(T):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
 def _rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance every particle (row), ``len(lanes)`` at a time. State arrays are updated in place."""
     S = _records(T)
     W = len(lanes)
     for b in range(-(-n.shape[0] // W)):
-        _block(S, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
+        _block_body(S, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")

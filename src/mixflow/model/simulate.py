@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,7 +13,7 @@ from mixflow.model.records import record_layout, record_offsets
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
-__all__ = ["Rollout", "simulate", "ENGINES", "LANES", "lanes_for"]
+__all__ = ["Rollout", "simulate", "ENGINES", "LANES", "lanes_for", "Kernel", "kernel_for"]
 
 ENGINES = ("numba", "numpy")
 
@@ -54,6 +55,25 @@ LANES = (1, 5, 10)
 _BLOCK_COST = {1: 1.0, 5: 2.6, 10: 4.6}
 
 
+class Kernel(NamedTuple):
+    """One compiled variant of the kernel: ``parallel`` (blocks spread over threads) and ``lanes`` (W)."""
+
+    parallel: bool
+    lanes: int
+
+
+def kernel_for(P: int, parallel: bool | None = None, lanes: int | None = None, threads: int | None = None) -> Kernel:
+    """The kernel :func:`mixflow.model.simulate.simulate` runs for P particles (``parallel`` None: from 8
+    particles on where there are several cores; ``lanes`` None: :func:`~mixflow.model.simulate.lanes_for`)."""
+    if parallel is None:
+        parallel = P >= 8 and (os.cpu_count() or 1) > 1
+    if threads is None:
+        import numba
+
+        threads = numba.get_num_threads()
+    return Kernel(bool(parallel), lanes_for(P, threads if parallel else 1, lanes))
+
+
 def lanes_for(P: int, threads: int, lanes: int | None = None) -> int:
     """The kernel's lane count for P particles on ``threads`` threads, unless ``lanes`` is given.
 
@@ -76,6 +96,27 @@ def lanes_for(P: int, threads: int, lanes: int | None = None) -> int:
         return -(-blocks // threads) * _BLOCK_COST[W]
 
     return min(LANES, key=lambda W: (busiest(W), -W))
+
+
+def _arguments(tables, st, ctrl, spc, demand, mu, eps, record, rec, tts, err, offsets, lanes) -> tuple:
+    """The compiled kernel's arguments, in its order (mixflow.model.kernel.rollout_serial)."""
+    return (tables, (0,) * lanes, offsets, st.n, st.K, st.Kon, st.Koff, st.queue, st.cum, ctrl, spc, demand, mu, eps,
+            bool(record), rec, tts, err)  # fmt: skip
+
+
+def kernel_arguments_for(spec: NetworkSpec, state: State, ctrl: np.ndarray, demand: np.ndarray, lanes: int) -> tuple:
+    """The arguments of a call of the kernel with ``lanes`` lanes, as :func:`simulate` makes them (their types
+    are the compiled signature's: mixflow.model.compiled)."""
+    from mixflow.model.tables import kernel_arguments
+
+    P, n = state.batch, demand.shape[0]
+    ctrl = np.array(ctrl, dtype=np.float64, order="C")
+    demand = np.array(demand, dtype=np.float64, order="C")
+    eps = np.zeros(len(spec.od_pairs))
+    offsets = record_offsets(spec)
+    rec = np.zeros((P, n, offsets.width))
+    return _arguments(kernel_arguments(spec), state.copy(), ctrl, spec.steps_per_control, demand, spec.mu_per_s,
+                      eps, False, rec, np.zeros(P), np.zeros(P), offsets, lanes)  # fmt: skip
 
 
 def simulate(
@@ -148,8 +189,6 @@ def simulate(
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
         return Rollout(st, tts, err, rec if record else None)
 
-    import numba
-
     from mixflow.model import kernel
     from mixflow.model.tables import kernel_arguments
 
@@ -161,31 +200,10 @@ def simulate(
     else:
         st = state.copy()
         tables = kernel_arguments(spec)
-    offsets = record_offsets(spec)
-    rec = np.zeros((P, n_steps if record else 1, offsets.width))
+    rec = np.zeros((P, n_steps if record else 1, record_offsets(spec).width))
     tts = np.zeros(P)
     err = np.zeros(P)
-    if parallel is None:
-        parallel = P >= 8 and (os.cpu_count() or 1) > 1
-    fn = kernel.rollout_parallel if parallel else kernel.rollout_serial
-    fn(
-        tables,
-        (0,) * lanes_for(P, numba.get_num_threads() if parallel else 1, lanes),
-        offsets,
-        st.n,
-        st.K,
-        st.Kon,
-        st.Koff,
-        st.queue,
-        st.cum,
-        ctrl,
-        spc,
-        demand,
-        mu,
-        eps,
-        bool(record),
-        rec,
-        tts,
-        err,
-    )
+    k = kernel_for(P, parallel, lanes)
+    fn = kernel.rollout_parallel if k.parallel else kernel.rollout_serial
+    fn(*_arguments(tables, st, ctrl, spc, demand, mu, eps, record, rec, tts, err, record_offsets(spec), k.lanes))
     return Rollout(None if compact else st, tts, err, rec if record else None)

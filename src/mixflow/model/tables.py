@@ -182,6 +182,15 @@ def readonly(a, dtype=None):
     return a
 
 
+def _origin_region(first_leg, leg_region) -> np.ndarray:
+    """Each route's origin region: the region of its first leg, -1 for a route without one (expressway only)."""
+    first_leg, leg_region = np.asarray(first_leg, np.int64), np.asarray(leg_region, np.int64)
+    out = np.full(first_leg.shape, -1, np.int64)
+    has = first_leg >= 0
+    out[has] = leg_region[first_leg[has]]
+    return out
+
+
 @lru_cache(maxsize=64)
 def kernel_tables(spec: NetworkSpec) -> KernelTables:
     """The tables of ``spec`` (built once per spec)."""
@@ -264,7 +273,7 @@ def kernel_tables(spec: NetworkSpec) -> KernelTables:
             offramp=A.y_offramp,
             origin_exp=A.y_origin_exp,
             first_slot=_where(starts_upstream, A.y_first_slot),
-            origin_region=np.where(np.asarray(A.y_first_leg) >= 0, np.asarray(A.leg_region)[A.y_first_leg], -1),
+            origin_region=_origin_region(A.y_first_leg, A.leg_region),
         ),
         od=_table(OD, len(A.d_nroutes), nroutes=A.d_nroutes, route0=A.d_route0, goff=A.d_goff),
         o_cls_slot=_uncls(A.o_cls_slot, A.o_ncls),

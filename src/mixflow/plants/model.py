@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixflow.model.compiled import Kernel
 from mixflow.model.records import NonFiniteError, check_finite, record_layout
 from mixflow.model.simulate import simulate
 from mixflow.model.spec import NetworkSpec
@@ -22,6 +23,7 @@ class ModelPlant(PlantBase):
     """
 
     name = "model"
+    kernels = (Kernel(parallel=False, lanes=1),)  # one particle (mixflow.model.compiled.needed)
 
     def __init__(
         self,

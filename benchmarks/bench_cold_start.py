@@ -1,0 +1,120 @@
+"""A cold start: the first command on a machine whose compiled model is not there yet, against a warm one.
+
+Each repeat runs ``mixflow run SCENARIO --policy POLICY`` twice in fresh processes with an empty numba
+cache of its own (``NUMBA_CACHE_DIR``, a temporary folder: what a new install has), first cold, then
+warm from what the first compiled, and prints the medians of the whole command's wall time (the
+process measured from outside) and of the parts its ``summary.json`` reports (``timing``: start,
+scenario, compiled model, simulation, writing). ``--kernels`` times instead the compilation of each
+kernel alone (``mixflow.model.compiled.ensure``, one fresh process and cache each): the estimates
+``mixflow.model.compiled.COMPILE_S`` says before compiling.
+
+    python benchmarks/bench_cold_start.py [--repeats 3] [--policy ngnc] [--scenario paper] [--json]
+    python benchmarks/bench_cold_start.py --kernels [--repeats 3]
+
+Read the figures on an idle machine: a compile takes one core each (two kernels two cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "src"), os.environ.get("PYTHONPATH")]))}
+PARTS = ("start_s", "scenario_s", "compile_s", "simulation_s", "writing_s")
+
+
+def run(cache: Path, out: Path, scenario: str, policy: str, extra: list[str]) -> dict:
+    """One ``mixflow run`` in a fresh process with numba's cache in ``cache``: its wall time and summary."""
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "mixflow.cli", "run", scenario, "--policy", policy, "--out", str(out), "--no-progress"]
+        + extra,
+        env={**ENV, "NUMBA_CACHE_DIR": str(cache)},
+        capture_output=True,
+        text=True,
+    )
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        sys.exit(f"bench_cold_start: mixflow run failed:\n{proc.stderr[-2000:]}")
+    s = json.loads((out / "summary.json").read_text())
+    return {"wall_s": wall, **{k: s["timing"][k] for k in PARTS}}
+
+
+def compile_kernel(cache: Path, parallel: bool, lanes: int) -> float:
+    """Seconds to compile one kernel into the empty cache ``cache``, in a fresh process (its imports not counted)."""
+    code = (
+        "import time, mixflow.scenarios; from mixflow.model import compiled as C; "
+        "from mixflow.model.spec import compile_spec; spec = compile_spec(mixflow.scenarios.paper()); "
+        f"t = time.perf_counter(); C._compile(spec, C.Kernel({parallel}, {lanes})); print(time.perf_counter() - t)"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-W", "ignore", "-c", code],
+        env={**ENV, "NUMBA_CACHE_DIR": str(cache)},
+        capture_output=True,
+        text=True,
+    )
+    if proc.returncode:
+        sys.exit(f"bench_cold_start: compiling failed:\n{proc.stderr[-2000:]}")
+    return float(proc.stdout.split()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--scenario", default="paper", help="a scenario file or name (default: paper)")
+    ap.add_argument("--policy", default="ngnc")
+    ap.add_argument("--no-plots", action="store_true", help="leave the figures out of both runs")
+    ap.add_argument("--kernels", action="store_true", help="time each kernel's compilation alone")
+    ap.add_argument("--json", action="store_true", help="print the medians as one JSON object")
+    args = ap.parse_args()
+    if args.kernels:
+        from mixflow.model.compiled import COMPILE_S
+
+        rows = {}
+        for k in COMPILE_S:
+            times = []
+            for _ in range(args.repeats):
+                with tempfile.TemporaryDirectory() as tmp:
+                    times.append(compile_kernel(Path(tmp), k.parallel, k.lanes))
+            rows[f"{'parallel' if k.parallel else 'serial'}, {k.lanes} lanes"] = statistics.median(times)
+        if args.json:
+            print(json.dumps(rows))
+            return
+        print(f"compiling each kernel alone, one fresh process and cache each, median of {args.repeats}:")
+        for name, t in rows.items():
+            print(f"  {name:<22}{t:8.1f} s")
+        return
+    extra = ["--no-plots"] if args.no_plots else []
+    cold, warm = [], []
+    for _ in range(args.repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            cold.append(run(tmp / "cache", tmp / "cold", args.scenario, args.policy, extra))
+            warm.append(run(tmp / "cache", tmp / "warm", args.scenario, args.policy, extra))
+    med = {
+        name: {k: statistics.median(r[k] for r in rows) for k in ("wall_s", *PARTS)}
+        for name, rows in (("cold", cold), ("warm", warm))
+    }
+    if args.json:
+        print(json.dumps(med))
+        return
+    print(
+        f"mixflow run {args.scenario} --policy {args.policy}{' --no-plots' if args.no_plots else ''}, a fresh "
+        f"process and numba cache each, median of {args.repeats} (s):"
+    )
+    print(f"{'':6}{'whole':>8}" + "".join(f"{k[:-2]:>12}" for k in PARTS))
+    for name, m in med.items():
+        print(f"{name:6}{m['wall_s']:8.1f}" + "".join(f"{m[k]:12.2f}" for k in PARTS))
+    print(f"cold / warm: {med['cold']['wall_s'] / med['warm']['wall_s']:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
