@@ -43,7 +43,7 @@ CALL = re.compile(r"^(\s+)(?:[\w, ]+= )?(_[a-z_]+)\((.*)\)(\s+#.*)?$")
 
 def stages(src: str) -> list[str]:
     """The stages ``_steps`` calls on every step (not the record's, which run only when recording)."""
-    body = src[src.index("def _steps(") : src.index("@njit(cache=True", src.index("def _steps("))]
+    body = src[src.index("def _steps(") : src.index("\n@njit", src.index("def _steps("))]
     names = [m.group(2) for m in map(CALL.match, body.splitlines()) if m]
     return [n for n in dict.fromkeys(names) if not n.startswith(("_record", "_conservation", "_gather", "_scatter"))]
 
@@ -51,7 +51,7 @@ def stages(src: str) -> list[str]:
 def variant(src: str, stage: str, extra: int) -> str:
     """The kernel's source with ``stage`` called ``1 + extra`` times in ``_steps``."""
     i = src.index("def _steps(")
-    j = src.index("@njit(cache=True", i)
+    j = src.index("\n@njit", i) + 1
     out = []
     for line in src[i:j].splitlines():
         out.append(line)

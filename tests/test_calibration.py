@@ -30,7 +30,7 @@ from mixflow.calibration.stats import (
 from mixflow.cli import main
 from mixflow.scenario import ScenarioError, load_scenario, scenario_to_dict
 
-from .conftest import PAPER, SUBPROCESS_ENV, sumo_or_skip
+from .conftest import PAPER, ROOT, SUBPROCESS_ENV, sumo_or_skip
 
 # --------------------------------------------------------------------------- eq. (13) and its fit
 
@@ -283,7 +283,7 @@ def test_calibrate_without_sumo_exits_2_with_one_line(monkeypatch, tmp_path, cap
     err = capsys.readouterr().err
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith("mixflow: ")
-    assert "pip install -e '.[sumo]'" in err
+    assert f"pip install -e '{ROOT}[sumo]'" in err  # (a checkout: the hint installs into it)
     assert not (tmp_path / "c").exists()  # checked before doing anything
 
 

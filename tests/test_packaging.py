@@ -68,8 +68,8 @@ def test_the_wheel_holds_every_module_and_scenario(wheel):
     assert not any(n.startswith(("tests/", "scripts/", "benchmarks/")) for n in names)
 
 
-def test_the_installed_wheel_loads_the_paper_scenario(wheel, tmp_path):
-    site = tmp_path / "site"
+def _install(wheel: Path, site: Path) -> Path:
+    """The wheel installed into the folder ``site`` (put it on PYTHONPATH to use it)."""
     r = subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site), str(wheel)],
         capture_output=True,
@@ -77,6 +77,11 @@ def test_the_installed_wheel_loads_the_paper_scenario(wheel, tmp_path):
         timeout=300,
     )
     assert r.returncode == 0, r.stderr[-3000:]
+    return site
+
+
+def test_the_installed_wheel_loads_the_paper_scenario(wheel, tmp_path):
+    site = _install(wheel, tmp_path / "site")
     code = (
         "import mixflow, mixflow.scenarios as s; print(mixflow.__file__); "
         "sc = s.paper(); print(sc.meta.name, len(sc.regions), len(s.names()))"
@@ -89,3 +94,22 @@ def test_the_installed_wheel_loads_the_paper_scenario(wheel, tmp_path):
     name, n_regions, n_scenarios = line.split()
     assert int(n_regions) == 2
     assert int(n_scenarios) == len(list((ROOT / "scenarios").rglob("*.toml")))
+
+
+def test_the_installed_wheel_takes_scenario_names_and_gives_its_own_install_hints(wheel, tmp_path):
+    """From a package (not a checkout): `mixflow check paper` finds the packaged scenario by name, `mixflow
+    scenarios` lists it, and a missing extra's hint is `pip install 'mixflow[EXTRA]'` (not a checkout's -e)."""
+    site = _install(wheel, tmp_path / "site")
+    env = {**os.environ, "PYTHONPATH": str(site)}
+
+    def cli(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "mixflow.cli", *args], cwd=tmp_path, env=env, capture_output=True, text=True
+        )
+
+    r = cli("check", "paper")
+    assert r.returncode == 0 and r.stdout.startswith(str(site)), r.stderr[-2000:]
+    assert "  readings/queue-aware-mu-per-s " in cli("scenarios").stdout
+    code = "from mixflow.errors import install_hint; print(install_hint('sumo'))"
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert r.stdout.strip() == "pip install 'mixflow[sumo]'", r.stderr

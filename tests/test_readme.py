@@ -49,6 +49,12 @@ def scratch(tmp_path_factory) -> Path:
         shutil.copy2(cached, target)
     venv = Path(sys.prefix)
     (dst / ".venv").symlink_to(venv)  # tasks.py finds its environment installed for this pyproject.toml
+    # a repository of its own, to tell afterwards what the README's commands left outside .gitignore
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
+    subprocess.run(["git", "init", "-q"], cwd=dst, check=True)
+    (dst / ".git" / "info" / "exclude").write_text(".venv\n")  # (the link above: this test's, not the README's)
+    subprocess.run([*git, "add", "-A"], cwd=dst, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "clone"], cwd=dst, check=True)
     return dst
 
 
@@ -167,3 +173,12 @@ def test_the_scenario_table_lists_every_key():
 def test_readme_toml_blocks_parse():
     for body in blocks("toml"):
         tomllib.loads(body)
+
+
+def test_the_readme_leaves_nothing_untracked(scratch):
+    """After every block above ran (this module's tests run in order): what the commands wrote is under out/
+    or another ignored folder, nothing is left in the repository beside the files git tracks."""
+    r = subprocess.run(
+        ["git", "status", "--porcelain", "--untracked-files=all"], cwd=scratch, capture_output=True, text=True
+    )
+    assert r.returncode == 0 and r.stdout == "", r.stdout

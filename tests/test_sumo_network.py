@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import random
 import subprocess
 import sys
@@ -149,6 +150,10 @@ def test_sumo_net_command(tmp_path):
     r = _cli("sumo-net", str(SCENARIOS["paper"]), "--out", str(tmp_path / "net"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "net" / "paper.net.xml").exists() and "paper.net.xml" in r.stdout
+    manifest = json.loads((tmp_path / "net" / "manifest.json").read_text())  # written last, every file in it
+    on_disk = sorted(p.name for p in (tmp_path / "net").iterdir() if p.name != "manifest.json")
+    assert sorted(manifest["files"]) == on_disk
+    assert "sumo-net" in manifest["command"] and f"wrote {tmp_path / 'net'}/: " in r.stdout
 
 
 # --------------------------------------------------------------------------- the built network

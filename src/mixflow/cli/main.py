@@ -336,12 +336,18 @@ def cmd_sumo_net(args) -> int:
         raise UsageError(str(exc)) from None
     except OSError as exc:
         raise UsageError(f"{args.out}: --out: {exc.strerror or exc}") from None
+    from mixflow.outdir import command_line, write_manifest
+
+    stem = net.name[: -len(".net.xml")]
+    files = sorted(p.name for p in Path(args.out).iterdir() if p.is_file() and p.name.startswith(f"{stem}."))
+    write_manifest(Path(args.out), command=command_line(), files=files, extra={"scenario": args.scenario})
     n_cells = sum(len(cw.edges) for cw in lay.carriageways.values())
     print(
         f"wrote {net}: {len(lay.regions)} signalised grids, {len(lay.gates)} gated boundary directions, "
         f"{len(lay.carriageways)} carriageways ({n_cells} cells), {len(lay.onramps)} metered on-ramps, "
         f"{len(lay.offramps)} off-ramps"
     )
+    print(f"wrote {args.out}/: " + ", ".join([*files, "manifest.json"]))
     return 0
 
 

@@ -93,24 +93,29 @@ def _arguments(spec, k: Kernel) -> tuple:
     )
 
 
+_LOADED: set[Kernel] = set()  # in this process (a kernel's signature does not depend on the network)
+
+
 def _load(spec, k: Kernel) -> bool | None:
     """Load kernel ``k`` into its dispatcher from numba's cache: True if it is there (or already loaded), False
     if it must be compiled, None where this numba's internals are not the ones this was written for."""
+    if k in _LOADED:
+        return True
     try:
         from numba.core.compiler_lock import global_compiler_lock
 
         disp = _dispatcher(k)
         sig = tuple(disp.typeof_pyval(a) for a in _arguments(spec, k))
         with global_compiler_lock:
-            if sig in disp.overloads:
-                return True
-            cres = disp._cache.load_overload(sig, disp.targetctx)  # as Dispatcher.compile does, compiling nothing
-            if cres is None:
-                return False
-            if not cres.objectmode:
-                disp.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
-            disp.add_overload(cres)
-            return True
+            if sig not in disp.overloads:
+                cres = disp._cache.load_overload(sig, disp.targetctx)  # as Dispatcher.compile does, compiling nothing
+                if cres is None:
+                    return False
+                if not cres.objectmode:
+                    disp.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
+                disp.add_overload(cres)
+        _LOADED.add(k)
+        return True
     except (AttributeError, TypeError, ImportError):  # another numba: the kernels compile on first use instead
         return None
 
