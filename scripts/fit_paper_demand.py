@@ -16,6 +16,7 @@ mu per minute or per second, and Table II's region columns (``meta.paper_table2_
 ``M+F`` (every vehicle leaving the arterial network) or ``M`` (eqs. 14-15 alone), which is the
 flow the fit aims at. ``--write`` writes the scenario with the fitted demand to a new file;
 ``--update`` rewrites the demand numbers of ``--scenario`` in place, keeping its comments.
+It needs SciPy (the optional extra ``optimisers``, which the test environment has).
 """
 
 from __future__ import annotations

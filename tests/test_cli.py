@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -237,7 +238,15 @@ def test_compiling_is_counted_apart_from_the_run_and_its_decisions(monkeypatch, 
 
     monkeypatch.setattr(compiled, "_load", load)
     monkeypatch.setattr(compiled, "_compile", compile_)
-    monkeypatch.setattr(compiled, "_compile_in_children", lambda ks: [compile_(compiled._any_spec(), k) for k in ks])
+    monkeypatch.setattr(compiled, "_compile_in_thread", compile_)  # (a thread would not see the clock move)
+
+    @contextlib.contextmanager
+    def children(ks):  # the children's compiling, here
+        yield
+        for k in ks:
+            compile_(compiled._any_spec(), k)
+
+    monkeypatch.setattr(compiled, "_children", children)
     s = run_policy(small_spec, "ncgc", progress=False).summary()
     kernels = sorted({compiled.Kernel(False, 1), compiled.kernel_for(small_spec.scenario.control.mpc.particles)})
     assert seen == kernels  # the plant's and the swarm's, each looked for once

@@ -7,9 +7,9 @@ second or two. A run uses one kernel per (serial or parallel, lane count) pair, 
 model plant advances one particle (serial, 1 lane), the MPC a swarm (:func:`kernel_for`).
 
 * :func:`ensure` loads the kernels a run needs and compiles those this machine does not have yet, saying
-  so on stderr first ("compiling the model for this machine, once: ..."), in child processes, one per core
-  and kernel: a CGC run's two kernels take the time of the slower one, not of both, and Ctrl-C ends the
-  compilation at once.
+  so on stderr first ("compiling the model for this machine, once: ..."), side by side, one per core (the
+  first in this process, the others in child processes): a CGC run's two kernels take the time of the
+  slower one, not of both, and Ctrl-C ends the compilation at once.
 * :class:`CompileClock` counts the seconds spent compiling the kernels while it is open, and says so as
   each begins: a run keeps compilation apart from simulation even where a kernel was not foreseen.
 
@@ -33,7 +33,7 @@ MPC_POLICIES = ("cgc", "ncgc")  # the policies that predict with the model (mixf
 
 #: seconds to compile each kernel on an idle 2-core machine (``python benchmarks/bench_cold_start.py``,
 #: medians), for the estimate said before compiling; other kernels are estimated from the nearest
-COMPILE_S = {Kernel(False, 1): 35.0, Kernel(False, 5): 50.0, Kernel(True, 10): 75.0}
+COMPILE_S = {Kernel(False, 1): 21.0, Kernel(False, 5): 24.0, Kernel(True, 10): 46.0}
 
 
 def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
@@ -157,9 +157,9 @@ def _compile_in_child(k: tuple) -> None:
 
 def ensure(spec, kernels, *, jobs: int | None = None, announce: bool = True) -> float:
     """Load ``kernels`` (:class:`Kernel`) for ``spec`` (None: any, the kernels' types do not depend on the
-    network), compiling those numba's cache lacks; return the seconds it took. They compile in child processes
-    that end with this one, ``jobs`` at a time (default: the cores). Says what it compiles, and about how long
-    that takes, on stderr first (unless ``announce`` is False)."""
+    network), compiling those numba's cache lacks; return the seconds it took. They compile ``jobs`` at a time
+    (default: the cores), one in this process and the others in child processes that end with this one. Says
+    what it compiles, and about how long that takes, on stderr first (unless ``announce`` is False)."""
     t0 = time.perf_counter()
     kernels = sorted(set(kernels))
     if not kernels:
@@ -178,12 +178,37 @@ def ensure(spec, kernels, *, jobs: int | None = None, announce: bool = True) -> 
             "(later runs load it in a second or two)"
         )
     for i in range(0, len(missing), jobs):
-        _compile_in_children(missing[i : i + jobs])
+        here, *there = missing[i : i + jobs]
+        with _children(there):
+            _compile_in_thread(spec, here)
     for k in missing:  # compiled by a child into the cache: load it (or compile it here if its types differ)
         if not _load(spec, k):
             with _announced():
                 _compile(spec, k)
     return time.perf_counter() - t0
+
+
+def _compile_in_thread(spec, k: Kernel) -> None:
+    """Compile kernel ``k`` in this process, in a thread of its own, and wait for it.
+
+    The thread keeps the waiting (main) thread interruptible: numba compiles through callbacks from LLVM, where a
+    KeyboardInterrupt would be printed and lost; signals reach only the main thread, which on Ctrl-C leaves the
+    thread (a daemon: it ends with the process) and unwinds."""
+    failed: list[BaseException] = []
+
+    def work():
+        try:
+            with _announced():
+                _compile(spec, k)
+        except BaseException as exc:  # noqa: BLE001 - raised again in the waiting thread
+            failed.append(exc)
+
+    t = threading.Thread(target=work, name=f"mixflow-compile-{k.lanes}", daemon=True)
+    t.start()
+    while t.is_alive():
+        t.join(0.2)
+    if failed:
+        raise failed[0]
 
 
 _QUIET = threading.local()
@@ -200,14 +225,13 @@ def _announced():
         _QUIET.on = before
 
 
-def _compile_in_children(kernels) -> None:
-    """Compile ``kernels`` side by side, each in a child process, and wait for them.
+@contextmanager
+def _children(kernels):
+    """Compile ``kernels`` side by side, each in a child process, while the block runs; wait for them at its end.
 
     A child is a fresh interpreter (``python -c``, importing this very package), in a session of its own so that
     Ctrl-C reaches only this process, which then ends the children (and the kernel ends them if this process is
-    killed: :func:`mixflow.procs.popen_kwargs`). Compiling in a child keeps this process interruptible: numba
-    compiles through callbacks from LLVM, where a KeyboardInterrupt is printed and lost. A child that fails
-    leaves its kernel to be compiled here."""
+    killed: :func:`mixflow.procs.popen_kwargs`). A child that fails leaves its kernel to be compiled here."""
     import subprocess
     from pathlib import Path
 
@@ -229,6 +253,7 @@ def _compile_in_children(kernels) -> None:
                     **procs.popen_kwargs(),
                 )
             )
+        yield
         for c in children:
             c.wait()
     finally:
