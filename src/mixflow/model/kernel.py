@@ -21,9 +21,11 @@ One step is a sequence of *stages*, in the order of the paper's sections (the lo
 each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: one record table per
 index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
 fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
-below (``cell[g, CW.total, ln]``), allocated once per block by ``_block``. Stages are inlined into
-the step loop of ``_steps``, which ``_block`` calls once per block, so a batch is still one compiled
-call. Both are compiled with the pipelines of :mod:`mixflow.model.pipeline`: one removes the
+below (``cell[g, CW.total, ln]``), allocated once per block by ``_block_body``. Stages are inlined into
+the step loop of ``_steps``, which a block calls once, so a batch is still one compiled call: the block's
+body is inlined into the serial rollout (a compiled ``_block`` between them cost a whole further LLVM
+optimisation and code generation of the step on a cold cache) and compiled as ``_block`` for each
+thread of the parallel one. Both are compiled with the pipelines of :mod:`mixflow.model.pipeline`: one removes the
 parameter copies that inlining makes (each would cost a reference count per array passed, every
 step), and ``_steps``' also marks its array arguments ``noalias``; lane counts above one are compiled
 with LLVM's SLP vectorizer on (:func:`_slp_vectorized`). Together these make the lane loops SIMD
@@ -842,7 +844,9 @@ def _conservation_error(S, W, ro, rec, k, pid, n, Kon, Koff, queue, cum, slot, t
 # ---------------------------------------------------------------- a block of W particles over the window
 @njit(inline="always")
 def _gather(S, pid, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, cumb):
-    """Copy the block's particles' state into its lanes: [element, lane]."""
+    """Copy the block's particles' state into its lanes: [element, lane]. (Element by element, here and in
+    :func:`_scatter`: a slice assignment makes numba compile the string formatting of its shape-mismatch
+    error, about 7 s of a cold start.)"""
     for ln in range(pid.shape[0]):
         p = pid[ln]
         for i in range(nb.shape[0]):
