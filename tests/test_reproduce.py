@@ -44,6 +44,12 @@ def _check_outputs(out):
     assert "Table II" in md and "Table III" in md and "| NGNC |" in md and "5354" in md
     csv = (out / "tables.csv").read_text().splitlines()
     assert csv[0] == "table,policy,column,ours,paper,difference_pct" and len(csv) == 1 + 2 * 3 * 5
+    manifest = json.loads((out / "manifest.json").read_text())  # every file the folder holds, read from disk
+    on_disk = sorted(
+        p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file() and not p.name.startswith(".")
+    )
+    assert sorted(manifest["files"]) == [f for f in on_disk if f != "manifest.json"]
+    assert "readings.md" in manifest["files"] and any(f.startswith("runs/readings/") for f in manifest["files"])
     return s
 
 

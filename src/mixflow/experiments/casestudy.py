@@ -530,13 +530,10 @@ def write_outputs(scenario: str, data: dict, out: Path, summaries: dict, runs) -
         spec = compile_spec(parse_scenario(json.loads(json.dumps(data))))
     res = {name: _load_result(spec, out / "runs" / name, s) for name, s in summaries.items()}
     from mixflow.experiments import casestudy_plots as cp
-    from mixflow.outdir import write_manifest
+    from mixflow.outdir import command_line, write_folder_manifest
 
-    files = ["tables.md", "tables.csv", "summaries.json"]
     for fname, fig in cp.all_figures(res):
         save_figure(fig, out / fname)
-        files.append(fname)
-    files += [f"runs/{name}/{f}" for name in summaries for f in ("summary.json", "records.npz")]
-    from mixflow.outdir import command_line
-
-    write_manifest(out, command=command_line(), files=files, extra={"scenario": scenario, "runs": list(summaries)})
+    # every file the folder holds (readings.md and the readings' runs too), written last; INCOMPLETE goes after
+    extra = {"scenario": scenario, "runs": list(summaries)}
+    write_folder_manifest(out, command=command_line(), extra=extra, leave_out=("INCOMPLETE",))

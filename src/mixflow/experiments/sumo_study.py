@@ -173,7 +173,7 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
     import os
 
     from mixflow.io import write_json, write_text
-    from mixflow.outdir import command_line, write_manifest
+    from mixflow.outdir import command_line, write_folder_manifest
 
     for name in (*_OUTPUTS, "manifest.json"):
         (out / name).unlink(missing_ok=True)
@@ -206,7 +206,8 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
     write_text(out / "sumo-tables.md", md)
     write_text(out / "sumo-tables.csv", csv)
     _figure(out, study, plant_data)
-    write_manifest(out, command=command_line(), files=list(_OUTPUTS), extra={"runs": sorted(summaries)})
+    # every file the folder holds (the runs' records too), written last; INCOMPLETE goes right after it
+    write_folder_manifest(out, command=command_line(), extra={"runs": sorted(summaries)}, leave_out=("INCOMPLETE",))
     (out / "INCOMPLETE").unlink()
 
 
