@@ -178,7 +178,7 @@ def test_ctrl_c_or_sigterm_during_mpc_exits_quietly_and_writes_nothing(tmp_path,
             os.killpg(p.pid, sig)
         else:
             os.kill(p.pid, sig)
-        rc = p.wait(timeout=60)
+        rc = p.wait(timeout=300)
         err = p.stderr.read().decode()
     finally:
         if p.poll() is None:

@@ -179,7 +179,7 @@ def _calibrate(out: Path, cwd: Path, **kw) -> subprocess.Popen:
     )
 
 
-def _wait_for_sumo(proc: subprocess.Popen, cwd: Path, timeout_s: float = 60.0) -> dict[int, int]:
+def _wait_for_sumo(proc: subprocess.Popen, cwd: Path, timeout_s: float = 300.0) -> dict[int, int]:
     """Wait until ``proc`` has two workers and a SUMO child runs; return all its descendants."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
@@ -189,7 +189,7 @@ def _wait_for_sumo(proc: subprocess.Popen, cwd: Path, timeout_s: float = 60.0) -
         if len(workers) >= 2 and any(_comm(p) == "sumo" for p in found):
             return found
         time.sleep(0.05)
-    pytest.fail("no SUMO run started within a minute")
+    pytest.fail(f"no SUMO run started within {timeout_s:g} s")
 
 
 def _end(proc: subprocess.Popen, seen: dict[int, int]) -> None:
@@ -268,7 +268,8 @@ def _reproduce(out: Path, cwd: Path) -> subprocess.Popen:
     )
 
 
-def _wait_for_workers(proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: float = 60.0) -> dict[int, int]:
+def _wait_for_workers(proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: float = 300.0) -> dict[int, int]:
+    """The workers, once started (a hang guard: a cold numba cache compiles the kernels before they start)."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         assert proc.poll() is None, (cwd / "stderr.txt").read_text()[-2000:]
@@ -276,7 +277,7 @@ def _wait_for_workers(proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: 
         if sum(1 for p in found if _stat(p) and _stat(p)[0] == proc.pid) >= n and (cwd / "rep").exists():
             return found
         time.sleep(0.05)
-    pytest.fail("no workers within a minute")
+    pytest.fail(f"no workers within {timeout_s:g} s")
 
 
 @pytest.mark.parametrize("after_s", [0.1, 0.25, 0.5, 0.8, 1.2, 1.8, 2.5, 4.0])
@@ -321,7 +322,7 @@ def test_ctrl_c_of_reproduce_exits_130_quietly(tmp_path):
         seen = _wait_for_workers(proc, tmp_path)
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
-        assert proc.wait(timeout=60) == 130
+        assert proc.wait(timeout=300) == 130
         assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
         assert _wait_gone(seen, 10.0) == {}
     finally:
