@@ -297,3 +297,121 @@ def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
     capsys.readouterr()
     assert main(argv) == 0
     assert "0 runs to do, 4 finished before" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- route choice, actuators that hold
+
+
+def _variant(scale, horizon_s, **sumo):
+    d = short_paper(horizon_s, scale)
+    d.setdefault("plant", {}).setdefault("sumo", {}).update(sumo)
+    return compile_spec(parse_scenario(d))
+
+
+def _counts(spec, rec, prefix):
+    cols = record_layout(spec)[1]
+    return rec[:, [i for i, n in enumerate(cols) if n.startswith(prefix)]].sum(axis=0) * float(spec.arrays.ts)
+
+
+@pytest.fixture(scope="module")
+def jammed():
+    """The paper's full demand for 30 min with every gate and meter red: the network locks up."""
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    out = {}
+    for ttt in (-1.0, 300.0):
+        spec = _variant(1.0, 1800.0, time_to_teleport_s=ttt)
+        c = np.ones(spec.n_controls)
+        c[spec.control_slices()["metering"]] = 0.0
+        c[spec.control_slices()["perimeter"]] = 0.0
+        with SumoPlant(spec, seed=0) as p:
+            out[ttt] = (spec, run(p, c, spec.n_steps, seed=0), p.stats()["sumo"])
+    return out
+
+
+def test_a_red_meter_and_a_red_gate_pass_nobody_without_teleports(jammed):
+    """time_to_teleport_s = -1: not one vehicle past a red meter or gate in a gridlock; with SUMO's default
+    teleports (300 s) vehicles stuck at them are teleported past: why the option exists."""
+    spec, rec, st = jammed[-1.0]
+    assert _counts(spec, rec, "onramp_").sum() == 0 and _counts(spec, rec, "boundary_").sum() == 0
+    assert st["teleports"] == 0 and st["conservation_error_veh"] == 0
+    spec, rec, st = jammed[300.0]
+    assert st["teleports"] > 0
+    assert _counts(spec, rec, "onramp_").sum() + _counts(spec, rec, "boundary_").sum() > 0
+
+
+def test_a_meter_releases_one_vehicle_per_lane_per_green():
+    """meter = "one_per_green" at eta = 0.2 of a 3000 veh/h two-lane ramp: 300 veh/h per lane, one 2 s green
+    every 12 s; a saturated ramp releases at most one vehicle per lane per green, and most greens one."""
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    spec = _variant(1.0, 1200.0, meter="one_per_green")
+    c = np.ones(spec.n_controls)
+    c[spec.control_slices()["metering"]] = 0.2
+    with SumoPlant(spec, seed=0) as p:
+        rec = run(p, c, spec.n_steps, seed=0)
+    cap_h = float(spec.arrays.e_c2[0]) * 3600.0
+    lanes = max(1, int(cap_h / 2000.0 + 0.5))
+    cycle = round(3600.0 / (0.2 * cap_h / lanes))
+    assert (cap_h, lanes, cycle) == (3000.0, 2, 12)
+    greens = 1200.0 / cycle
+    released = _counts(spec, rec, "onramp_")
+    saturated = released[:3]  # (SR1:E21's ramp sees less demand than it could release)
+    assert np.all(released <= greens * lanes + lanes) and np.all(saturated >= 0.5 * greens * lanes), released
+
+
+def test_route_choice_sumo_reroutes_the_drivers_who_do_not_follow_guidance():
+    """route_choice = "sumo": SUMO's rerouting device changes unguided drivers' routes as the network loads;
+    a traveller who complies with guidance keeps the guided route (the vehicle type without the device), so
+    with every guided traveller complying only the drivers of OD pairs with one route (whom guidance cannot
+    address) are rerouted, within that route's regions."""
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    spec = _variant(0.4, 1200.0, route_choice="sumo", reroute_period_s=30.0)
+    every = np.ones(len(spec.od_pairs), bool)
+    with SumoPlant(spec, seed=0, compliance=0.0) as p:
+        run(p, np.ones(spec.n_controls), spec.n_steps, guided=every, seed=0)
+        free = p.stats()["sumo"]
+    with SumoPlant(spec, seed=0, compliance=1.0) as p:
+        run(p, np.ones(spec.n_controls), spec.n_steps, guided=every, seed=0)
+        held = p.stats()["sumo"]
+    assert free["route_choice"] == "sumo" and free["rerouted"] > 0 and free["conservation_error_veh"] == 0
+    assert held["vehicles_generated"] == free["vehicles_generated"]
+    assert held["rerouted"] < free["rerouted"]
+
+
+def test_experienced_route_choice_is_the_edges_estimate_until_it_has_trips():
+    """route_choice = "experienced" with a sample no trip count reaches is the instantaneous run, bit for bit
+    (same trips, same draws); with its default sample its route times part from the edges' once trips end."""
+    _sumo_or_skip()
+    from mixflow.plants.sumo import SumoPlant
+
+    recs, times = {}, {}
+    for name, extra in (
+        ("instantaneous", {}),
+        ("never", {"route_choice": "experienced", "experienced_min_trips": 1_000_000}),
+        ("experienced", {"route_choice": "experienced", "experienced_min_trips": 3, "experienced_window_s": 300.0}),
+    ):
+        spec = _variant(0.4, 900.0, **extra)
+        with SumoPlant(spec, seed=0) as p:
+            recs[name] = run(p, np.ones(spec.n_controls), spec.n_steps, seed=0)
+            times[name] = p.observe().route_travel_time_s
+    np.testing.assert_array_equal(recs["never"], recs["instantaneous"])
+    np.testing.assert_array_equal(times["never"], times["instantaneous"])
+    assert not np.allclose(times["experienced"], times["instantaneous"])
+
+
+def test_more_teleports_than_the_scenario_allows_fail_the_run_in_one_line(tmp_path, capsys):
+    _sumo_or_skip()
+    d = short_paper(1800.0, 1.0)
+    d["plant"] = {"sumo": {"max_teleports": 0, "time_to_teleport_s": 60.0}}
+    d["fixed_control"] = {"metering": {x: 0.0 for x in ("SR1:E12", "SR2:E12", "SR2:E21", "SR1:E21")}}
+    p = tmp_path / "t.toml"
+    p.write_text(tomli_w.dumps(d))
+    rc = main(["run", str(p), "--plant", "sumo", "--policy", "fixed", "--out", str(tmp_path / "o"), "--no-progress"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and "\n" not in err and "more than [plant.sumo] max_teleports = 0: the run fails" in err, err
+    assert not (tmp_path / "o").exists()

@@ -318,6 +318,33 @@ class SumoConfig(_Model):
     metered_length_m: Annotated[float, Field(ge=10, le=10_000)] = 100.0  # on-ramp stretch after the meter
     lane_capacity_veh_h: Annotated[float, Field(ge=500, le=4000)] = 2000.0  # lanes = round(capacity / this)
     regions: list[SumoRegionConfig] = []
+    # the travellers' route times (mixflow.plants.route_times): "instantaneous" (edges' times now), "experienced"
+    # (recent trips' door-to-door times) or "sumo" (SUMO's rerouting device); the window and sample of the second,
+    # the period, averaging and share of equipped drivers of the third
+    route_choice: Annotated[str, Field(pattern=r"^(instantaneous|experienced|sumo)$")] = "instantaneous"
+    experienced_window_s: Annotated[float, Field(gt=0, le=86_400)] = 600.0
+    experienced_min_trips: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 5
+    reroute_period_s: Annotated[float, Field(ge=1, le=86_400)] = 60.0
+    reroute_adaptation_s: Annotated[float, Field(ge=1, le=86_400)] = 180.0
+    reroute_share: Annotated[float, Field(ge=0, le=1)] = 1.0
+    # a ramp meter: "block" (one green block of eta * meter_cycle_s per cycle) or "one_per_green" (one vehicle per
+    # lane per 2 s green, the cycle 3600 / (eta x the ramp's capacity per lane) bounded to [meter_min_cycle_s,
+    # meter_max_cycle_s]: all green below the bound, that minimum rate above it, all red at eta = 0)
+    meter: Annotated[str, Field(pattern=r"^(block|one_per_green)$")] = "block"
+    meter_min_cycle_s: Annotated[float, Field(ge=2.5, le=60)] = 4.0
+    meter_max_cycle_s: Annotated[float, Field(ge=2.5, le=600)] = 15.0
+    # SUMO's teleports: a vehicle stuck this long jumps ahead (-1: never, so that a red gate or meter holds);
+    # more than max_teleports in a run fail it (None: no limit)
+    time_to_teleport_s: Annotated[float, Field(ge=-1, le=86_400)] = 300.0
+    max_teleports: Annotated[int, Field(ge=0, le=MAX_COUNT)] | None = None
+
+    @model_validator(mode="after")
+    def _bounds(self) -> SumoConfig:
+        if self.meter_min_cycle_s > self.meter_max_cycle_s:
+            raise ValueError("meter_min_cycle_s must not exceed meter_max_cycle_s")
+        if -1 < self.time_to_teleport_s < 1:
+            raise ValueError("time_to_teleport_s: give -1 (no teleports) or at least 1 s")
+        return self
 
 
 class PlantConfig(_Model):

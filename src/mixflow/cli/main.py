@@ -553,6 +553,7 @@ def main(argv: list[str] | None = None, *, starting=None) -> int:
 def _command(argv: list[str] | None) -> int:
     from mixflow.model.records import NonFiniteError
     from mixflow.outdir import OutputError
+    from mixflow.plants.base import PlantFailure
 
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -576,6 +577,10 @@ def _command(argv: list[str] | None) -> int:
         return 2
     except MemoryError:
         print("mixflow: out of memory (the run is larger than this machine can hold)", file=sys.stderr)
+        return 1
+    except PlantFailure as exc:
+        src = getattr(args, "scenario", None)
+        print(f"mixflow: {src + ': ' if src else ''}{exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:  # e.g. `mixflow routes x.toml | head`
         _quiet_stdout()

@@ -26,7 +26,12 @@ import numpy as np
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
-__all__ = ["Observation", "Plant", "PlantBase"]
+__all__ = ["Observation", "Plant", "PlantBase", "PlantFailure"]
+
+
+class PlantFailure(RuntimeError):
+    """The plant ran, but not as a valid run: e.g. SUMO teleported more vehicles than the scenario allows
+    (``[plant.sumo] max_teleports``). One line; the command line exits 1."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,16 +30,23 @@ plant's seed; each departure is added in its second with a prebuilt route
 over its streets, never the same street for both), an expressway origin its first cell, an
 expressway destination its last; a region trip starts and ends at a random point of its first and last
 streets. Each traveller's route: :func:`~mixflow.plants.departures.choose_route`
-with the measured route travel times (recomputed every step of T_s), the compliance epsilon (the
-scenario's unless given) and the guided OD pairs of :meth:`SumoPlant.apply`. A mixflow route
+with the route travel times the drivers know (recomputed every step of T_s; ``[plant.sumo]
+route_choice``, :mod:`mixflow.plants.route_times`: the edges' times now, or the recent trips'
+experienced times), the compliance epsilon (the scenario's unless given) and the guided OD pairs of
+:meth:`SumoPlant.apply`. With ``route_choice = "sumo"`` SUMO's rerouting device then reroutes a share
+of the drivers who do not follow guidance on its own averaged edge times (a guided traveller is of a
+vehicle type without the device); a path it picks is counted on the mixflow route it passes the same
+regions and expressways as, or as having left the route set (``stats``). A mixflow route
 becomes SUMO edges by the shortest paths between its waypoints
 (:func:`~mixflow.plants.sumo_network.route_waypoints`); of a boundary's links the one on the
 shortest path, cached per (origin street, destination street, route).
 
-**Actuators.** Metering rate eta and perimeter rate u are the green fraction of a fixed cycle
-(``meter_cycle_s``, ``gate_cycle_s`` of ``[plant.sumo]``), green first, rounded to whole seconds,
-written as a complete program with ``trafficlight.setProgramLogic`` (1 -> all green, 0 -> all
-red); a program is rewritten only when its value changes, and then starts its cycle anew.
+**Actuators.** Perimeter rate u is the green fraction of a fixed cycle (``gate_cycle_s``), green
+first, rounded to whole seconds, written as a complete program with ``trafficlight.setProgramLogic``
+(1 -> all green, 0 -> all red); a program is rewritten only when its value changes, and then starts
+its cycle anew. Metering rate eta is either the same (``meter = "block"``, on ``meter_cycle_s``) or
+a real meter's one vehicle per lane per green (``"one_per_green"``: a 2 s green every 3600 / (eta
+times the ramp's capacity per lane) s, within [``meter_min_cycle_s``, ``meter_max_cycle_s``]).
 Guidance is the split of the compliant travellers' routes.
 
 **Records** (:func:`mixflow.model.records.record_layout`), one row per step of T_s, from
@@ -70,8 +77,11 @@ measurements; where a column means something else than in the model, it says her
 * ``held_*``: 0 (not measured).
 
 A teleport may let a vehicle jump over a counting edge (a gate or a metered stretch), so it can
-miss one boundary or on-ramp count, and it lets a vehicle past a red gate or meter (raise
-``time_to_teleport_s``, or -1 for none, where that matters); conservation is not affected.
+miss one boundary or on-ramp count, and it lets a vehicle past a red gate or meter: with
+``[plant.sumo] time_to_teleport_s = -1`` there are none, and a red gate or meter holds; otherwise
+the teleports are counted (by place in micro: meso's lists stay empty) and more than
+``max_teleports`` fail the run (:class:`~mixflow.plants.base.PlantFailure`). Conservation is not
+affected either way.
 """
 
 from __future__ import annotations
@@ -88,14 +98,16 @@ import numpy as np
 from mixflow.model.records import check_finite, record_layout
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route
-from mixflow.plants.base import Observation, PlantBase
+from mixflow.plants.base import Observation, PlantBase, PlantFailure
 from mixflow.plants.departures import choose_route, poisson_departures
 from mixflow.plants.sumo_network import route_waypoints
+from mixflow.scenario import sumo_config
 
 __all__ = ["SUMO_MODES", "SumoSession", "SumoPlant", "libsumo_missing"]
 
 SUMO_MODES = ("meso", "micro")
 PROGRAM_ID = "mixflow"
+GUIDED_TYPE = "mixflow_guided"  # the vehicle type of travellers who follow guidance: no rerouting device
 MESO_SEGMENT_M = 98.0  # meso's segment length (SUMO's default)
 
 
@@ -144,7 +156,7 @@ class SumoSession:
         mode: str = "meso",
         seed: int = 0,
         compliance: float | None = None,
-        time_to_teleport_s: float = 300.0,
+        time_to_teleport_s: float | None = None,
         sumo_args: tuple[str, ...] = (),
         measure: bool = False,
     ):
@@ -164,7 +176,10 @@ class SumoSession:
         self.lay = layout(sc)
         self.cfg = sumo_config(sc)
         self.net_file, self.mode = str(net_file), mode
+        if time_to_teleport_s is None:
+            time_to_teleport_s = self.cfg.time_to_teleport_s
         self.time_to_teleport_s, self.sumo_args = float(time_to_teleport_s), tuple(sumo_args)
+        self.route_choice = self.cfg.route_choice
         self.compliance = spec.compliance if compliance is None else float(compliance)
         self.measure = bool(measure)
         ts = float(spec.arrays.ts)
@@ -201,6 +216,11 @@ class SumoSession:
             r: int(np.flatnonzero(A.leg_region == r)[0]) for r in range(self.nR) if (A.leg_region == r).any()
         }
         self._b_from = [int(x) for x in A.b_from]
+        self._meters = {}  # meter tls -> (the ramp's capacity in veh/h, its lanes)
+        for lab in spec.onramp_labels:
+            r, e = lab.split(":")
+            tls = lay.onramps[(r, e)].meter_tls
+            self._meters[tls] = (float(A.e_c2[self.eidx[e]]) * 3600.0, lay.programs[tls][1])
         self._o_region = [int(x) for x in A.o_region]
         self.leg_key = [
             spec.routes[int(A.leg_route[lg])].legs[self._route_leg_index(int(A.leg_route[lg]), lg)].trip_length_key
@@ -267,6 +287,15 @@ class SumoSession:
         ]  # fmt: skip
         if self.mode == "meso":
             args += ["--mesosim", "true", "--meso-junction-control", "true", "--meso-edgelength", f"{MESO_SEGMENT_M:g}"]
+        if self.route_choice == "sumo":  # the device on a share of the drivers, but never on a guided one (_add)
+            cfg = self.cfg
+            args += [
+                "--device.rerouting.probability", f"{cfg.reroute_share:g}",
+                "--device.rerouting.period", f"{cfg.reroute_period_s:g}",
+                "--device.rerouting.pre-period", "0",  # the route at departure is mixflow's (the logit's)
+                "--device.rerouting.adaptation-interval", "1",
+                "--device.rerouting.adaptation-steps", str(max(1, round(cfg.reroute_adaptation_s))),
+            ]  # fmt: skip
         return args + list(self.sumo_args)
 
     def reset(self, seed: int | None = None) -> Observation:
@@ -278,6 +307,9 @@ class SumoSession:
             tc.close()
         tc.start(self._args(self.seed))
         self._started = True
+        if self.route_choice == "sumo":
+            tc.vehicletype.copy("DEFAULT_VEHTYPE", GUIDED_TYPE)
+            tc.vehicletype.setParameter(GUIDED_TYPE, "has.rerouting.device", "false")
         self.t0_wall = time.perf_counter()
         ss = np.random.SeedSequence(self.seed)
         r_dep, self.rng, r_init = (np.random.default_rng(s) for s in ss.spawn(3))
@@ -293,6 +325,15 @@ class SumoSession:
         self._routes: dict[tuple, str] = {}
         self._rid_edges: dict[str, list[str]] = {}
         self.veh: dict[str, tuple[int, int, int]] = {}  # id -> (route, origin node, destination code)
+        from mixflow.plants.route_times import ExperiencedTimes
+
+        self.experienced = ExperiencedTimes(
+            len(self.spec.routes), window_s=self.cfg.experienced_window_s, min_trips=self.cfg.experienced_min_trips
+        )
+        self._rerouting: dict[str, str] = {}  # equipped vehicle -> the route id it was last seen on
+        self.rerouted = 0  # equipped vehicles' route changes seen
+        self.left_route_set = 0  # of those, onto a path that is none of the OD pair's routes
+        self.teleports_by_place: dict[str, int] = {}
         self.generated = 0
         self.arrived = 0
         self.off_road_max = 0
@@ -409,18 +450,45 @@ class SumoSession:
         return self.ridx[d] if d in self.ridx else self.nR + self.eidx[d]
 
     def _measure_route_times(self) -> np.ndarray:
+        """Each route's travel time as the travellers know it ([plant.sumo] route_choice): the edges' times now
+        summed along its representative path, or the experienced times of its recent trips (falling back to
+        the first where too few), mixflow.plants.route_times."""
         get = self.tc.edge.getTraveltime
-        return np.array([sum(get(e) for e in edges) for edges in self._rep_edges], dtype=float)
+        now = np.array([sum(get(e) for e in edges) for edges in self._rep_edges], dtype=float)
+        if self.route_choice == "experienced":
+            return self.experienced.times(self.step * self.ts, now)
+        return now
 
     # ------------------------------------------------------------------ vehicles
-    def _add(self, vid: str, rid: str, y: int, origin_node: int, *, lane="best", pos="base", speed="max") -> None:
+    def _add(
+        self,
+        vid: str,
+        rid: str,
+        y: int,
+        origin_node: int,
+        *,
+        lane="best",
+        pos="base",
+        speed="max",
+        t=None,
+        guided=False,
+    ) -> None:
+        """Add vehicle ``vid`` on route ``rid`` (mixflow route ``y``); ``t``: its departure (a trip whose time
+        counts in the experienced route times: not one placed on the road at the start). With route_choice
+        "sumo" SUMO gives a share of the drivers its rerouting device (its own seeded draw), a ``guided`` one
+        (complying with guidance) never: it is of the vehicle type that has none."""
         dest = self._dest_code(y)
         arrival = "random" if dest < self.nR else "max"  # a trip into a region ends anywhere on its last street
+        vtype = GUIDED_TYPE if guided and self.route_choice == "sumo" else "DEFAULT_VEHTYPE"
         self.tc.vehicle.add(
-            vid, rid, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
+            vid, rid, typeID=vtype, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
         )
         self.veh[vid] = (y, origin_node, dest)
         self.generated += 1
+        if t is not None:
+            self.experienced.depart(vid, y, t)
+        if self.route_choice == "sumo" and not guided:
+            self._rerouting[vid] = rid  # (equipped or not: a route SUMO changed shows in its id)
 
     def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
         edges = self.street_edges[region]
@@ -511,7 +579,7 @@ class SumoSession:
         sl = self.dep.between(t0, t1)
         for i in range(sl.start, sl.stop):
             d = int(self.dep.od[i])
-            y, _ = choose_route(
+            y, complied = choose_route(
                 spec,
                 d,
                 self.route_times,
@@ -529,17 +597,44 @@ class SumoSession:
             rid = self._route_id(y, 0, origin, dest)
             # a trip from a region starts anywhere on its first street (random point to random point, as the
             # trip lengths of Section III-C), one from an expressway at its upstream end
-            self._add(f"v{i}", rid, y, self.origin_of_route[y], pos="random" if o in self.ridx else "base")
+            self._add(
+                f"v{i}",
+                rid,
+                y,
+                self.origin_of_route[y],
+                pos="random" if o in self.ridx else "base",
+                t=t0,
+                guided=complied,
+            )
             if self.measure:
                 self._veh_leg_m[f"v{i}"] = self._leg_lengths(rid, self._rid_edges[rid], o in self.ridx, dn in self.ridx)
             route_count[y] += 1
             self.route_departures[y] += 1
 
     # ------------------------------------------------------------------ actuators
+    def _meter_program(self, tls: str, eta: float) -> tuple[float, float]:
+        """(cycle, green) in whole seconds of a meter releasing one vehicle per lane per green at rate ``eta``
+        times the ramp's capacity ([plant.sumo] meter = "one_per_green"): a 2 s green every 3600 / (rate per
+        lane) s, bounded to [meter_min_cycle_s, meter_max_cycle_s]; all green (0 red) where that cycle is
+        shorter than the bound, all red (0 green) at eta = 0, the bound's rate where it is longer."""
+        cfg = self.cfg
+        cap_h, lanes = self._meters[tls]
+        rate = float(eta) * cap_h / lanes  # veh/h per lane
+        if rate <= 0:
+            return cfg.meter_max_cycle_s, 0.0
+        cycle = 3600.0 / rate
+        if cycle < cfg.meter_min_cycle_s:
+            return cfg.meter_min_cycle_s, cfg.meter_min_cycle_s
+        cycle = float(max(round(min(cycle, cfg.meter_max_cycle_s)), 3))
+        return cycle, 2.0
+
     def _set_green(self, tls: str, frac: float) -> None:
         cycle, n_links = self.lay.programs[tls]
-        g = round(float(frac) * cycle)
-        if self._programs.get(tls) == g:
+        if tls in self._meters and self.cfg.meter == "one_per_green":
+            cycle, g = self._meter_program(tls, frac)
+        else:
+            g = round(float(frac) * cycle)
+        if self._programs.get(tls) == (cycle, g):
             return
         P = self.tc.trafficlight.Phase
         if g >= cycle:
@@ -549,7 +644,7 @@ class SumoSession:
         else:
             phases = [P(g, "G" * n_links), P(cycle - g, "r" * n_links)]
         self.tc.trafficlight.setProgramLogic(tls, self.tc.trafficlight.Logic(PROGRAM_ID, 0, 0, phases))
-        self._programs[tls] = g
+        self._programs[tls] = (cycle, g)
 
     def apply(self, controls, guided) -> None:
         spec = self.spec
@@ -676,13 +771,76 @@ class SumoSession:
             "leg_region": [int(x) for x in self.spec.arrays.leg_region],
         }
 
+    def _place_name(self, bucket: int) -> str:
+        """A bucket's name for a report: the region, ``E.c`` (mainline cell c of E), an on- or off-ramp, other."""
+        spec = self.spec
+        if bucket < self.nR:
+            return spec.region_names[bucket]
+        if bucket < self.b_on0:
+            g = bucket - self.b_cell0
+            e = int(spec.arrays.g_exp[g])
+            return f"{spec.expressway_names[e]}.{g - int(spec.arrays.e_first[e]) + 1}"
+        if bucket < self.b_off0:
+            return f"onramp {spec.onramp_labels[bucket - self.b_on0]}"
+        if bucket < self.b_other:
+            return f"offramp {spec.offramp_labels[bucket - self.b_off0]}"
+        return "other"
+
+    def _route_of_path(self, v: str, edges) -> int:
+        """The mixflow route of vehicle ``v``'s OD pair whose regions and expressways its SUMO path passes in
+        order, or -1 (a path that is none of them: SUMO's rerouting may leave mixflow's route set)."""
+        y0 = self.veh[v][0]
+        rt = self.spec.routes[y0]
+        nodes = []
+        for e in edges:
+            b = self._bucket_of.get(e, self.b_other)
+            name = self.spec.region_names[b] if b < self.nR else None
+            if name is None and self.b_cell0 <= b < self.b_on0:
+                name = self.spec.expressway_names[int(self.spec.arrays.g_exp[b - self.b_cell0])]
+            if name is not None and (not nodes or nodes[-1] != name):
+                nodes.append(name)
+        od = self.spec.od_pairs.index((rt.origin, rt.destination))
+        for y in self.spec.od_route_index[od]:
+            if list(self.spec.routes[y].nodes) == nodes:
+                return int(y)
+        return -1
+
+    def _follow_rerouting(self) -> None:
+        """Equipped vehicles whose route SUMO changed: counted on the mixflow route their path now is (in the
+        records, the observation and the experienced times), or as having left the route set."""
+        tc = self.tc
+        for v, rid in list(self._rerouting.items()):
+            try:
+                now = tc.vehicle.getRouteID(v)
+            except tc.TraCIException:  # (not known to SUMO at the moment)
+                continue
+            if now == rid:
+                continue
+            self._rerouting[v] = now
+            self.rerouted += 1
+            y = self._route_of_path(v, tc.vehicle.getRoute(v))
+            if y < 0:
+                self.left_route_set += 1
+                continue
+            _, origin_node, dest = self.veh[v]
+            self.veh[v] = (y, origin_node, dest)
+            self.experienced.reroute(v, y)
+
     def _second(self, boundary, on_in, on_out, done) -> None:
         """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
         tc = self.tc
         tc.simulationStep()
+        now = tc.simulation.getTime() - 1.0  # plant time (SUMO's first second placed the initial state)
+        for v in tc.simulation.getStartingTeleportIDList():  # (micro: meso's lists stay empty)
+            route = tc.vehicle.getRoute(v)
+            e = route[min(max(tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
+            place = self._place_name(self._bucket_of.get(e, self.b_other))
+            self.teleports_by_place[place] = self.teleports_by_place.get(place, 0) + 1
         for v in tc.simulation.getArrivedIDList():
             info = self.veh.pop(v, None)
             self.arrived += 1
+            self.experienced.arrive(v, now)
+            self._rerouting.pop(v, None)
             if info is not None:
                 done[info[2]] += 1
                 if self.measure and info[2] < self.nR:
@@ -727,6 +885,8 @@ class SumoSession:
                 self._depart(t, t + 1.0, route_count)
                 self._second(boundary, on_in, on_out, done)
                 tts += float(self.generated - self.arrived)  # in the network or waiting, for 1 s
+            if self._rerouting:
+                self._follow_rerouting()
             counts, pending, _ = self._counts()
             if self.measure:
                 self._sample_production()
@@ -831,6 +991,10 @@ class SumoSession:
             "in_network_at_end": int(self.generated - self.arrived - pending),
             "never_inserted": int(pending),
             "teleports": self.teleports(),
+            "teleports_by_place": dict(sorted(self.teleports_by_place.items())),
+            "route_choice": self.route_choice,
+            "rerouted": int(self.rerouted),
+            "rerouted_off_the_route_set": int(self.left_route_set),
             "max_off_road": int(self.off_road_max),
             "conservation_error_veh": int(self.max_error),
             "routes_built": len(self._routes),
@@ -865,7 +1029,7 @@ class SumoPlant(PlantBase):
         seed: int = 0,
         compliance: float | None = None,
         folder: str | Path | None = None,
-        time_to_teleport_s: float = 300.0,
+        time_to_teleport_s: float | None = None,
         timeout_s: float | None = 600.0,
         sumo_args: tuple[str, ...] = (),
         measure: bool = False,
@@ -933,6 +1097,17 @@ class SumoPlant(PlantBase):
         self._fresh = False
         recs = self._remote.call("advance", int(n_steps))
         check_finite(self.spec, recs, start_step=self._step, what="the SUMO plant")
+        limit = sumo_config(self.spec.scenario).max_teleports
+        if limit is not None:
+            n = self._remote.call("teleports")
+            if n > limit:
+                where = self._remote.call("stats")["teleports_by_place"]
+                worst = ", ".join(f"{k} {v}" for k, v in sorted(where.items(), key=lambda kv: -kv[1])[:3])
+                raise PlantFailure(
+                    f"SUMO teleported {n} vehicles by t = {(self._step + len(recs)) * float(self.spec.arrays.ts):g} s, "
+                    f"more than [plant.sumo] max_teleports = {limit}: the run fails"
+                    + (f" (most at {worst})" if worst else " (meso does not say where)")
+                )
         self._step += len(recs)
         if len(recs):
             _, cols, _ = record_layout(self.spec)
