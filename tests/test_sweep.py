@@ -440,6 +440,27 @@ def test_gain_tables_by_hand():
     assert math.isnan(got[("cgc", "ngnc")].loc[1.0, 1])
 
 
+def test_the_paired_table_by_hand():
+    """Each policy against the first, paired by seed in every cell of the grid, with Student's interval."""
+    import pandas as pd
+
+    from mixflow.experiments.sweep import SweepSpec, paired_table
+
+    spec = SweepSpec("x.toml", "o", ("ngnc", "cgc"), (("demand.scale", (0.8, 1.0)),), seeds=3)
+    tts = {("ngnc", 0.8): [100, 110, 90], ("cgc", 0.8): [90, 100, 80], ("ngnc", 1.0): [200, 220, 180],
+           ("cgc", 1.0): [190, 230, 170]}  # fmt: skip
+    rows = [
+        {"policy": p, "seed": s, "demand.scale": d, "tts_veh_h": float(v)} for (p, d), vs in tts.items()
+        for s, v in enumerate(vs)
+    ]  # fmt: skip
+    md = paired_table(spec, pd.DataFrame(rows)).splitlines()
+    # at 0.8 every seed gains exactly 10 veh h: a zero-width interval around -10% (of 100), resolved
+    assert "| 0.8 | cgc | 3 | 90 | -10.0% (-10.0 .. -10.0) | yes |" in md
+    # at 1.0 the differences are -10, +10, -10: mean -3.33, s_d = 11.55, t(2) = 4.3027: -1.7% (-16.0 .. +12.7)
+    half = 4.3027 * (200.0 / 1.5) ** 0.5 / 3**0.5 / 200 * 100
+    assert f"| 1 | cgc | 3 | 197 | -1.7% ({-10 / 6 - half:+.1f} .. {-10 / 6 + half:+.1f}) | no |" in md
+
+
 def _axes(fig):
     """The plot and the read-out table of a sweep figure."""
     (plot,) = [a for a in fig.axes if a.get_lines()]

@@ -236,11 +236,13 @@ def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
         f"`{_shown(study.controller_model or study.scenario)}`; "
         f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}. Accumulations are run means "
         "(veh); k99: the 99th percentile of the expressway's cell densities over the run (veh/km, all lanes); TTS in "
-        "veh h counts the vehicles waiting for insertion.",
+        "veh h counts the vehicles waiting for insertion. TTS vs NGNC: the mean change over the seeds, paired by "
+        "seed, with its 95% confidence interval (Student's t; mixflow.experiments.gains), * where it excludes 0.",
         "",
     ]
-    ngnc = [summaries.get(f"sumo-ngnc-s{s}") for s in study.seeds]
-    ngnc_tts = np.mean([x["tts_veh_h"] for x in ngnc if x]) if all(ngnc) else None
+    from mixflow.experiments.gains import paired_gain
+
+    ngnc = {s: summaries[f"sumo-ngnc-s{s}"]["tts_veh_h"] for s in study.seeds if f"sumo-ngnc-s{s}" in summaries}
     model_ngnc = summaries.get("model-ngnc")
     for pol in study.policies:
         by_seed = [(s, summaries.get(f"sumo-{pol}-s{s}")) for s in study.seeds]
@@ -256,7 +258,10 @@ def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
             md.append("|---|---|" + "---|" * (len(cols) + 1))
             lines_csv.append("policy,plant,seed," + ",".join(cols))
         mean = {k: (float(np.mean([r[k] for r in rows])) if rows[0][k] is not None else None) for k in cols}
-        gain = f"{100 * (mean['tts_veh_h'] / ngnc_tts - 1):+.1f}%" if ngnc_tts else ""
+        gain = ""
+        if ngnc and pol != "ngnc":
+            pg = paired_gain(ngnc, {s: r["tts_veh_h"] for s, r in by_seed})
+            gain = pg.text() + (" *" if pg.resolved else "")
         md.append(f"| {pol} | SUMO (mean) | " + " | ".join(_fmt(mean[k]) for k in cols) + f" | {gain} |")
         for (seed, _), row in zip(by_seed, rows, strict=True):
             md.append(f"| | SUMO seed {seed} | " + " | ".join(_fmt(row[k]) for k in cols) + " | |")

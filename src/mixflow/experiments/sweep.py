@@ -400,7 +400,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
 
 INCOMPLETE = "INCOMPLETE"
 #: the files of a sweep's folder besides runs/ (sweep_*.png: one per key, and sweep_gains.png)
-_TOP = ("runs.csv", "runs.parquet", "sweep_gains.md", "manifest.json")
+_TOP = ("runs.csv", "runs.parquet", "sweep_gains.md", "sweep_paired.md", "manifest.json")
 
 
 def _remove_outputs(out: Path) -> None:
@@ -447,7 +447,40 @@ def _figures(out: Path, spec: SweepSpec, rows: list[dict]) -> list[str]:
         wrote.append(name)
     if len(spec.grid) == 2 and len(spec.policies) >= 2:
         wrote += _gain_maps(out, spec, df[df["error"] == ""])
+    if spec.seeds >= 2 and len(spec.policies) >= 2:
+        from mixflow.io import write_text
+
+        write_text(out / "sweep_paired.md", paired_table(spec, df[df["error"] == ""]))
+        wrote.append("sweep_paired.md")
     return wrote
+
+
+def paired_table(spec: SweepSpec, df) -> str:
+    """Markdown: for every combination of the grid, each policy's TTS against the first policy's, paired by
+    seed (mixflow.experiments.gains: the mean change and its 95% interval over the seeds both ran), and
+    whether the interval excludes 0."""
+    from mixflow.experiments.gains import paired_gain
+
+    keys = [k for k, _ in spec.grid]
+    base = spec.policies[0]
+    lines = [
+        f"TTS change against {base.upper()}, paired by seed over {spec.seeds} seeds: the mean and its 95% confidence "
+        "interval (Student's t); resolved: the interval excludes 0\n",
+        "| " + " | ".join([*keys, "policy", "seeds", "TTS (veh h), mean", f"vs {base.upper()}", "resolved"]) + " |",
+        "|---" * (len(keys) + 5) + "|",
+    ]
+    groups = df.groupby(keys, sort=False) if keys else [((), df)]
+    for values, g in groups:
+        values = values if isinstance(values, tuple) else (values,)
+        ref = {int(r.seed): float(r.tts_veh_h) for r in g[g["policy"] == base].itertuples()}
+        for pol in spec.policies[1:]:
+            got = {int(r.seed): float(r.tts_veh_h) for r in g[g["policy"] == pol].itertuples()}
+            if not (set(ref) & set(got)):
+                continue
+            pg = paired_gain(ref, got)
+            cells = [_fmt(v) for v in values] + [pol, str(pg.n), f"{pg.policy_mean:,.0f}", pg.text()]
+            lines.append("| " + " | ".join([*cells, "yes" if pg.resolved else "no"]) + " |")
+    return "\n".join(lines) + "\n"
 
 
 #: the unit of a scenario key, by how its name ends (the scenario's keys carry their units)

@@ -1,0 +1,36 @@
+"""Paired gains over seeds with a 95% interval (mixflow.experiments.gains), against hand computation."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from mixflow.experiments.gains import paired_gain, t_quantile_975
+
+
+def test_t_quantiles_are_students():
+    assert t_quantile_975(1) == pytest.approx(12.7062, abs=1e-4)
+    assert t_quantile_975(7) == pytest.approx(2.3646, abs=1e-4)  # 8 seeds
+    stats = pytest.importorskip("scipy.stats")
+    for df in (1, 2, 5, 7, 29, 30, 31, 45, 100, 1000):
+        assert t_quantile_975(df) == pytest.approx(stats.t.ppf(0.975, df), abs=2e-4)
+    with pytest.raises(ValueError):
+        t_quantile_975(0)
+
+
+def test_a_paired_gain_by_hand():
+    """Seeds 0..3: baseline 100, 120, 80, 100; policy 90, 100, 80, 90: differences -10, -20, 0, -10, mean -10,
+    s_d = sqrt((0 + 100 + 100 + 0) / 3) = 8.165, half width t(3) 8.165 / 2 = 3.1824 x 4.0825 = 12.99."""
+    g = paired_gain({0: 100, 1: 120, 2: 80, 3: 100, 9: 1}, {0: 90, 1: 100, 2: 80, 3: 90})
+    assert g.n == 4 and g.baseline_mean == 100.0 and g.policy_mean == 90.0 and g.diff_mean == -10.0
+    half = 3.1824 * math.sqrt(200 / 3) / 2
+    assert (g.diff_low, g.diff_high) == pytest.approx((-10 - half, -10 + half), abs=1e-9)
+    assert g.pct == -10.0 and not g.resolved  # the interval holds 0: not resolved with 4 seeds
+    assert g.text() == f"-10.0% ({-10 - half:+.1f} .. {-10 + half:+.1f})"
+    tight = paired_gain({s: 100.0 + s for s in range(8)}, {s: 90.0 + s + (s % 2) * 0.5 for s in range(8)})
+    assert tight.resolved and tight.diff_high < 0
+    one = paired_gain({0: 100.0}, {0: 80.0})
+    assert one.n == 1 and math.isnan(one.diff_low) and not one.resolved and one.text() == "-20.0% (1 seed)"
+    with pytest.raises(ValueError):
+        paired_gain({0: 1.0}, {1: 1.0})
