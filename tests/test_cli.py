@@ -352,3 +352,20 @@ def test_the_summary_says_what_the_wall_time_covers(tmp_path):
     assert sum(t.values()) == pytest.approx(s["wall_s"], abs=0.05)  # (run_policy's own set-up, a few ms)
     assert "from the start of the process" in s["wall_s_covers"]
     assert f"wall {s['wall_s']:.2f} s = start {t['start_s']:.2f} + scenario" in r.stdout
+
+
+def test_demand_scale_and_overrides_reach_the_controllers_model_too():
+    """`run --controller-model M --demand-scale X --override K=V`: the MPC predicts with M at X times its demand
+    and with K = V, as the plant runs (sweep's plain keys change both)."""
+    import numpy as np
+
+    from mixflow.cli.common import load
+    from mixflow.cli.main import _controller_model, build_parser
+
+    argv = ["run", str(PAPER), "--policy", "cgc", "--controller-model", str(CORRIDOR.parent / "paper-sumo-meso.toml"),
+            "--demand-scale", "0.5", "--override", "simulation.horizon_s=1800", "--out", "x"]  # fmt: skip
+    args = build_parser().parse_args(argv)
+    _, spec = load(args.scenario, demand_scale=0.5, overrides=[("simulation.horizon_s", 1800)])
+    model, _ = _controller_model(args, spec, None)
+    _, full = load(args.controller_model)
+    assert model.n_steps == 180 and np.allclose(model.demand, 0.5 * full.demand[:180])

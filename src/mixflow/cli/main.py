@@ -146,7 +146,15 @@ def _controller_model(args, spec, limits):
         raise UsageError("--estimator: only with --plant sumo and an MPC policy (cgc, ncgc)")
     model = None
     if args.controller_model is not None:
-        _, model = load(args.controller_model, limits=limits, mu=args.mu, compliance=args.compliance, seed=args.seed)
+        _, model = load(  # the command line's scenario values apply to the controller's model too (as in sweep)
+            args.controller_model,
+            limits=limits,
+            mu=args.mu,
+            compliance=args.compliance,
+            seed=args.seed,
+            overrides=scenario_values(args),
+            demand_scale=args.demand_scale,
+        )
         from mixflow.control.factory import model_mismatch
 
         why = model_mismatch(spec, model)
@@ -427,7 +435,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SCENARIO",
         help="the network as the controller knows it (default: the plant's scenario): the MPC predicts with it, "
         "ALINEA and the PI perimeter controller take their set-points from it; e.g. one calibrated to the SUMO "
-        "network (`mixflow calibrate --network`); same regions, routes and controls",
+        "network (`mixflow calibrate --network`); same regions, routes and controls; --override and --demand-scale "
+        "apply to it too",
     )
     r.add_argument(
         "--estimator",
