@@ -104,9 +104,13 @@ def _load(spec, k: Kernel) -> bool | None:
     try:
         from numba.core.compiler_lock import global_compiler_lock
 
+        from mixflow import procs
+
         disp = _dispatcher(k)
         sig = tuple(disp.typeof_pyval(a) for a in _arguments(spec, k))
-        with global_compiler_lock:
+        # loading runs LLVM's callbacks, where a KeyboardInterrupt would be printed and lost: Ctrl-C waits for
+        # the second or so it takes (procs.interrupts_deferred), then interrupts
+        with procs.interrupts_deferred(), global_compiler_lock:
             if sig not in disp.overloads:
                 cres = disp._cache.load_overload(sig, disp.targetctx)  # as Dispatcher.compile does, compiling nothing
                 if cres is None:
