@@ -97,6 +97,12 @@ from concurrent.futures import ProcessPoolExecutor
 from mixflow import procs
 
 
+def held_then_asleep():  # the parent is killed while the worker holds its signals back (loading a kernel)
+    with procs.interrupts_deferred():
+        time.sleep(2.0)
+    time.sleep(60)
+
+
 def watchdog_init():  # as where prctl is missing
     procs.set_parent_death_signal = lambda sig: False
     procs.WATCHDOG_POLL_S = 0.1
@@ -105,19 +111,22 @@ def watchdog_init():  # as where prctl is missing
 
 if __name__ == "__main__":
     method, variant = sys.argv[1:3]
-    init = procs.worker_init if variant == "prctl" else watchdog_init
+    init = watchdog_init if variant == "watchdog" else procs.worker_init
     pool = ProcessPoolExecutor(1, mp_context=mp.get_context(method), initializer=init)
     worker = pool.submit(os.getpid).result()
     os.kill(worker, signal.SIGINT)  # ignored by the worker
     assert pool.submit(os.getpid).result() == worker
-    pool.submit(time.sleep, 60)
+    pool.submit(held_then_asleep if variant == "deferred" else time.sleep, *([] if variant == "deferred" else [60]))
     child = subprocess.Popen(["sleep", "60"], **procs.popen_kwargs())
     print(worker, child.pid, flush=True)
     time.sleep(60)
 """
 
 
-@pytest.mark.parametrize("method, variant", [("spawn", "prctl"), ("fork", "prctl"), ("spawn", "watchdog")])
+@pytest.mark.parametrize(
+    "method, variant",
+    [("spawn", "prctl"), ("fork", "prctl"), ("spawn", "watchdog"), ("fork", "deferred"), ("spawn", "deferred")],
+)
 def test_worker_and_child_end_with_their_parent(tmp_path, method, variant):
     script = tmp_path / "helper.py"
     script.write_text(HELPER)
@@ -338,3 +347,41 @@ def test_ctrl_c_of_reproduce_exits_130_quietly(tmp_path):
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     assert not (out / "INCOMPLETE").exists() and (out / "manifest.json").exists()
     assert not list(out.rglob(".*.tmp"))
+
+
+# --------------------------------------------------------------------------- procs.interrupts_deferred in this process
+
+
+def test_a_held_signal_goes_to_the_handler_outside_the_block():
+    from mixflow import procs
+
+    got = []
+    old = signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
+    try:
+        with procs.interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            assert got == []  # held back
+        assert got == [signal.SIGTERM]  # delivered once, to the handler in force after the block
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        with procs.interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+        assert got == [signal.SIGTERM]  # ignored outside: dropped, nothing raised
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    with pytest.raises(KeyboardInterrupt), procs.interrupts_deferred():  # Python's own SIGINT handler
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+
+
+def test_a_held_sigterm_with_its_default_action_ends_the_process():
+    code = (
+        "import os, signal; from mixflow import procs\n"
+        "signal.signal(signal.SIGTERM, signal.SIG_DFL)\n"
+        "with procs.interrupts_deferred():\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    print('held', flush=True)\n"
+        "print('survived', flush=True)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    assert done.returncode == -signal.SIGTERM and done.stdout == "held\n" and done.stderr == ""

@@ -116,6 +116,7 @@ def worker_init(parent_pid: int | None = None) -> None:
     """
     expected = _expected_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (discards a Ctrl-C pending since the start)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # at once, even in compiled code (a fork inherits a handler)
     _unblock()  # the parent started this process with both held back (interrupts_deferred)
     if os.getppid() != expected and _alive(expected):
         raise RuntimeError(
@@ -202,7 +203,13 @@ def _unblock() -> None:
 
 @contextmanager
 def interrupts_deferred():
-    """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then raise KeyboardInterrupt.
+    """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then deliver what arrived.
+
+    What arrived meanwhile goes, when the block ends, to the handler in force outside it, as if it had arrived
+    then: a Python handler is called (the default one raises KeyboardInterrupt; :func:`terms_as_exception`'s
+    raises :class:`Terminated`), an ignored signal is dropped and a default one takes its default action (a pool
+    worker's SIGTERM ends it). A pool worker must not get an exception instead: the pool would send it back
+    as the task's result and the worker would wait for more work, outliving a parent killed outright.
 
     A process started meanwhile (a pool worker, before its initializer has run) must not be interrupted
     either: a spawned worker is a new interpreter that would print a traceback for a Ctrl-C that reached it
@@ -233,8 +240,18 @@ def interrupts_deferred():
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # what arrived meanwhile is delivered to hold now
         for s, h in old.items():
             signal.signal(s, h)
-    if got:
-        raise Terminated if signal.SIGTERM in got else KeyboardInterrupt
+    for s in sorted(set(got), key=lambda s: s != signal.SIGTERM):  # SIGTERM first: it ends more
+        _deliver(s, old[s])
+
+
+def _deliver(signum: int, handler) -> None:
+    """Deliver ``signum`` as ``handler`` (as :func:`signal.getsignal` gave it, and in force now) would take it."""
+    if handler is signal.SIG_IGN:
+        return
+    if callable(handler):
+        handler(signum, sys._getframe(1))
+    else:  # SIG_DFL, or a handler not set from Python
+        signal.raise_signal(signum)
 
 
 @contextmanager
