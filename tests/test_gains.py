@@ -34,3 +34,36 @@ def test_a_paired_gain_by_hand():
     assert one.n == 1 and math.isnan(one.diff_low) and not one.resolved and one.text() == "-20.0% (1 seed)"
     with pytest.raises(ValueError):
         paired_gain({0: 1.0}, {1: 1.0})
+
+
+def test_the_sumo_tables_pair_every_gain_and_find_the_strongest_baseline():
+    """By hand: NGNC with experienced times (85 veh h on average) beats NGNC with instantaneous ones (110)."""
+    from mixflow.experiments.sumo_study import SumoStudy, run_name, strongest_baseline, sumo_tables
+
+    tts = {
+        ("ngnc", "instantaneous"): (100, 110, 120),
+        ("ngnc", "experienced"): (80, 90, 85),
+        ("cgc", "instantaneous"): (90, 100, 105),
+        ("cgc", "experienced"): (78, 88, 86),
+    }
+    summaries = {
+        run_name(pol, rc, seed): {"tts_veh_h": v, "avg_accumulation": {"SR1": 1.0, "total": 1.0}, "sumo": {}}
+        for (pol, rc), values in tts.items()
+        for seed, v in enumerate(values)
+    }
+    study = SumoStudy(scenario="s.toml", out="o", seeds=(0, 1, 2), policies=("ngnc", "cgc"))
+    rcs = ("instantaneous", "experienced")
+    assert strongest_baseline(summaries, study, rcs) == "experienced"
+    md, csv = sumo_tables(summaries, study, rcs)
+    assert "The strongest baseline: NGNC with experienced route times, 85 veh h." in md
+    # d = -10, -10, -15: mean -11.67, s_d 2.887, +- 4.303 s_d / sqrt(3) = 7.17; over 110
+    # against NGNC experienced: d = 10, 10, 20: mean 13.33, s_d 5.774, +- 14.34; over 85
+    assert "| cgc | instantaneous | 98 | -10.6% (-17.1 .. -4.1) * | +15.7% (-1.2 .. +32.6) | – |  |" in md
+    # d = -2, -2, 1: mean -1, s_d 1.732, +- 4.30; over 85
+    assert "| cgc | experienced | 84 | -1.2% (-6.2 .. +3.9) | -1.2% (-6.2 .. +3.9) | – |  |" in md
+    # d = 20, 20, 35: mean 25, s_d 8.660, +- 21.5
+    assert "| ngnc | instantaneous | 110 |  | +29.4% (+4.1 .. +54.7) * | – |  |" in md
+    assert "| ngnc | experienced | 85 |  | (this) | – |  |" in md
+    assert "## Drivers with experienced route times" in md
+    assert csv.splitlines()[0].startswith("policy,plant,route_choice,seed,tts_veh_h,")
+    assert "cgc,sumo,experienced,2,86," in csv

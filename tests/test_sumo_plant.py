@@ -281,22 +281,31 @@ def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
     _sumo_or_skip()
     out = tmp_path / "rs"
     argv = ["reproduce", "--plant", "sumo", "--quick", "--policies", "perimeter,cgc", "--out", str(out)]
+    argv += ["--route-choices", "instantaneous,experienced"]
     assert main(argv) == 0, capsys.readouterr().err
     s = json.loads((out / "summaries.json").read_text())
-    assert set(s) == {"model-perimeter", "sumo-perimeter-s0", "model-cgc", "sumo-cgc-s0"}  # --quick: one seed
-    assert all(s[k]["conservation_error_veh"] == 0 for k in ("sumo-perimeter-s0", "sumo-cgc-s0"))  # counted
+    on_sumo = {f"sumo-{p}-{rc}-s0" for p in ("perimeter", "cgc") for rc in ("instantaneous", "experienced")}
+    assert set(s) == {"model-perimeter", "model-cgc"} | on_sumo  # --quick: one seed
+    assert all(s[k]["conservation_error_veh"] == 0 for k in on_sumo)  # counted
+    assert {s[k]["sumo"]["route_choice"] for k in on_sumo} == {"instantaneous", "experienced"}
     assert all(abs(s[k]["conservation_error_veh"]) < 1e-6 for k in ("model-perimeter", "model-cgc"))  # floating point
-    assert s["sumo-cgc-s0"]["plant"] == "sumo" and s["sumo-cgc-s0"]["mpc"]["estimator"] == "measured"
-    assert s["sumo-cgc-s0"]["mpc"]["decisions"] == 15  # --quick: 15 minutes
+    cgc = s["sumo-cgc-experienced-s0"]
+    assert cgc["plant"] == "sumo" and cgc["mpc"]["estimator"] == "measured"
+    assert cgc["mpc"]["decisions"] == 15  # --quick: 15 minutes
     md = (out / "sumo-tables.md").read_text()
-    assert "| cgc | SUMO (mean) |" in md and "| | model |" in md and (out / "sumo_accumulation.png").exists()
+    assert "| cgc | SUMO (mean) |" in md and "## On the model plant" in md and (out / "sumo_accumulation.png").exists()
+    assert "| cgc | experienced |" in md and "## Drivers with instantaneous route times" in md
+    assert "No NGNC run: no baseline." in md
     assert (
         not (out / "INCOMPLETE").exists()
         and "sumo-tables.md" in json.loads((out / "manifest.json").read_text())["files"]
     )
     capsys.readouterr()
     assert main(argv) == 0
-    assert "0 runs to do, 4 finished before" in capsys.readouterr().out
+    assert "0 runs to do, 6 finished before" in capsys.readouterr().out
+    bad = main([*argv[:-1], "experienced,ideal"])
+    err = capsys.readouterr().err
+    assert bad == 2 and err.count("\n") == 1 and "--route-choices: unknown route choice 'ideal'" in err
 
 
 # --------------------------------------------------------------------------- route choice, actuators that hold
@@ -391,7 +400,7 @@ def test_experienced_route_choice_is_the_edges_estimate_until_it_has_trips():
 
     recs, times = {}, {}
     for name, extra in (
-        ("instantaneous", {}),
+        ("instantaneous", {"route_choice": "instantaneous"}),
         ("never", {"route_choice": "experienced", "experienced_min_trips": 1_000_000}),
         ("experienced", {"route_choice": "experienced", "experienced_min_trips": 3, "experienced_window_s": 300.0}),
     ):

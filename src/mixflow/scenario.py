@@ -321,7 +321,7 @@ class SumoConfig(_Model):
     # the travellers' route times (mixflow.plants.route_times): "instantaneous" (edges' times now), "experienced"
     # (recent trips' door-to-door times) or "sumo" (SUMO's rerouting device); the window and sample of the second,
     # the period, averaging and share of equipped drivers of the third
-    route_choice: Annotated[str, Field(pattern=r"^(instantaneous|experienced|sumo)$")] = "instantaneous"
+    route_choice: Annotated[str, Field(pattern=r"^(instantaneous|experienced|sumo)$")] = "experienced"
     experienced_window_s: Annotated[float, Field(gt=0, le=86_400)] = 600.0
     experienced_min_trips: Annotated[int, Field(ge=1, le=MAX_COUNT)] = 5
     reroute_period_s: Annotated[float, Field(ge=1, le=86_400)] = 60.0
@@ -330,7 +330,7 @@ class SumoConfig(_Model):
     # a ramp meter: "block" (one green block of eta * meter_cycle_s per cycle) or "one_per_green" (one vehicle per
     # lane per 2 s green, the cycle 3600 / (eta x the ramp's capacity per lane) bounded to [meter_min_cycle_s,
     # meter_max_cycle_s]: all green below the bound, that minimum rate above it, all red at eta = 0)
-    meter: Annotated[str, Field(pattern=r"^(block|one_per_green)$")] = "block"
+    meter: Annotated[str, Field(pattern=r"^(block|one_per_green)$")] = "one_per_green"
     meter_min_cycle_s: Annotated[float, Field(ge=2.5, le=60)] = 4.0
     meter_max_cycle_s: Annotated[float, Field(ge=2.5, le=600)] = 15.0
     # SUMO's teleports: a vehicle stuck this long jumps ahead (-1: never, so that a red gate or meter holds);

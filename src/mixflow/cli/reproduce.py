@@ -67,6 +67,14 @@ def add_reproduce_parser(sub) -> None:
         metavar="P,P",
         help="with --plant sumo: the policies to run (default: ngnc,alinea,perimeter,ncgc,cgc)",
     )
+    p.add_argument(
+        "--route-choices",
+        default=None,
+        metavar="R,R",
+        help="with --plant sumo: how the drivers who do not follow guidance choose routes, each a study of its own "
+        "(instantaneous, experienced, sumo; default: the scenario's [plant.sumo] route_choice); gains are also given "
+        "against the strongest baseline, the NGNC with the lowest TTS",
+    )
     p.add_argument("--sumo-mode", choices=("meso", "micro"), default=None, help="with --plant sumo (default: meso)")
     p.add_argument(
         "--estimator",
@@ -97,12 +105,20 @@ def _cmd_sumo(args) -> int:
         raise UsageError(f"--seeds: expected integers separated by commas, not {args.seeds!r}") from None
     if any(x < 0 for x in seeds) or len(set(seeds)) != len(seeds):
         raise UsageError("--seeds: non-negative and distinct")
-    from mixflow.experiments.sumo_study import SUMO_POLICIES
+    from mixflow.experiments.sumo_study import ROUTE_CHOICES, SUMO_POLICIES
 
     policies = tuple(dict.fromkeys(x.strip().lower() for x in (args.policies or ",".join(SUMO_POLICIES)).split(",")))
     bad = [x for x in policies if x not in SUMO_POLICIES]
     if bad:
         raise UsageError(f"--policies: unknown policy {bad[0]!r} (have {', '.join(SUMO_POLICIES)})")
+    rcs = None
+    if args.route_choices is not None:
+        rcs = tuple(dict.fromkeys(x.strip().lower() for x in args.route_choices.split(",")))
+        bad = [x for x in rcs if x not in ROUTE_CHOICES]
+        if bad or not rcs:
+            raise UsageError(
+                f"--route-choices: unknown route choice {(bad or [''])[0]!r} (have {', '.join(ROUTE_CHOICES)})"
+            )
     load_scenario(args.scenario)
     if args.controller_model is not None:
         check_controller_model(args.scenario, args.controller_model)
@@ -115,6 +131,7 @@ def _cmd_sumo(args) -> int:
         demand_scale=scale * (0.2 if args.quick else 1.0),
         seeds=seeds[:1] if args.quick else seeds,
         policies=policies,
+        route_choices=rcs,
         mode=args.sumo_mode or "meso",
         estimator=args.estimator or "measured",
         jobs=args.jobs or 2,
@@ -139,7 +156,7 @@ def _cmd(args) -> int:
         raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
     if args.plant == "sumo":
         return _cmd_sumo(args)
-    for flag in ("controller_model", "demand_scale", "seeds", "policies", "sumo_mode", "estimator"):
+    for flag in ("controller_model", "demand_scale", "seeds", "policies", "route_choices", "sumo_mode", "estimator"):
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag.replace('_', '-')}: only with --plant sumo")
     t0 = time.perf_counter()

@@ -1,10 +1,16 @@
 """The case study with SUMO as the plant: ``mixflow reproduce --plant sumo``.
 
 Each policy (NGNC, ALINEA, PI perimeter, NCGC, CGC) runs in closed loop on the scenario's SUMO network
-(:class:`mixflow.plants.sumo.SumoPlant`) with each SUMO seed; the MPC plans on ``controller_model`` (by
-default the scenario itself; normally the scenario calibrated to the SUMO network by
-``mixflow calibrate --network``) and estimates its state from SUMO's measurements. Beside each, the same
-policy on the model plant of the controller's model: what the macroscopic model promised.
+(:class:`mixflow.plants.sumo.SumoPlant`) with each SUMO seed and each of the ``route_choices`` of the drivers
+who do not follow guidance (``[plant.sumo] route_choice``: ``instantaneous``, ``experienced``, ``sumo``; by
+default the scenario's own); the MPC plans on ``controller_model`` (by default the scenario itself; normally
+the scenario calibrated to the SUMO network by ``mixflow calibrate --network``) and estimates its state from
+SUMO's measurements. Beside each, the same policy on the model plant of the controller's model: what the
+macroscopic model promised.
+
+Every gain is paired by seed (:mod:`mixflow.experiments.gains`): against NGNC with the same drivers, and
+against the strongest baseline, the uncontrolled run (NGNC under one of the route choices) with the lowest
+mean TTS.
 
 ``demand_scale`` scales the demand and the initial load of both the plant's and the controller's scenario
 (:func:`mixflow.calibration.plant.scaled_scenario`): the generated SUMO network passes less traffic than
@@ -29,9 +35,10 @@ import numpy as np
 
 from mixflow import procs
 
-__all__ = ["SUMO_POLICIES", "SumoStudy", "run_sumo_study", "sumo_tables"]
+__all__ = ["ROUTE_CHOICES", "SUMO_POLICIES", "SumoStudy", "run_sumo_study", "strongest_baseline", "sumo_tables"]
 
 SUMO_POLICIES = ("ngnc", "alinea", "perimeter", "ncgc", "cgc")
+ROUTE_CHOICES = ("instantaneous", "experienced", "sumo")  # [plant.sumo] route_choice
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,7 @@ class SumoStudy:
     demand_scale: float = 1.0
     seeds: tuple[int, ...] = (0, 1)
     policies: tuple[str, ...] = SUMO_POLICIES
+    route_choices: tuple[str, ...] | None = None  # None: the scenario's [plant.sumo] route_choice
     mode: str = "meso"
     estimator: str = "measured"
     horizon_s: float | None = None
@@ -81,7 +89,33 @@ def _fp(**kw) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, out: str, fp: str):
+def route_choices(plant_data: dict, study: SumoStudy) -> tuple[str, ...]:
+    """The route choices the study runs: ``study.route_choices``, or the plant scenario's own."""
+    if study.route_choices:
+        return tuple(study.route_choices)
+    from mixflow.scenario import SumoConfig
+
+    return (((plant_data.get("plant") or {}).get("sumo") or {}).get("route_choice", SumoConfig().route_choice),)
+
+
+def plant_variants(plant_data: dict, study: SumoStudy) -> dict[str, dict]:
+    """route choice -> the plant's scenario data with ``[plant.sumo] route_choice`` set to it."""
+    out = {}
+    for rc in route_choices(plant_data, study):
+        d = json.loads(json.dumps(plant_data))
+        d.setdefault("plant", {}).setdefault("sumo", {})["route_choice"] = rc
+        out[rc] = d
+    return out
+
+
+def run_name(policy: str, route_choice: str | None, seed: int | None) -> str:
+    """A run's folder under ``OUT/runs``: ``model-cgc`` (the model plant), ``sumo-cgc-experienced-s3``."""
+    return f"model-{policy}" if seed is None else f"sumo-{policy}-{route_choice}-s{seed}"
+
+
+def _one(
+    plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, out: str, fp: str, name: str
+):
     """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None)."""
     from mixflow.control.estimation import make_estimator
     from mixflow.control.factory import make_policy
@@ -101,7 +135,6 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
         if hasattr(policy, "parallel"):
             policy.parallel = False
         res = run_policy(model, policy, progress=False)
-        name = f"model-{policy_name}"
     else:
         est = make_estimator(study["estimator"]) if mpc else None
         policy = make_policy(spec, policy_name, model=model, estimator=est)
@@ -109,7 +142,6 @@ def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None,
             policy.parallel = False
         with SumoPlant(spec, mode=study["mode"], seed=seed, timeout_s=3600.0) as plant:
             res = run_policy(spec, policy, plant=plant, progress=False)
-        name = f"sumo-{policy_name}-s{seed}"
     summary = res.summary()
     summary["expressway_density_veh_km"] = _densities(spec, res.records)
     summary["run"] = name
@@ -143,19 +175,21 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
     model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
     _spec(plant_data, study.scenario)
     _spec(model_data, study.controller_model or study.scenario)
+    variants = plant_variants(plant_data, study)
     sd = asdict(study)
     todo, summaries = [], {}
     for pol in study.policies:
-        for seed in (None, *study.seeds):
-            name = f"model-{pol}" if seed is None else f"sumo-{pol}-s{seed}"
-            fp = _fp(plant=plant_data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
+        runs = [(None, None, plant_data)] + [(rc, s, variants[rc]) for rc in variants for s in study.seeds]
+        for rc, seed, data in runs:
+            name = run_name(pol, rc, seed)
+            fp = _fp(plant=data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
             f = out / "runs" / name / "summary.json"
             if f.exists():
                 s = json.loads(f.read_text())
                 if s.get("fingerprint") == fp:
                     summaries[name] = s
                     continue
-            todo.append((plant_data, model_data, pol, seed, sd, str(out), fp))
+            todo.append((data, model_data, pol, seed, sd, str(out), fp, name))
     log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
     from mixflow.outdir import locked, prepare_resumable
 
@@ -202,7 +236,7 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
                 summaries[name] = s
                 log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
     write_json(out / "summaries.json", summaries)
-    md, csv = sumo_tables(summaries, study)
+    md, csv = sumo_tables(summaries, study, route_choices(plant_data, study))
     write_text(out / "sumo-tables.md", md)
     write_text(out / "sumo-tables.csv", csv)
     _figure(out, study, plant_data)
@@ -221,56 +255,118 @@ def _row(s: dict) -> dict:
         "trips_completed": su.get("trips_completed"),
         "teleports": su.get("teleports"),
         "never_inserted": su.get("never_inserted"),
+        "in_network_at_end": su.get("in_network_at_end"),
         "wall_s": s.get("wall_s"),
     }
 
 
-def sumo_tables(summaries: dict, study: SumoStudy) -> tuple[str, str]:
-    """(Markdown, CSV): per policy the SUMO runs (mean over seeds, each seed) beside the model plant."""
-    cols = None
-    lines_csv = []
+def strongest_baseline(summaries: dict, study: SumoStudy, rcs) -> str | None:
+    """The route choice under which NGNC's mean TTS over the seeds is lowest (None: no NGNC run)."""
+    means = {}
+    for rc in rcs:
+        tts = [summaries[n]["tts_veh_h"] for s in study.seeds if (n := run_name("ngnc", rc, s)) in summaries]
+        if tts and len(tts) == len(study.seeds):
+            means[rc] = float(np.mean(tts))
+    return min(means, key=means.get) if means else None
+
+
+def _tts_by_seed(summaries: dict, study: SumoStudy, pol: str, rc: str) -> dict[int, float]:
+    return {s: summaries[n]["tts_veh_h"] for s in study.seeds if (n := run_name(pol, rc, s)) in summaries}
+
+
+def _gain_text(baseline: dict, policy: dict) -> str:
+    from mixflow.experiments.gains import paired_gain
+
+    if not baseline or not policy or not (set(baseline) & set(policy)):
+        return ""
+    pg = paired_gain(baseline, policy)
+    return pg.text() + (" *" if pg.resolved else "")
+
+
+def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
+    """(Markdown, CSV): the gains paired by seed (against NGNC with the same drivers and against the strongest
+    baseline), then per route choice and policy the SUMO runs (mean over seeds, each seed) beside the model plant."""
+    rcs = tuple(rcs or study.route_choices or ())
+    if not rcs:  # as the runs' names have it
+        rcs = tuple(dict.fromkeys(n.split("-")[2] for n in summaries if n.startswith("sumo-")))
     md = [
         f"# The case study in SUMO ({study.mode}), demand x {study.demand_scale:g}",
         "",
         f"Plant: `{_shown(study.scenario)}`'s network in SUMO; controller's model: "
         f"`{_shown(study.controller_model or study.scenario)}`; "
-        f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}. Accumulations are run means "
-        "(veh); k99: the 99th percentile of the expressway's cell densities over the run (veh/km, all lanes); TTS in "
-        "veh h counts the vehicles waiting for insertion. TTS vs NGNC: the mean change over the seeds, paired by "
-        "seed, with its 95% confidence interval (Student's t; mixflow.experiments.gains), * where it excludes 0.",
+        f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}; the drivers who do not follow "
+        f"guidance choose routes by {', '.join(rcs)} route times ([plant.sumo] route_choice). TTS in veh h, over the "
+        "horizon: the vehicles still inside at its end count with their time so far (their number: in network at "
+        "end), those waiting for insertion count too. Gains: the mean change over the seeds, paired by seed, with "
+        "its 95% confidence interval (Student's t; mixflow.experiments.gains), * where it excludes 0.",
         "",
     ]
-    from mixflow.experiments.gains import paired_gain
-
-    ngnc = {s: summaries[f"sumo-ngnc-s{s}"]["tts_veh_h"] for s in study.seeds if f"sumo-ngnc-s{s}" in summaries}
+    best = strongest_baseline(summaries, study, rcs)
+    base = _tts_by_seed(summaries, study, "ngnc", best) if best else {}
     model_ngnc = summaries.get("model-ngnc")
+    md += [
+        "## Gains",
+        "",
+        (
+            f"The strongest baseline: NGNC with {best} route times, {np.mean(list(base.values())):,.0f} veh h."
+            if best
+            else "No NGNC run: no baseline."
+        ),
+        "",
+        "| policy | drivers | TTS in SUMO | vs NGNC, same drivers | vs the strongest baseline | TTS on the model "
+        "| vs NGNC on the model |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for pol in study.policies:
-        by_seed = [(s, summaries.get(f"sumo-{pol}-s{s}")) for s in study.seeds]
-        by_seed = [(s, r) for s, r in by_seed if r]
-        runs = [r for _, r in by_seed]
         m = summaries.get(f"model-{pol}")
-        if not runs:
-            continue
-        rows = [_row(r) for r in runs]
-        if cols is None:
-            cols = list(rows[0])
-            md.append("| policy | plant | " + " | ".join(cols) + " | TTS vs NGNC |")
-            md.append("|---|---|" + "---|" * (len(cols) + 1))
-            lines_csv.append("policy,plant,seed," + ",".join(cols))
-        mean = {k: (float(np.mean([r[k] for r in rows])) if rows[0][k] is not None else None) for k in cols}
-        gain = ""
-        if ngnc and pol != "ngnc":
-            pg = paired_gain(ngnc, {s: r["tts_veh_h"] for s, r in by_seed})
-            gain = pg.text() + (" *" if pg.resolved else "")
-        md.append(f"| {pol} | SUMO (mean) | " + " | ".join(_fmt(mean[k]) for k in cols) + f" | {gain} |")
-        for (seed, _), row in zip(by_seed, rows, strict=True):
-            md.append(f"| | SUMO seed {seed} | " + " | ".join(_fmt(row[k]) for k in cols) + " | |")
-            lines_csv.append(f"{pol},sumo,{seed}," + ",".join(_csv(row[k]) for k in cols))
-        if m:
+        mg = ""
+        if m and model_ngnc and pol != "ngnc":
+            mg = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%"
+        for rc in rcs:
+            tts = _tts_by_seed(summaries, study, pol, rc)
+            if not tts:
+                continue
+            same = _gain_text(_tts_by_seed(summaries, study, "ngnc", rc), tts) if pol != "ngnc" else ""
+            strong = _gain_text(base, tts) if not (pol == "ngnc" and rc == best) else "(this)"
+            md.append(
+                f"| {pol} | {rc} | {_fmt(float(np.mean(list(tts.values()))))} | {same} | {strong} | "
+                f"{_fmt(m['tts_veh_h']) if m else '–'} | {mg} |"
+            )
+    cols = None
+    lines_csv = []
+    for rc in rcs:
+        md += ["", f"## Drivers with {rc} route times", ""]
+        ngnc = _tts_by_seed(summaries, study, "ngnc", rc)
+        for pol in study.policies:
+            by_seed = [(s, summaries.get(run_name(pol, rc, s))) for s in study.seeds]
+            by_seed = [(s, r) for s, r in by_seed if r]
+            if not by_seed:
+                continue
+            rows = [_row(r) for _, r in by_seed]
+            if cols is None:
+                cols = list(rows[0])
+                lines_csv.append("policy,plant,route_choice,seed," + ",".join(cols))
+            if len(md) and not md[-1].startswith("|"):
+                md.append("| policy | plant | " + " | ".join(cols) + " | TTS vs NGNC |")
+                md.append("|---|---|" + "---|" * (len(cols) + 1))
+            mean = {k: (float(np.mean([r[k] for r in rows])) if rows[0][k] is not None else None) for k in cols}
+            gain = _gain_text(ngnc, {s: r["tts_veh_h"] for s, r in by_seed}) if pol != "ngnc" else ""
+            md.append(f"| {pol} | SUMO (mean) | " + " | ".join(_fmt(mean[k]) for k in cols) + f" | {gain} |")
+            for (seed, _), row in zip(by_seed, rows, strict=True):
+                md.append(f"| | SUMO seed {seed} | " + " | ".join(_fmt(row[k]) for k in cols) + " | |")
+                lines_csv.append(f"{pol},sumo,{rc},{seed}," + ",".join(_csv(row[k]) for k in cols))
+    if cols is not None:
+        md += ["", "## On the model plant (the controller's model as the plant)", ""]
+        md.append("| policy | " + " | ".join(cols) + " | TTS vs NGNC |")
+        md.append("|---|" + "---|" * (len(cols) + 1))
+        for pol in study.policies:
+            m = summaries.get(f"model-{pol}")
+            if not m:
+                continue
             row = _row(m)
-            g = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%" if model_ngnc else ""
-            md.append("| | model | " + " | ".join(_fmt(row.get(k)) for k in cols) + f" | {g} |")
-            lines_csv.append(f"{pol},model,," + ",".join(_csv(row.get(k)) for k in cols))
+            g = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%" if model_ngnc and pol != "ngnc" else ""
+            md.append(f"| {pol} | " + " | ".join(_fmt(row.get(k)) for k in cols) + f" | {g} |")
+            lines_csv.append(f"{pol},model,,," + ",".join(_csv(row.get(k)) for k in cols))
     return "\n".join(md) + "\n", "\n".join(lines_csv) + "\n"
 
 
@@ -303,8 +399,9 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
     fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False, layout="constrained")
     ts = float(spec.arrays.ts)
     seed = study.seeds[0]
+    rc = route_choices(plant_data, study)[0]
     for j, pol in enumerate(study.policies):
-        f = out / "runs" / f"sumo-{pol}-s{seed}" / "records.npz"
+        f = out / "runs" / run_name(pol, rc, seed) / "records.npz"
         if not f.exists():
             continue
         rec = np.load(f)["records"]
@@ -314,6 +411,6 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
         for i, ax in enumerate(axes[0]):
             ax.plot(t, acc[:, i], color=f"C{j}", ls=dash, lw=1.1, label=pol)
     for ax, n in zip(axes[0], names, strict=True):
-        ax.set(title=f"{n} in SUMO (seed {seed})", xlabel="time (min)", ylabel="vehicles")
+        ax.set(title=f"{n}, SUMO seed {seed}, {rc}", xlabel="time (min)", ylabel="vehicles")
     axes[0, 0].legend(fontsize=7)
     save_figure(fig, out / "sumo_accumulation.png")
