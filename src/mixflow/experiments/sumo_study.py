@@ -39,6 +39,11 @@ __all__ = ["ROUTE_CHOICES", "SUMO_POLICIES", "SumoStudy", "run_sumo_study", "str
 
 SUMO_POLICIES = ("ngnc", "alinea", "perimeter", "ncgc", "cgc")
 ROUTE_CHOICES = ("instantaneous", "experienced", "sumo")  # [plant.sumo] route_choice
+_DRIVERS = {
+    "instantaneous": "instantaneous route times",
+    "experienced": "experienced route times",
+    "sumo": "SUMO's rerouting",
+}
 
 
 @dataclass(frozen=True)
@@ -236,10 +241,11 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
                 summaries[name] = s
                 log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
     write_json(out / "summaries.json", summaries)
-    md, csv = sumo_tables(summaries, study, route_choices(plant_data, study))
+    rcs = route_choices(plant_data, study)
+    md, csv = sumo_tables(summaries, study, rcs)
     write_text(out / "sumo-tables.md", md)
     write_text(out / "sumo-tables.csv", csv)
-    _figure(out, study, plant_data)
+    _figure(out, study, strongest_baseline(summaries, study, rcs) or rcs[0])
     # every file the folder holds (the runs' records too), written last; INCOMPLETE goes right after it
     write_folder_manifest(out, command=command_line(), extra={"runs": sorted(summaries)}, leave_out=("INCOMPLETE",))
     (out / "INCOMPLETE").unlink()
@@ -295,7 +301,8 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
         f"Plant: `{_shown(study.scenario)}`'s network in SUMO; controller's model: "
         f"`{_shown(study.controller_model or study.scenario)}`; "
         f"state estimate: {study.estimator}; seeds {', '.join(map(str, study.seeds))}; the drivers who do not follow "
-        f"guidance choose routes by {', '.join(rcs)} route times ([plant.sumo] route_choice). TTS in veh h, over the "
+        f"guidance choose routes by {' / '.join(_DRIVERS.get(r, r) for r in rcs)} ([plant.sumo] route_choice = "
+        f"{' / '.join(rcs)}; the column drivers). TTS in veh h, over the "
         "horizon: the vehicles still inside at its end count with their time so far (their number: in network at "
         "end), those waiting for insertion count too. Gains: the mean change over the seeds, paired by seed, with "
         "its 95% confidence interval (Student's t; mixflow.experiments.gains), * where it excludes 0.",
@@ -308,7 +315,7 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
         "## Gains",
         "",
         (
-            f"The strongest baseline: NGNC with {best} route times, {np.mean(list(base.values())):,.0f} veh h."
+            f"The strongest baseline: NGNC with {_DRIVERS.get(best, best)}, {np.mean(list(base.values())):,.0f} veh h."
             if best
             else "No NGNC run: no baseline."
         ),
@@ -335,7 +342,7 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
     cols = None
     lines_csv = []
     for rc in rcs:
-        md += ["", f"## Drivers with {rc} route times", ""]
+        md += ["", f"## Drivers with {_DRIVERS.get(rc, rc)}", ""]
         ngnc = _tts_by_seed(summaries, study, "ngnc", rc)
         for pol in study.policies:
             by_seed = [(s, summaries.get(run_name(pol, rc, s))) for s in study.seeds]
@@ -371,11 +378,18 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
 
 
 def _shown(path: str) -> str:
-    """``path`` relative to the working directory where it lies under it (tables name no machine paths)."""
+    """``path`` relative to the working directory where it lies under it, a scenario that comes with mixflow by
+    its name (tables name no machine paths)."""
+    from mixflow.experiments.casestudy import SCENARIOS
+
+    p = Path(path).resolve()
     try:
-        return Path(path).resolve().relative_to(Path.cwd().resolve()).as_posix()
+        return p.relative_to(Path.cwd().resolve()).as_posix()
     except ValueError:
-        return str(path)
+        pass
+    if p.parent == SCENARIOS.resolve():
+        return p.stem
+    return str(path)
 
 
 def _fmt(v) -> str:
@@ -388,18 +402,18 @@ def _csv(v) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
-def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
+def _figure(out: Path, study: SumoStudy, rc: str) -> None:
+    """Each policy's accumulations in SUMO, first seed, the drivers choosing routes by ``rc``."""
     from mixflow.model.records import record_layout
     from mixflow.plotting import _plt, save_figure
 
-    spec = _spec(plant_data, study.scenario)
+    spec = _spec(_data(study.scenario, study.demand_scale, study.horizon_s, study), study.scenario)
     g = record_layout(spec)[0]
     names = list(spec.region_names) + list(spec.expressway_names)
     plt = _plt()
     fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False, layout="constrained")
     ts = float(spec.arrays.ts)
     seed = study.seeds[0]
-    rc = route_choices(plant_data, study)[0]
     for j, pol in enumerate(study.policies):
         f = out / "runs" / run_name(pol, rc, seed) / "records.npz"
         if not f.exists():
@@ -411,6 +425,10 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict) -> None:
         for i, ax in enumerate(axes[0]):
             ax.plot(t, acc[:, i], color=f"C{j}", ls=dash, lw=1.1, label=pol)
     for ax, n in zip(axes[0], names, strict=True):
-        ax.set(title=f"{n}, SUMO seed {seed}, {rc}", xlabel="time (min)", ylabel="vehicles")
+        ax.set(
+            title=f"{n} in SUMO, seed {seed}: {'SUMO rerouting' if rc == 'sumo' else rc}",
+            xlabel="time (min)",
+            ylabel="vehicles",
+        )
     axes[0, 0].legend(fontsize=7)
     save_figure(fig, out / "sumo_accumulation.png")
