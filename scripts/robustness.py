@@ -7,7 +7,9 @@ Each folder is a finished `mixflow sweep ... --policy ngnc,ncgc,cgc --seeds N --
 value of its key is a row: NGNC's TTS (the mean over the seeds), and NCGC's and CGC's TTS gain over NGNC, the
 mean over the seeds and their range (each seed's gain against the NGNC run of its seed: on the model plant
 NGNC has no seed, on SUMO the seed is also SUMO's). Prints the Markdown table; writes the figure
-(bars: the mean gain, whiskers: the seeds' range) where asked.
+(bars: the mean gain, whiskers: the seeds' range) where asked. With ``--intervals`` each gain is instead the
+paired change, the mean difference over the seeds against NGNC's mean, with its 95% confidence interval
+(Student's t; mixflow.experiments.gains), * where it excludes 0, and the figure's whiskers are that interval.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+
+from mixflow.experiments.gains import paired_gain
 
 
 def rows_of(folder: Path) -> list[dict]:
@@ -42,24 +46,27 @@ def rows_of(folder: Path) -> list[dict]:
             row[pol] = float(t.mean())
             row[f"{pol}_gain"] = float(gain.mean())
             row[f"{pol}_lo"], row[f"{pol}_hi"] = float(gain.min()), float(gain.max())
+            row[f"{pol}_paired"] = paired_gain(ngnc.to_dict(), t.to_dict())
         out.append(row)
     return out
 
 
-def table(rows: list[dict]) -> str:
-    lines = [
-        "| perturbation | NGNC (veh h) | NCGC gain, mean (seeds' range) | CGC gain, mean (seeds' range) |",
-        "|---|---|---|---|",
-    ]
+def table(rows: list[dict], intervals: bool = False) -> str:
+    what = "vs NGNC, paired (95% CI)" if intervals else "gain, mean (seeds' range)"
+    lines = [f"| perturbation | NGNC (veh h) | NCGC {what} | CGC {what} |", "|---|---|---|---|"]
     for r in rows:
         cells = [f"`{r['key']} = {r['value']:g}`", f"{r['ngnc']:,.0f}"]
         for pol in ("ncgc", "cgc"):
+            if intervals:
+                pg = r[pol + "_paired"]
+                cells.append(pg.text() + (" *" if pg.resolved else ""))
+                continue
             cells.append(f"{r[pol + '_gain']:+.1f}% ({r[pol + '_lo']:+.1f} … {r[pol + '_hi']:+.1f})")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def figure(rows: list[dict], path: Path, title: str | None = None) -> None:
+def figure(rows: list[dict], path: Path, title: str | None = None, intervals: bool = False) -> None:
     import numpy as np
 
     from mixflow.plotting import _plt, save_figure
@@ -68,9 +75,14 @@ def figure(rows: list[dict], path: Path, title: str | None = None) -> None:
     fig, ax = plt.subplots(figsize=(10.5, 3.6))
     x = np.arange(len(rows))
     for i, pol in enumerate(("ncgc", "cgc")):
-        m = np.array([r[pol + "_gain"] for r in rows])
-        lo = m - np.array([r[pol + "_lo"] for r in rows])
-        hi = np.array([r[pol + "_hi"] for r in rows]) - m
+        if intervals:
+            m = np.array([r[pol + "_paired"].pct for r in rows])
+            lo = m - np.array([r[pol + "_paired"].pct_low for r in rows])
+            hi = np.array([r[pol + "_paired"].pct_high for r in rows]) - m
+        else:
+            m = np.array([r[pol + "_gain"] for r in rows])
+            lo = m - np.array([r[pol + "_lo"] for r in rows])
+            hi = np.array([r[pol + "_hi"] for r in rows]) - m
         ax.bar(x + (i - 0.5) * 0.38, m, 0.38, yerr=[lo, hi], capsize=3, label=pol.upper())
     ax.axhline(0, color="k", lw=0.6)
     short = {
@@ -82,7 +94,7 @@ def figure(rows: list[dict], path: Path, title: str | None = None) -> None:
     }
     ax.set_xticks(x, [f"{short.get(r['key'], r['key'])}\n= {r['value']:g}" for r in rows], fontsize=7)
     ax.set_ylabel("TTS change vs NGNC (%)")
-    seeds = f"bars: mean of {rows[0]['seeds']} seeds, whiskers: range"
+    seeds = f"bars: mean of {rows[0]['seeds']} seeds, whiskers: " + ("95% CI, paired" if intervals else "range")
     ax.set_title(f"{title} ({seeds})" if title else f"Gain over NGNC under each perturbation ({seeds})", fontsize=9)
     ax.legend(fontsize=8)
     save_figure(fig, path)
@@ -93,11 +105,12 @@ def main() -> None:
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--figure", type=Path, default=None)
     ap.add_argument("--title", default=None, help="the figure's title (default: the seeds' count)")
+    ap.add_argument("--intervals", action="store_true", help="paired changes with their 95%% confidence intervals")
     args = ap.parse_args()
     rows = [r for f in args.folders for r in rows_of(f)]
-    print(table(rows))
+    print(table(rows, args.intervals))
     if args.figure is not None:
-        figure(rows, args.figure, args.title)
+        figure(rows, args.figure, args.title, args.intervals)
 
 
 if __name__ == "__main__":

@@ -566,3 +566,6 @@ def test_robustness_script_pairs_each_seed_with_its_own_ngnc(tmp_path):
     assert r["ncgc_gain"] == pytest.approx(-2.5) and (r["ncgc_lo"], r["ncgc_hi"]) == pytest.approx((-10, 5))
     assert r["cgc_gain"] == pytest.approx(-22.5) and (r["cgc_lo"], r["cgc_hi"]) == pytest.approx((-25, -20))
     assert "| `plant:demand.scale = 1.1` | 150 | -2.5% (-10.0 … +5.0) | -22.5% (-25.0 … -20.0) |" in rb.table([r])
+    # paired: NCGC's differences -10, +10 (mean 0), CGC's -20, -50 (mean -35, s_d 21.21, +- 12.706 x 15 = 190.6),
+    # over NGNC's mean 150
+    assert "| 150 | +0.0% (-84.7 .. +84.7) | -23.3% (-150.4 .. +103.7) |" in rb.table([r], intervals=True)
