@@ -154,3 +154,26 @@ def test_noisy_observation_scales_each_total_and_what_it_covers_alike(loaded):
     rng = np.random.default_rng(1)
     f = [noisy_observation(spec, obs, 0.1, rng).cell_density[i] / obs.cell_density[i] for _ in range(2000)]
     assert abs(np.mean(f) - 1.0) < 0.01 and abs(np.std(f) - 0.1) < 0.01
+
+
+def test_a_measured_state_beyond_jam_is_cut_to_what_the_model_holds(loaded):
+    """A microsimulation's queue can measure more than the CTM's jam density (its cars are shorter than
+    1 / k_j): the estimate keeps the model within k_j and n_max, so its prediction stays finite, and says
+    how many vehicles it left out (by hand: k_j x length for each cell at twice its jam density)."""
+    from mixflow.model.simulate import simulate
+    from mixflow.model.state import held_beyond_jam
+
+    spec, obs = loaded
+    A = spec.arrays
+    kj = np.asarray(A.e_kj1)[A.g_exp]
+    ramps_kj = np.asarray(A.e_kj2)[A.o_exp]
+    over = dataclasses.replace(
+        obs, state=None, cell_density=2.0 * kj, onramp_density=1.5 * ramps_kj, leg_accumulation=None
+    )
+    st = MeasuredStateEstimator().estimate(spec, over)
+    assert np.all(st.K[0].sum(1) <= kj * (1 + 1e-12)) and np.all(st.Kon[0].sum(1) <= ramps_kj * (1 + 1e-12))
+    by_hand = float((kj * np.asarray(A.e_ls)[A.g_exp]).sum() + (0.5 * ramps_kj * np.asarray(A.e_lr)[A.o_exp]).sum())
+    got = held_beyond_jam(spec, over.region_accumulation, over.cell_density, over.onramp_density, over.offramp_density)
+    assert got == pytest.approx(by_hand, rel=1e-12)
+    ro = simulate(spec, st, controls=np.ones((1, 5, spec.n_controls)), n_steps=50, record=False)
+    assert np.all(np.isfinite(ro.tts_veh_s)) and float(ro.state.K.min()) >= 0.0

@@ -142,8 +142,18 @@ def state_from_totals(
     ``k`` [n_cells], per on-ramp ``kon`` and off-ramp ``koff``, veh waiting per origin ``queue``
     [n_origins]; where a total covers several routes it is split over the legs / classes present in
     proportion to :func:`route_weights` at ``step``. ``legs`` [n_legs], where known, replaces the split of
-    the regions. Everything in it counts as entered."""
+    the regions. Everything in it counts as entered.
+
+    A total above what the model can hold there -- a density above the cell's or ramp's jam density, an
+    accumulation above the region's n_max, as a microsimulation's queues can measure -- is cut to it: the
+    model's equations need k <= k_j (a negative supply would run its flows backwards). What is cut is not in
+    the model's state (the plant keeps it); :func:`held_beyond_jam` says how much that is."""
     A = spec.arrays
+    nr, k, kon, koff = _within_jam(spec, nr, k, kon, koff)
+    if legs is not None:
+        legs = np.asarray(legs, float)
+        have = np.bincount(A.leg_region, weights=legs, minlength=len(nr))
+        legs = legs * np.where(have > nr, nr / np.where(have > 0, have, 1.0), 1.0)[A.leg_region]
     w = route_weights(spec, np.asarray(nr, float), k, kon, koff, step)
     n = np.zeros(len(A.leg_region))
     if legs is not None:
@@ -180,6 +190,33 @@ def state_from_totals(
     t = st.totals(spec)
     st.cum[:, 0] = t["inside"] + t["queued"]
     return st
+
+
+def _within_jam(spec: NetworkSpec, nr, k, kon, koff):
+    """The totals cut to what the model holds: [0, n_max] per region, [0, k_j] per cell and ramp."""
+    A = spec.arrays
+    nr = np.clip(np.asarray(nr, float), 0.0, np.asarray(A.r_nmax, float))
+    k = np.clip(np.asarray(k, float), 0.0, np.asarray(A.e_kj1, float)[A.g_exp])
+    kon = np.clip(np.asarray(kon, float), 0.0, np.asarray(A.e_kj2, float)[A.o_exp])
+    koff = np.clip(np.asarray(koff, float), 0.0, np.asarray(A.e_kj2, float)[A.f_exp])
+    return nr, k, kon, koff
+
+
+def held_beyond_jam(spec: NetworkSpec, nr, k, kon, koff) -> float:
+    """Vehicles in the totals beyond what the model can hold (what :func:`state_from_totals` leaves out)."""
+    A = spec.arrays
+    cut = _within_jam(spec, nr, k, kon, koff)
+    lengths = (
+        None,
+        np.asarray(A.e_ls, float)[A.g_exp],
+        np.asarray(A.e_lr, float)[A.o_exp],
+        np.asarray(A.e_lr)[A.f_exp],
+    )
+    out = 0.0
+    for raw, kept, length in zip((nr, k, kon, koff), cut, lengths, strict=True):
+        d = np.maximum(np.asarray(raw, float) - kept, 0.0)
+        out += float(d.sum() if length is None else (d * length).sum())
+    return out
 
 
 def _class_present(spec: NetworkSpec, e: int, c: int, g: int) -> bool:
