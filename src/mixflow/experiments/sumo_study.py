@@ -8,9 +8,10 @@ the scenario calibrated to the SUMO network by ``mixflow calibrate --network``) 
 SUMO's measurements. Beside each, the same policy on the model plant of the controller's model: what the
 macroscopic model promised.
 
-Every gain is paired by seed (:mod:`mixflow.experiments.gains`): against NGNC with the same drivers, and
-against the strongest baseline, the uncontrolled run (NGNC under one of the route choices) with the lowest
-mean TTS.
+A seed is SUMO's: the MPC's swarm is seeded by the scenario's ``control.mpc.seed`` in every run, so that
+what varies between the seeds is the plant. Every gain is paired by seed (:mod:`mixflow.experiments.gains`):
+against NGNC with the same drivers, and against the strongest baseline, the uncontrolled run (NGNC under one
+of the route choices) with the lowest mean TTS.
 
 ``demand_scale`` scales the demand and the initial load of both the plant's and the controller's scenario
 (:func:`mixflow.calibration.plant.scaled_scenario`): the generated SUMO network passes less traffic than
@@ -131,9 +132,8 @@ def _one(
     t0 = time.perf_counter()
     spec = _spec(plant_data, "the plant's scenario")
     mpc = policy_name in ("cgc", "ncgc")
-    if mpc and seed is not None:  # on SUMO the MPC's seed is the run's
-        model_data = json.loads(json.dumps(model_data))
-        model_data["control"]["mpc"]["seed"] = seed
+    # the MPC's settings, its swarm's seed among them, are the plant scenario's [control.mpc]
+    # (mixflow.control.factory): every run's swarm draws the same numbers, the seeds vary SUMO
     model = _spec(model_data, "the controller's model")
     if seed is None:  # the model plant: the controller's model as the plant
         policy = make_policy(model, policy_name)
