@@ -69,6 +69,20 @@ def _resolved_toml(spec, policy, fixed_ov, values=()) -> str:
     return header + tomli_w.dumps(data)
 
 
+def _load_as_given(args, path: str, limits):
+    """(scenario, spec) of ``path`` with ``mixflow run``'s scenario values (--mu, --compliance, --seed,
+    --override, --demand-scale) applied: the plant's scenario and the controller's model alike."""
+    return load(
+        path,
+        limits=limits,
+        mu=args.mu,
+        compliance=args.compliance,
+        seed=args.seed,
+        overrides=scenario_values(args),
+        demand_scale=args.demand_scale,
+    )
+
+
 def cmd_run(args) -> int:
     from mixflow.control.factory import make_policy, parse_assignments
     from mixflow.io import write_json, write_text
@@ -81,15 +95,7 @@ def cmd_run(args) -> int:
     t0 = time.perf_counter()
     started = process_age_s()  # the interpreter's start and the imports, before this command began
     limits = limits_from(args)
-    sc, spec = load(
-        args.scenario,
-        limits=limits,
-        mu=args.mu,
-        compliance=args.compliance,
-        seed=args.seed,
-        overrides=scenario_values(args),
-        demand_scale=args.demand_scale,
-    )
+    sc, spec = _load_as_given(args, args.scenario, limits)
     fixed_ov = parse_assignments(args.set) if args.set else {}
     model, estimator = _controller_model(args, spec, limits)
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario, model=model, estimator=estimator)
@@ -146,15 +152,8 @@ def _controller_model(args, spec, limits):
         raise UsageError("--estimator: only with --plant sumo and an MPC policy (cgc, ncgc)")
     model = None
     if args.controller_model is not None:
-        _, model = load(  # the command line's scenario values apply to the controller's model too (as in sweep)
-            args.controller_model,
-            limits=limits,
-            mu=args.mu,
-            compliance=args.compliance,
-            seed=args.seed,
-            overrides=scenario_values(args),
-            demand_scale=args.demand_scale,
-        )
+        # the command line's scenario values apply to the controller's model too (as in sweep)
+        _, model = _load_as_given(args, args.controller_model, limits)
         from mixflow.control.factory import model_mismatch
 
         why = model_mismatch(spec, model)

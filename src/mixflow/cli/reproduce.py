@@ -85,6 +85,17 @@ def add_reproduce_parser(sub) -> None:
     p.set_defaults(func=_cmd)
 
 
+def _names(flag: str, what: str, text: str, allowed) -> tuple[str, ...]:
+    """``text``'s comma-separated names, lower case, each once, in order; a UsageError naming one not allowed."""
+    from mixflow.errors import UsageError
+
+    names = tuple(dict.fromkeys(x.strip().lower() for x in text.split(",")))
+    bad = [x for x in names if x not in allowed]
+    if bad:
+        raise UsageError(f"{flag}: unknown {what} {bad[0]!r} (have {', '.join(allowed)})")
+    return names
+
+
 def _cmd_sumo(args) -> int:
     import math
 
@@ -107,18 +118,10 @@ def _cmd_sumo(args) -> int:
         raise UsageError("--seeds: non-negative and distinct")
     from mixflow.experiments.sumo_study import ROUTE_CHOICES, SUMO_POLICIES
 
-    policies = tuple(dict.fromkeys(x.strip().lower() for x in (args.policies or ",".join(SUMO_POLICIES)).split(",")))
-    bad = [x for x in policies if x not in SUMO_POLICIES]
-    if bad:
-        raise UsageError(f"--policies: unknown policy {bad[0]!r} (have {', '.join(SUMO_POLICIES)})")
+    policies = _names("--policies", "policy", args.policies or ",".join(SUMO_POLICIES), SUMO_POLICIES)
     rcs = None
     if args.route_choices is not None:
-        rcs = tuple(dict.fromkeys(x.strip().lower() for x in args.route_choices.split(",")))
-        bad = [x for x in rcs if x not in ROUTE_CHOICES]
-        if bad or not rcs:
-            raise UsageError(
-                f"--route-choices: unknown route choice {(bad or [''])[0]!r} (have {', '.join(ROUTE_CHOICES)})"
-            )
+        rcs = _names("--route-choices", "route choice", args.route_choices, ROUTE_CHOICES)
     load_scenario(args.scenario)
     if args.controller_model is not None:
         check_controller_model(args.scenario, args.controller_model)

@@ -35,11 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from mixflow import procs
+from mixflow.plants.route_times import ROUTE_CHOICES  # [plant.sumo] route_choice
 
 __all__ = ["ROUTE_CHOICES", "SUMO_POLICIES", "SumoStudy", "run_sumo_study", "strongest_baseline", "sumo_tables"]
 
 SUMO_POLICIES = ("ngnc", "alinea", "perimeter", "ncgc", "cgc")
-ROUTE_CHOICES = ("instantaneous", "experienced", "sumo")  # [plant.sumo] route_choice
 _DRIVERS = {
     "instantaneous": "instantaneous route times",
     "experienced": "experienced route times",
@@ -245,7 +245,7 @@ def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
     md, csv = sumo_tables(summaries, study, rcs)
     write_text(out / "sumo-tables.md", md)
     write_text(out / "sumo-tables.csv", csv)
-    _figure(out, study, strongest_baseline(summaries, study, rcs) or rcs[0])
+    _figure(out, study, plant_data, strongest_baseline(summaries, study, rcs) or rcs[0])
     # every file the folder holds (the runs' records too), written last; INCOMPLETE goes right after it
     write_folder_manifest(out, command=command_line(), extra={"runs": sorted(summaries)}, leave_out=("INCOMPLETE",))
     (out / "INCOMPLETE").unlink()
@@ -270,14 +270,22 @@ def strongest_baseline(summaries: dict, study: SumoStudy, rcs) -> str | None:
     """The route choice under which NGNC's mean TTS over the seeds is lowest (None: no NGNC run)."""
     means = {}
     for rc in rcs:
-        tts = [summaries[n]["tts_veh_h"] for s in study.seeds if (n := run_name("ngnc", rc, s)) in summaries]
+        tts = _tts_by_seed(summaries, study, "ngnc", rc)
         if tts and len(tts) == len(study.seeds):
-            means[rc] = float(np.mean(tts))
+            means[rc] = float(np.mean(list(tts.values())))
     return min(means, key=means.get) if means else None
 
 
 def _tts_by_seed(summaries: dict, study: SumoStudy, pol: str, rc: str) -> dict[int, float]:
     return {s: summaries[n]["tts_veh_h"] for s in study.seeds if (n := run_name(pol, rc, s)) in summaries}
+
+
+def _model_gain(summaries: dict, pol: str) -> str:
+    """The policy's TTS change against NGNC on the model plant ("" for NGNC itself or where a run is missing)."""
+    m, ngnc = summaries.get(f"model-{pol}"), summaries.get("model-ngnc")
+    if not m or not ngnc or pol == "ngnc":
+        return ""
+    return f"{100 * (m['tts_veh_h'] / ngnc['tts_veh_h'] - 1):+.1f}%"
 
 
 def _gain_text(baseline: dict, policy: dict) -> str:
@@ -310,7 +318,6 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
     ]
     best = strongest_baseline(summaries, study, rcs)
     base = _tts_by_seed(summaries, study, "ngnc", best) if best else {}
-    model_ngnc = summaries.get("model-ngnc")
     md += [
         "## Gains",
         "",
@@ -325,10 +332,7 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
         "|---|---|---|---|---|---|---|",
     ]
     for pol in study.policies:
-        m = summaries.get(f"model-{pol}")
-        mg = ""
-        if m and model_ngnc and pol != "ngnc":
-            mg = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%"
+        m, mg = summaries.get(f"model-{pol}"), _model_gain(summaries, pol)
         for rc in rcs:
             tts = _tts_by_seed(summaries, study, pol, rc)
             if not tts:
@@ -344,6 +348,7 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
     for rc in rcs:
         md += ["", f"## Drivers with {_DRIVERS.get(rc, rc)}", ""]
         ngnc = _tts_by_seed(summaries, study, "ngnc", rc)
+        header = False
         for pol in study.policies:
             by_seed = [(s, summaries.get(run_name(pol, rc, s))) for s in study.seeds]
             by_seed = [(s, r) for s, r in by_seed if r]
@@ -353,9 +358,10 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
             if cols is None:
                 cols = list(rows[0])
                 lines_csv.append("policy,plant,route_choice,seed," + ",".join(cols))
-            if len(md) and not md[-1].startswith("|"):
+            if not header:
                 md.append("| policy | plant | " + " | ".join(cols) + " | TTS vs NGNC |")
                 md.append("|---|---|" + "---|" * (len(cols) + 1))
+                header = True
             mean = {k: (float(np.mean([r[k] for r in rows])) if rows[0][k] is not None else None) for k in cols}
             gain = _gain_text(ngnc, {s: r["tts_veh_h"] for s, r in by_seed}) if pol != "ngnc" else ""
             md.append(f"| {pol} | SUMO (mean) | " + " | ".join(_fmt(mean[k]) for k in cols) + f" | {gain} |")
@@ -370,8 +376,7 @@ def sumo_tables(summaries: dict, study: SumoStudy, rcs=None) -> tuple[str, str]:
             m = summaries.get(f"model-{pol}")
             if not m:
                 continue
-            row = _row(m)
-            g = f"{100 * (m['tts_veh_h'] / model_ngnc['tts_veh_h'] - 1):+.1f}%" if model_ngnc and pol != "ngnc" else ""
+            row, g = _row(m), _model_gain(summaries, pol)
             md.append(f"| {pol} | " + " | ".join(_fmt(row.get(k)) for k in cols) + f" | {g} |")
             lines_csv.append(f"{pol},model,,," + ",".join(_csv(row.get(k)) for k in cols))
     return "\n".join(md) + "\n", "\n".join(lines_csv) + "\n"
@@ -402,12 +407,12 @@ def _csv(v) -> str:
     return "" if v is None else f"{v:.6g}"
 
 
-def _figure(out: Path, study: SumoStudy, rc: str) -> None:
+def _figure(out: Path, study: SumoStudy, plant_data: dict, rc: str) -> None:
     """Each policy's accumulations in SUMO, first seed, the drivers choosing routes by ``rc``."""
     from mixflow.model.records import record_layout
     from mixflow.plotting import _plt, save_figure
 
-    spec = _spec(_data(study.scenario, study.demand_scale, study.horizon_s, study), study.scenario)
+    spec = _spec(plant_data, study.scenario)
     g = record_layout(spec)[0]
     names = list(spec.region_names) + list(spec.expressway_names)
     plt = _plt()

@@ -153,7 +153,8 @@ def state_from_totals(
     if legs is not None:
         legs = np.asarray(legs, float)
         have = np.bincount(A.leg_region, weights=legs, minlength=len(nr))
-        legs = legs * np.where(have > nr, nr / np.where(have > 0, have, 1.0), 1.0)[A.leg_region]
+        nmax = np.asarray(A.r_nmax, float)
+        legs = legs * np.where(have > nmax, nmax / np.where(have > 0, have, 1.0), 1.0)[A.leg_region]
     w = route_weights(spec, np.asarray(nr, float), k, kon, koff, step)
     n = np.zeros(len(A.leg_region))
     if legs is not None:
