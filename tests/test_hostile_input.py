@@ -107,10 +107,13 @@ def test_nan_sticks_in_the_kernels_conservation_check(small_spec):
 
 
 def test_results_are_valid_json_or_not_written(tmp_path):
+    from mixflow.errors import NonFiniteError
     from mixflow.io import write_json
 
-    with pytest.raises(ValueError):
+    with pytest.raises(NonFiniteError, match=r"x.json: tts is nan"):
         write_json(tmp_path / "x.json", {"tts": float("nan")})
+    with pytest.raises(NonFiniteError, match=r"regions\[1\].n is inf"):
+        write_json(tmp_path / "x.json", {"ok": 1.0, "regions": [{"n": 2.0}, {"n": float("inf")}]})
     assert not (tmp_path / "x.json").exists()
 
 

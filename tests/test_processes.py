@@ -201,6 +201,24 @@ def _wait_for_sumo(proc: subprocess.Popen, cwd: Path, timeout_s: float = 300.0) 
     pytest.fail(f"no SUMO run started within {timeout_s:g} s")
 
 
+def _wait_or_stacks(proc: subprocess.Popen, timeout_s: float, cwd: Path) -> int:
+    """``proc``'s exit status; if it has not ended within ``timeout_s``, fail with every thread's stack of it and
+    of its children (``kill -USR1``: mixflow.cli.entry's faulthandler, inherited by forked workers)."""
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        tree = [proc.pid, *_descendants([proc.pid])]
+        for pid in tree:
+            try:
+                if _comm(pid) not in ("sumo", "netconvert"):
+                    os.kill(pid, signal.SIGUSR1)
+            except ProcessLookupError:
+                pass
+        time.sleep(3.0)
+        names = {pid: _comm(pid) for pid in tree}
+        pytest.fail(f"still running after {timeout_s:g} s: {names}\n" + (cwd / "stderr.txt").read_text()[-12000:])
+
+
 def _end(proc: subprocess.Popen, seen: dict[int, int]) -> None:
     try:
         os.killpg(proc.pid, signal.SIGKILL)
@@ -235,7 +253,7 @@ def test_ctrl_c_exits_130_quietly_and_a_rerun_completes(tmp_path):
         seen = _wait_for_sumo(proc, tmp_path)
         started = {p.name for p in (out / "runs").iterdir()}
         os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        assert proc.wait(timeout=120) == 130
+        assert _wait_or_stacks(proc, 120, tmp_path) == 130
         assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"  # one line, no traceback
         assert _wait_gone(seen, 10.0) == {}
     finally:
@@ -301,7 +319,7 @@ def test_ctrl_c_at_any_moment_of_reproduce_is_one_line(tmp_path, after_s):
             seen.update(_descendants([proc.pid]))
             time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGINT)
-        rc = proc.wait(timeout=120)
+        rc = _wait_or_stacks(proc, 120, tmp_path)
         assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n", after_s
         assert rc == 130
         assert _wait_gone(seen, 30.0) == {}
@@ -331,7 +349,7 @@ def test_ctrl_c_of_reproduce_exits_130_quietly(tmp_path):
         seen = _wait_for_workers(proc, tmp_path)
         time.sleep(1.0)
         os.killpg(proc.pid, signal.SIGINT)
-        assert proc.wait(timeout=300) == 130
+        assert _wait_or_stacks(proc, 300, tmp_path) == 130
         assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
         assert _wait_gone(seen, 10.0) == {}
     finally:
@@ -385,3 +403,44 @@ def test_a_held_sigterm_with_its_default_action_ends_the_process():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
     assert done.returncode == -signal.SIGTERM and done.stdout == "held\n" and done.stderr == ""
+
+
+# --------------------------------------------------------------------------- the program's own end
+
+
+def test_the_program_ends_though_a_thread_would_not():
+    code = (
+        "import threading, time, mixflow.cli as c\n"
+        "c.EXIT_THREADS_S = 0.5\n"
+        "threading.Thread(target=time.sleep, args=(120,), name='stuck-manager').start()\n"
+        "c.main = lambda: 7\n"
+        "c.entry()\n"
+    )
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    assert time.monotonic() - t0 < 30
+    assert r.returncode == 7  # the command's status, not the thread's
+    assert r.stderr == "mixflow: warning: ended without waiting for thread stuck-manager, which did not finish\n"
+
+
+def test_sigusr1_prints_every_threads_stack_and_the_program_goes_on(tmp_path):
+    code = (
+        "import sys, time, mixflow.cli as c\n"
+        "def main():\n"
+        "    print('ready', flush=True)\n"
+        "    time.sleep(3)\n"
+        "    return 0\n"
+        "c.main = main\n"
+        "c.entry()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=SUBPROCESS_ENV
+    )
+    try:
+        assert proc.stdout.readline() == "ready\n"
+        os.kill(proc.pid, signal.SIGUSR1)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0
+    assert "most recent call first" in err and "in main" in err, err

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["UsageError", "ScenarioError", "ScenarioWarning", "install_hint"]
+__all__ = ["UsageError", "ScenarioError", "ScenarioWarning", "NonFiniteError", "install_hint"]
 
 
 def install_hint(extra: str) -> str:
@@ -19,6 +19,10 @@ def install_hint(extra: str) -> str:
 
 class UsageError(Exception):
     """A bad command-line or option value: reported in one line, exit status 2."""
+
+
+class NonFiniteError(ArithmeticError, ValueError):
+    """The model (or a result computed from it) came out NaN or inf; the message says where first."""
 
 
 class ScenarioError(ValueError):

@@ -25,6 +25,8 @@ import numpy as np
 __all__ = ["LAYOUTS", "generate"]
 
 LAYOUTS = ("row", "grid")
+#: the most regions generated: a 20 x 20 grid (demand between all pairs: minutes to generate and check)
+MAX_K = 400
 CELLS_PER_REGION = 8
 TRAPEZOID = {"times_s": [0, 1810, 3610, 6010, 7810, 10800], "values": [0.35, 0.35, 1.0, 1.0, 0.35, 0.35]}
 TRIP_LENGTHS = {  # the paper's (III-C) and scenarios/paper.toml's, plus boundary -> boundary (through a region)
@@ -91,6 +93,11 @@ def generate(layout: str, k: int, seed: int = 0) -> dict:
         raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, not {layout!r}")
     if k < 2:
         raise ValueError(f"K must be at least 2 (got {k})")
+    if k > MAX_K:
+        raise ValueError(
+            f"K must be at most {MAX_K} (got {k}): the demand between all pairs of regions grows as K^2, "
+            f"and K = {MAX_K} takes minutes to generate and check"
+        )
     if layout == "grid" and math.isqrt(k) ** 2 != k:
         raise ValueError(f"a grid needs K = a square (4, 9, 16, ...), not {k}")
     rng = np.random.default_rng(seed)

@@ -36,5 +36,30 @@ def write_text(path, text: str) -> None:
 
 
 def write_json(path, obj) -> None:
-    """Write ``obj`` as JSON; NaN or inf is refused (``ValueError``): results are always valid JSON."""
-    write_text(path, json.dumps(obj, indent=2, sort_keys=False, allow_nan=False) + "\n")
+    """Write ``obj`` as JSON; NaN or inf is refused (:class:`mixflow.errors.NonFiniteError`, naming the first
+    such value's key, and nothing is written): results are always valid JSON."""
+    try:
+        text = json.dumps(obj, indent=2, sort_keys=False, allow_nan=False)
+    except ValueError:
+        where = _first_non_finite(obj)
+        if where is None:
+            raise
+        from mixflow.errors import NonFiniteError
+
+        key, value = where
+        raise NonFiniteError(f"{Path(path).name}: {key} is {value}, not a finite number (nothing written)") from None
+    write_text(path, text + "\n")
+
+
+def _first_non_finite(obj, key: str = "") -> tuple[str, float] | None:
+    """(dotted key, value) of the first NaN or inf in a JSON-like ``obj``, or None."""
+    import math
+
+    if isinstance(obj, float):
+        return None if math.isfinite(obj) else (key or "(the value)", obj)
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, list | tuple) else ()
+    for k, v in items:
+        found = _first_non_finite(v, f"{key}.{k}" if key and isinstance(k, str) else f"{key}[{k}]" if key else str(k))
+        if found is not None:
+            return found
+    return None

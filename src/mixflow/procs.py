@@ -273,8 +273,18 @@ def pool_context():
     return multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
 
 
-def end_pool(pool) -> None:
-    """Terminate the workers (each kills its SUMO child on the way out), cancel the rest and wait for them."""
+END_GRACE_S = 20.0  # for a terminated worker to clean up (kill its SUMO child, remove temp files) before SIGKILL
+END_MANAGER_S = 10.0  # for the pool's manager thread to wind down once its workers are gone
+
+
+def end_pool(pool, grace_s: float = END_GRACE_S) -> None:
+    """Terminate the workers (each kills its SUMO child on the way out), cancel the rest; every wait is bounded.
+
+    SIGTERM to each worker; one still alive after ``grace_s`` seconds gets SIGKILL. Only then is the pool shut
+    down, without waiting on it (its manager thread is given :data:`END_MANAGER_S` seconds): with its workers
+    gone it has nothing left to wait for, and should it hang in its own machinery (CPython's pool has had such
+    races, e.g. python/cpython#125451), this process must still end.
+    """
     workers = list((getattr(pool, "_processes", None) or {}).values())  # our own workers only
     for p in workers:
         try:
@@ -282,9 +292,20 @@ def end_pool(pool) -> None:
                 os.kill(p.pid, signal.SIGTERM)
         except (ProcessLookupError, ValueError):
             pass
-    pool.shutdown(wait=True, cancel_futures=True)
+    deadline = time.monotonic() + grace_s
     for p in workers:
-        p.join(timeout=30)
+        p.join(timeout=max(0.0, deadline - time.monotonic()))
+    for p in workers:
+        try:
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+        except (ProcessLookupError, ValueError):
+            pass
+    manager = getattr(pool, "_executor_manager_thread", None)
+    pool.shutdown(wait=False, cancel_futures=True)
+    if manager is not None:
+        manager.join(timeout=END_MANAGER_S)
 
 
 @contextmanager

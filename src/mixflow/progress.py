@@ -10,7 +10,9 @@ from __future__ import annotations
 import sys
 import time
 
-__all__ = ["Progress"]
+__all__ = ["Progress", "Heartbeat"]
+
+_last_shown = [time.monotonic()]  # when a progress bar or line last showed something (any Progress)
 
 
 class Progress:
@@ -36,6 +38,7 @@ class Progress:
         self.done += n
         if not self.enabled:
             return
+        _last_shown[0] = time.monotonic()
         if self._bar is not None:
             self._bar.update(n)
             return
@@ -70,3 +73,43 @@ def _isatty(stream) -> bool:
         return bool(stream.isatty())
     except (AttributeError, ValueError):
         return False
+
+
+class Heartbeat:
+    """A plain line every ~``interval`` s while a long phase shows nothing else: ``run: writing timeseries.csv, 20 s``.
+
+    For the parts of a command without steps to count (an open-loop simulation, writing the series, drawing the
+    figures): ``with Heartbeat("run") as hb: ...; hb.phase = "writing"``. A line is printed only when no
+    :class:`Progress` has shown anything for ``interval`` seconds, so it never interrupts a bar.
+    """
+
+    def __init__(self, desc: str, *, phase: str = "working", enabled: bool = True, stream=None, interval=10.0):
+        import threading
+
+        self.desc, self.phase = desc, phase
+        self.stream = stream if stream is not None else sys.stderr
+        self.interval = float(interval)
+        self.t0 = time.monotonic()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, name="mixflow-heartbeat", daemon=True) if enabled else None
+
+    def _beat(self) -> None:
+        while not self._stop.wait(min(1.0, self.interval)):
+            now = time.monotonic()
+            if now - _last_shown[0] >= self.interval:
+                _last_shown[0] = now
+                try:
+                    print(f"{self.desc}: {self.phase}, {now - self.t0:.0f} s", file=self.stream, flush=True)
+                except (BrokenPipeError, ValueError, OSError):
+                    return
+
+    def __enter__(self) -> Heartbeat:
+        _last_shown[0] = time.monotonic()
+        if self._thread is not None:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)

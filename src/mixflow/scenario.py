@@ -74,7 +74,20 @@ MAX_VEHICLES = 1e12
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Unit = Annotated[float, Field(ge=0, le=1)]
-Name = Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
+# Physical values, bounded far beyond any road so that the arithmetic stays finite and a wrong unit or a
+# stray exponent is refused on load, naming its field (not later, as an overflow or a route search that fails)
+Speed_m_s = Annotated[float, Field(ge=0.01, le=1000.0)]  # 0.036 to 3,600 km/h
+Speed_kmh = Annotated[float, Field(ge=0.036, le=3600.0)]
+Vehicles = Annotated[float, Field(gt=0, le=MAX_VEHICLES)]
+Vehicles0 = Annotated[float, Field(ge=0, le=MAX_VEHICLES)]
+Density_veh_km = Annotated[float, Field(gt=0, le=1e6)]  # one vehicle per millimetre
+Density0_veh_km = Annotated[float, Field(ge=0, le=1e6)]
+Flow_veh_h = Annotated[float, Field(gt=0, le=1e9)]
+Flow_veh_s = Annotated[float, Field(gt=0, le=1e6)]
+Length_m = Annotated[float, Field(ge=1e-3, le=1e8)]  # up to 100,000 km
+Name = Annotated[
+    str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")
+]  # a label in tables and figures
 
 
 class Meta(_Model):
@@ -100,7 +113,16 @@ class Simulation(_Model):
                 )
             if abs(r - round(r)) > 1e-9 * max(1.0, r) or round(r) < 1:
                 raise ValueError(f"{key} = {val} is not a positive multiple of time_step_s = {self.time_step_s}")
+        if self.control_step_s > self.horizon_s:
+            raise ValueError(
+                f"control_step_s = {self.control_step_s:g} is longer than horizon_s = {self.horizon_s:g} "
+                "(a control step lasts at most the whole run)"
+            )
         return self
+
+
+#: the largest logit mu (eq. 32) taken: at 1e6 per s a microsecond of travel time decides; far above, mu x t overflows
+MAX_MU_PER_S = 1e6
 
 
 class Behaviour(_Model):
@@ -115,6 +137,13 @@ class Behaviour(_Model):
     def _one_mu(self) -> Behaviour:
         if (self.logit_mu_per_min is None) == (self.logit_mu_per_s is None):
             raise ValueError("give the logit's mu as exactly one of logit_mu_per_min and logit_mu_per_s")
+        per_s = self.logit_mu_per_s if self.logit_mu_per_s is not None else self.logit_mu_per_min / 60.0
+        if per_s > MAX_MU_PER_S:
+            key = "logit_mu_per_s" if self.logit_mu_per_s is not None else "logit_mu_per_min"
+            raise ValueError(
+                f"{key}: {per_s:g} per s is more than {MAX_MU_PER_S:g} per s (= {MAX_MU_PER_S * 60:g} per min): "
+                "beyond it the choice is all-or-nothing at a microsecond of travel time, and the products overflow"
+            )
         return self
 
     @property
@@ -135,25 +164,25 @@ class Behaviour(_Model):
 
 
 class TripLengths(_Model):
-    interior_interior: Pos | None = None
-    interior_boundary: Pos | None = None
-    interior_onramp: Pos | None = None
-    boundary_interior: Pos | None = None
-    boundary_boundary: Pos | None = None
-    boundary_onramp: Pos | None = None
-    offramp_interior: Pos | None = None
-    offramp_boundary: Pos | None = None
+    interior_interior: Length_m | None = None
+    interior_boundary: Length_m | None = None
+    interior_onramp: Length_m | None = None
+    boundary_interior: Length_m | None = None
+    boundary_boundary: Length_m | None = None
+    boundary_onramp: Length_m | None = None
+    offramp_interior: Length_m | None = None
+    offramp_boundary: Length_m | None = None
 
 
 class Region(_Model):
     name: Name
-    free_flow_speed_m_s: Pos  # v_f, eq. (13)
-    critical_accumulation_veh: Pos  # n_cr, eq. (13)
+    free_flow_speed_m_s: Speed_m_s  # v_f, eq. (13)
+    critical_accumulation_veh: Vehicles  # n_cr, eq. (13)
     xi: Pos  # eq. (13)
     gamma: Pos  # eq. (13)
-    max_accumulation_veh: Pos  # n_max, eq. (19), (36)
-    receiving_capacity_veh_s: Pos  # c_max, eq. (19)
-    initial_accumulation_veh: NonNeg  # n_i(0)
+    max_accumulation_veh: Vehicles  # n_max, eq. (19), (36)
+    receiving_capacity_veh_s: Flow_veh_s  # c_max, eq. (19)
+    initial_accumulation_veh: Vehicles0  # n_i(0)
     trip_lengths_m: TripLengths
 
 
@@ -162,9 +191,9 @@ class Boundary(_Model):
 
 
 class FundamentalDiagram(_Model):
-    free_flow_speed_kmh: Pos
-    capacity_veh_h: Pos
-    jam_density_veh_km: Pos
+    free_flow_speed_kmh: Speed_kmh
+    capacity_veh_h: Flow_veh_h
+    jam_density_veh_km: Density_veh_km
 
     @model_validator(mode="after")
     def _triangle(self) -> FundamentalDiagram:
@@ -178,12 +207,12 @@ class FundamentalDiagram(_Model):
 
 
 class RampDiagram(FundamentalDiagram):
-    length_m: Pos
+    length_m: Length_m
 
 
 class Bottleneck(_Model):
-    capacity_veh_h: Pos  # C_b, eq. (12)
-    critical_density_veh_km: Pos  # K_cb, eq. (12)
+    capacity_veh_h: Flow_veh_h  # C_b, eq. (12)
+    critical_density_veh_km: Density_veh_km  # K_cb, eq. (12)
     drop: Unit  # lambda, eq. (12)
 
 
@@ -195,8 +224,8 @@ class Ramp(_Model):
 class Expressway(_Model):
     name: Name
     cells: Annotated[int, Field(ge=1, le=MAX_CELLS)]  # L
-    cell_length_m: Pos  # L_s
-    initial_density_veh_km: NonNeg
+    cell_length_m: Length_m  # L_s
+    initial_density_veh_km: Density0_veh_km
     mainline: FundamentalDiagram
     ramps: RampDiagram
     merge_bottleneck: Bottleneck | None = None
@@ -533,6 +562,8 @@ def _prescan(text: str, max_parts: int) -> tuple[int, int] | None:
     tomllib's time grows with the square of a key's parts (20,000 parts: seconds; more: minutes),
     so keys are measured first, in one linear pass: outside strings and comments, a run of
     bare-key and number characters with two or more dots, or one dot after a letter, is a key.
+    Parts are counted per key, not per line: ``=``, ``,``, brackets and braces end one (an inline
+    array of tables holds many short keys on one line).
     """
     import re
 
@@ -571,6 +602,8 @@ def _prescan(text: str, max_parts: int) -> tuple[int, int] | None:
         else:
             m = token.match(text, i)
             if m is None:
+                if c in "=,{}[]":
+                    dots = 0  # a key ends here: the next one (an inline table's, an array's) counts from zero
                 i += 1
                 continue
             tok = m.group(0)
@@ -595,6 +628,62 @@ def _packaged_hint(path: Path) -> str:
     return f" (nor a scenario that comes with mixflow: {', '.join(names)}; `mixflow scenarios` lists them)"
 
 
+def _file_kind(mode: int) -> str | None:
+    """What a file that is not a regular file is, in words (None for a regular file)."""
+    import stat
+
+    kinds = [
+        (stat.S_ISDIR, "a directory"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    ]
+    if stat.S_ISREG(mode):
+        return None
+    return next((word for test, word in kinds if test(mode)), "not a regular file")
+
+
+def _read_regular_file(path: Path, src: str, limits) -> bytes:
+    """The bytes of a regular file of at most ``limits.file_bytes`` (unless ``allow_large``), checked before reading.
+
+    Anything else is refused before a byte is read: a FIFO would block, a device (``/dev/zero``) never ends,
+    and a large (or sparse) file would be read whole before its size were known.
+    """
+    import os
+
+    too_big = (
+        "{:.3g} MiB; the limit for a scenario file is "
+        f"{limits.file_bytes / 2**20:.3g} MiB (--allow-large to load anyway)"
+    )
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ScenarioError(src, "(file)", f"no such file{_packaged_hint(path)}") from None
+    except OSError as exc:
+        raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror}") from None
+    kind = _file_kind(st.st_mode)
+    if kind is not None:
+        raise ScenarioError(src, "(file)", f"is {kind}, not a scenario file (a regular file is needed)")
+    if st.st_size > limits.file_bytes and not limits.allow_large:
+        raise ScenarioError(src, "(file)", too_big.format(st.st_size / 2**20))
+    cap = None if limits.allow_large else limits.file_bytes + 1
+    try:
+        # O_NONBLOCK: should the file have been replaced by a FIFO since the stat, opening it does not block
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        with os.fdopen(fd, "rb") as f:
+            if _file_kind(os.fstat(f.fileno()).st_mode) is not None:
+                raise ScenarioError(src, "(file)", "is not a regular file (it changed while being opened)")
+            raw = f.read() if cap is None else f.read(cap)
+    except FileNotFoundError:
+        raise ScenarioError(src, "(file)", f"no such file{_packaged_hint(path)}") from None
+    except OSError as exc:
+        raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror}") from None
+    if cap is not None and len(raw) >= cap:
+        raise ScenarioError(src, "(file)", too_big.format(len(raw) / 2**20) + " (it grew while being read)")
+    return raw
+
+
 def load_scenario(path: str | Path, *, limits=None) -> Scenario:
     """Read and validate a scenario TOML file (a UTF-8 byte-order mark is allowed)."""
     from mixflow.limits import Limits
@@ -602,21 +691,7 @@ def load_scenario(path: str | Path, *, limits=None) -> Scenario:
     limits = limits or Limits()
     path = Path(path)
     src = str(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError(src, "(file)", f"no such file{_packaged_hint(path)}") from None
-    except IsADirectoryError:
-        raise ScenarioError(src, "(file)", "is a directory, not a scenario file") from None
-    except OSError as exc:
-        raise ScenarioError(src, "(file)", f"cannot read: {exc.strerror}") from None
-    if len(raw) > limits.file_bytes and not limits.allow_large:
-        raise ScenarioError(
-            src,
-            "(file)",
-            f"{len(raw) / 2**20:.3g} MiB; the limit for a scenario file is {limits.file_bytes / 2**20:.3g} MiB "
-            "(--allow-large to load anyway)",
-        )
+    raw = _read_regular_file(path, src, limits)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:

@@ -11,7 +11,10 @@ from __future__ import annotations
 import os
 import signal
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "entry", "build_parser"]
+
+#: at exit, how long threads left running (a worker pool's machinery) may take before the process ends without them
+EXIT_THREADS_S = 15.0
 
 
 def _interrupted_while_starting(signum, frame) -> None:  # noqa: ARG001
@@ -29,6 +32,42 @@ def main(argv: list[str] | None = None) -> int:
     from mixflow.cli.main import main as _main
 
     return _main(argv, starting=_interrupted_while_starting if quiet else None)
+
+
+def entry() -> None:
+    """The ``mixflow`` program (the console script, ``python -m mixflow.cli``): :func:`main`, then end the process.
+
+    ``kill -USR1 PID`` prints every thread's stack to stderr (the process goes on): where a run that seems stuck is.
+    A process that ends must end: should a thread outlive the command (a pool's manager thread caught in a race of
+    its own), it is given :data:`EXIT_THREADS_S` seconds, then the process ends without it, saying so.
+    """
+    import sys
+    import threading
+    import time
+
+    try:
+        import faulthandler
+
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    except (ImportError, AttributeError, ValueError, RuntimeError):  # no SIGUSR1 here, or no stderr to write to
+        pass
+    status = main()
+    # CPython marks the interpreter to end by SIGINT at exit when a KeyboardInterrupt ends any string ``exec``/
+    # ``eval`` (numba, dataclasses and others run such strings), even one that main() then caught and answered
+    # with status 130; a string exec resets that mark, so the status main() returned is the one seen.
+    exec("pass")  # noqa: S102
+    deadline = time.monotonic() + EXIT_THREADS_S
+    left = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+    for t in left:
+        t.join(timeout=max(0.0, deadline - time.monotonic()))
+    left = [t.name for t in left if t.is_alive()]
+    if left:
+        print(f"mixflow: warning: ended without waiting for thread {', '.join(left)}, which did not finish",
+              file=sys.stderr)  # fmt: skip
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    sys.exit(status)
 
 
 def __getattr__(name: str):

@@ -29,7 +29,7 @@ from mixflow.cli.common import (
     scenario_arg,
     scenario_values,
 )
-from mixflow.errors import UsageError
+from mixflow.errors import ScenarioWarning, UsageError
 from mixflow.scenario import ScenarioError
 
 __all__ = ["main", "build_parser"]
@@ -91,6 +91,7 @@ def cmd_run(args) -> int:
     from mixflow.outdir import RunFolder, command_line, write_manifest
     from mixflow.plotting import save_figure
     from mixflow.procs import process_age_s
+    from mixflow.progress import Heartbeat
 
     t0 = time.perf_counter()
     started = process_age_s()  # the interpreter's start and the imports, before this command began
@@ -101,16 +102,19 @@ def cmd_run(args) -> int:
     policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario, model=model, estimator=estimator)
     check_policy(spec, args.policy, args.scenario, limits)
     plant = _make_plant(args, spec, policy)
-    with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder:
+    beat = Heartbeat(f"run {policy.name}", phase="simulating", enabled=not args.no_progress)
+    with plant if plant is not None else contextlib.nullcontext(), RunFolder(args.out) as folder, beat:
         t1 = time.perf_counter()
         res = run_policy(spec, policy, plant=plant, progress=not args.no_progress)
         t2 = time.perf_counter()
         d = folder.path
+        beat.phase = "writing the time series"
         summary = res.summary()
         files = [*res.write_timeseries(d), "summary.json", "scenario.resolved.toml"]
         write_text(d / "scenario.resolved.toml", _resolved_toml(spec, policy, fixed_ov, command_values(args)))
         if not args.no_plots:
             for kind in ("overview", "density", "mfd") if spec.expressway_names else ("overview", "mfd"):
+                beat.phase = f"drawing {kind}.png"
                 save_figure(res.plot(kind), d / f"{kind}.png")
                 files.append(f"{kind}.png")
         t3 = time.perf_counter()
@@ -516,12 +520,44 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _one_line_warnings(message, category, filename, lineno, file=None, line=None):  # noqa: ARG001
-    text = str(message).replace("\n", " ")
-    if not issubclass(category, UserWarning) or category is UserWarning:
-        text = f"{text} ({category.__name__})"
+class _Warnings:
+    """Warnings as one line each, ``mixflow: warning: ...``; of many of a kind, the first few and then a count.
+
+    A kind is a warning's category and its problem (a :class:`ScenarioWarning` reads ``file: field: problem``): a
+    scenario of 10,000 regions gets three lines and one ``... and 9,997 more`` instead of 10,000 lines.
+    """
+
+    SHOWN = 3
+
+    def __init__(self) -> None:
+        self.kinds: dict[tuple, list] = {}
+
+    def show(self, message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ARG002
+        text = str(message).replace("\n", " ")
+        if not issubclass(category, UserWarning) or category is UserWarning:
+            text = f"{text} ({category.__name__})"
+        place, problem = "", text
+        if issubclass(category, ScenarioWarning) and text.count(": ") >= 2:
+            src, field, problem = text.split(": ", 2)
+            place = field
+        seen = self.kinds.setdefault((category, problem), [0, []])
+        seen[0] += 1
+        if seen[0] <= self.SHOWN:
+            _say(f"mixflow: warning: {text}")
+        elif len(seen[1]) < self.SHOWN:
+            seen[1].append(place)
+
+    def summary(self) -> None:
+        for (_, problem), (n, places) in self.kinds.items():
+            if n > self.SHOWN:
+                where = f" ({', '.join(p for p in places if p)}, ...)" if any(places) else ""
+                _say(f"mixflow: warning: ... and {n - self.SHOWN:,} more like it: {problem}{where}")
+        self.kinds.clear()
+
+
+def _say(line: str) -> None:
     try:
-        print(f"mixflow: warning: {text}", file=sys.stderr, flush=True)
+        print(line, file=sys.stderr, flush=True)
     except (BrokenPipeError, ValueError):
         pass
 
@@ -569,9 +605,13 @@ def _command(argv: list[str] | None) -> int:
         ap.print_help()
         return 0
     old = warnings.showwarning
-    warnings.showwarning = _one_line_warnings
+    said = _Warnings()
+    warnings.showwarning = said.show
     try:
-        return int(args.func(args) or 0)
+        try:
+            return int(args.func(args) or 0)
+        finally:
+            said.summary()  # before the line that says why a command failed: that one comes last
     except ScenarioError as exc:
         for line in exc.lines():
             print(f"mixflow: {line}", file=sys.stderr)

@@ -12,13 +12,10 @@ from functools import lru_cache
 
 import numpy as np
 
+from mixflow.errors import NonFiniteError  # noqa: F401 - raised here, caught by its old name too
 from mixflow.model.spec import NetworkSpec
 
 __all__ = ["record_layout", "record_offsets", "RecordOffsets", "GROUPS", "NonFiniteError", "check_finite"]
-
-
-class NonFiniteError(ArithmeticError):
-    """The model produced NaN or inf; the message says in which column and when first."""
 
 
 def _cells(spec: NetworkSpec) -> list[str]:
