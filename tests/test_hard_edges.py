@@ -219,3 +219,45 @@ def test_generate_bounds_k_before_it_starts(tmp_path, capsys, k):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "K must be at most 400" in err, err
     assert time.monotonic() - t0 < 2.0 and not (tmp_path / "g.toml").exists()
+
+
+# --------------------------------------------------------------------------- memory, estimated before allocating
+
+
+def test_the_size_estimate_holds_what_a_long_expressway_run_allocates(tmp_path):
+    """30,000 cells, figures included: the process's peak memory stays within the estimate check makes (plus the
+    interpreter and its libraries). The space-time figure used to hold every cell and step several times over
+    (8.7 GB at 100,000 cells, against 1.9 GB for the run itself)."""
+
+    from mixflow.limits import estimate
+    from mixflow.model.topology import routes_with_demand
+    from mixflow.scenario import load_scenario
+
+    p = tmp_path / "long.toml"
+    p.write_text(PAPER_TEXT.replace("\ncells = 17", "\ncells = 30000", 1))
+    size = estimate(sc := load_scenario(p), routes_with_demand(sc))
+    code = (
+        "import resource, sys\nfrom mixflow.cli import main\nrc = main(sys.argv[1:])\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)\nsys.exit(rc)\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code, "run", str(p), "--out", str(tmp_path / "o"), "--no-progress"],
+        capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    peak = int(r.stdout.strip().splitlines()[-1])
+    base = 600 * 2**20  # Python, numpy, numba, matplotlib and the compiled model, before any series
+    assert size.run_bytes > 30000 * 1080 * 8  # the densities alone
+    assert peak <= size.run_bytes + base, (peak / 2**20, size.run_bytes / 2**20)
+    assert (tmp_path / "o" / "density.png").stat().st_size > 0
+
+
+def test_memory_is_the_control_groups_where_that_is_lower(monkeypatch, tmp_path):
+    import mixflow.limits as lim
+
+    f = tmp_path / "memory.max"
+    f.write_text("1073741824\n")
+    monkeypatch.setattr(lim, "CGROUP_MEMORY_FILES", (str(f),))
+    assert lim.physical_memory_bytes() == 2.0**30
+    f.write_text("max\n")
+    assert lim.physical_memory_bytes() > 2.0**30  # no limit: the machine's

@@ -86,24 +86,36 @@ def test_a_demand_floating_point_cannot_count_is_refused(capsys, tmp_path):
     assert_refused(rc, err, p, "demand[0]", "not a road network")
 
 
-def test_a_nan_in_the_run_stops_it_naming_the_column(small_spec):
-    """Whatever gets through validation and turns non-finite stops the run, naming column and time."""
+def test_a_nan_in_the_run_stops_it_naming_the_column(small_spec, monkeypatch):
+    """Whatever turns non-finite in a run stops it, naming column and time. A state with NaN is refused by the
+    API's checks before it runs (mixflow.model.checks), so the in-run check is reached past them here."""
     from mixflow.loop import run_policy
+    from mixflow.model import checks
     from mixflow.model.records import NonFiniteError
 
     st0 = initial_state(small_spec)
     st0.n[0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"state.n: holds NaN or inf"):
+        run_policy(small_spec, "ngnc", state=st0, progress=False)
+    monkeypatch.setattr(checks, "state_arg", lambda spec, state, name="state": state)
     with pytest.raises(NonFiniteError, match=r"at t = 0 s in acc_A"):
         run_policy(small_spec, "ngnc", state=st0, progress=False)
     with pytest.raises(NonFiniteError, match=r"state the MPC starts from at decision 0 is not finite"):
         run_policy(small_spec, "cgc", state=st0, progress=False)
 
 
-def test_nan_sticks_in_the_kernels_conservation_check(small_spec):
+def test_nan_sticks_in_the_kernels_conservation_check(small_spec, monkeypatch):
+    """NaN in the kernel's conservation check must not pass as a small error: simulate raises, naming it."""
+    from mixflow.model import checks
+    from mixflow.model.records import NonFiniteError
+
     st0 = initial_state(small_spec)
     st0.n[0, 0] = np.nan
-    ro = simulate(small_spec, st0, n_steps=3)
-    assert np.isnan(ro.max_error[0])  # it must not pass as a small error
+    monkeypatch.setattr(checks, "state_arg", lambda spec, state, name="state": state)  # past the API's own check
+    with pytest.raises(NonFiniteError, match=r"row 0 turned non-finite \(TTS nan"):
+        simulate(small_spec, st0, n_steps=3, record=False)
+    with pytest.raises(NonFiniteError, match=r"non-finite value \(nan\) at t = 0 s in acc_A"):
+        simulate(small_spec, st0, n_steps=3)  # with records: the first column and time
 
 
 def test_results_are_valid_json_or_not_written(tmp_path):

@@ -62,7 +62,18 @@ def test_every_lane_count_gives_the_same_run(name, P, rng):
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**32 - 1), P=st.integers(1, 9), nan_row=st.integers(-1, 8))
 def test_lanes_do_not_leak_into_each_other(seed, P, nan_row):
-    """A NaN in one particle stays in that particle: the others' runs are those they have alone."""
+    """A NaN in one particle stays in that particle: the others' runs are those they have alone. (The kernel's
+    own behaviour: the API refuses a NaN state and raises on a non-finite result, so both are passed by here.)"""
+    import mixflow.model.simulate as sim
+    from mixflow.model import checks
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(checks, "state_arg", lambda spec, state, name="state": state)
+        mp.setattr(sim, "_finite", lambda *a: None)
+        _lanes_do_not_leak(seed, P, nan_row)
+
+
+def _lanes_do_not_leak(seed, P, nan_row):
     spec = _spec("paper")
     rng = np.random.default_rng(seed)
     s = _mixed_batch(spec, P, rng)

@@ -42,11 +42,34 @@ BYTES_PER_RECORD_VALUE = 40.0
 HARD_MAX_STEPS = 2.0**40
 
 
+#: where Linux control groups (v2, v1) say how much memory this process's group may use
+CGROUP_MEMORY_FILES = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+
+
 def physical_memory_bytes() -> float | None:
+    """The memory this process may use: the machine's, or its control group's limit where that is lower (a
+    container's memory is its cgroup's, not the host's)."""
     try:
-        return float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        phys = float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (AttributeError, ValueError, OSError):
+        phys = None
+    limits = [x for x in (_cgroup_limit(f) for f in CGROUP_MEMORY_FILES) if x is not None]
+    if limits and (phys is None or min(limits) < phys):
+        return min(limits)
+    return phys
+
+
+def _cgroup_limit(path: str) -> float | None:
+    try:
+        with open(path) as f:
+            text = f.read().strip()
+    except OSError:
         return None
+    try:
+        value = float(text)  # "max" (v2) or a huge number (v1): no limit
+    except ValueError:
+        return None
+    return value if 0 < value < 2.0**60 else None
 
 
 def _default_memory() -> float:
@@ -96,8 +119,13 @@ class Size:
         return self.steps * max(self.od_pairs, 1) * 8.0
 
     @property
+    def state_bytes(self) -> float:
+        """The model's state (by route), its next step and the compact copies the controllers use."""
+        return self.elements * 8.0 * 4
+
+    @property
     def run_bytes(self) -> float:
-        return self.record_bytes + self.demand_bytes
+        return self.record_bytes + self.demand_bytes + self.state_bytes
 
     @property
     def seconds_per_particle_step(self) -> float:

@@ -44,9 +44,19 @@ def run_policy(
     kernel nobody named needs on the way, is the result's ``compile_s``, and ``wall_s`` is the rest.
     Raises :class:`mixflow.model.records.NonFiniteError` as soon as the plant produces NaN or inf.
     """
+    from mixflow.model import checks
+    from mixflow.scenario import MAX_MU_PER_S
+
+    checks.spec_arg(spec)
+    if state is not None:
+        checks.state_arg(spec, state)
     if isinstance(policy, str):
         policy = make_policy(spec, policy)
     t0 = time.perf_counter()
+    if mu_per_min is not None:
+        mu_per_min = float(checks.real_array(mu_per_min, "mu_per_min", ndim=(0,), lo=0.0, hi=MAX_MU_PER_S * 60))
+    if compliance is not None:
+        compliance = float(checks.real_array(compliance, "compliance", ndim=(0,), lo=0.0, hi=1.0))
     mu = spec.mu_per_s if mu_per_min is None else float(mu_per_min) / 60.0
     eps = spec.compliance if compliance is None else float(compliance)
     if plant is None:

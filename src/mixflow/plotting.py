@@ -293,11 +293,30 @@ def _ramps(spec, ei: int) -> list[tuple[int, str, str]]:
 # ------------------------------------------------------------------------------ density
 
 
+#: the most time steps and cells a space-time image holds (a figure has fewer pixels than that)
+MAX_IMAGE_STEPS = 2000
+MAX_IMAGE_CELLS = 1000
+
+
+def block_max(a: np.ndarray, max_rows: int, max_cols: int) -> np.ndarray:
+    """``a`` (rows x columns) with blocks of adjacent rows and columns replaced by their maximum, so that it has at
+    most ``max_rows`` x ``max_cols`` entries; ``a`` itself where it is that small already."""
+    for axis, most in ((0, max_rows), (1, max_cols)):
+        n = a.shape[axis]
+        if n > most:
+            starts = np.arange(0, n, -(-n // most))
+            a = np.maximum.reduceat(a, starts, axis=axis)
+    return a
+
+
 def plot_density(res, axes=None):
     """Space-time density of every expressway direction as discrete cells (as Figs. 10(a), (d)).
 
     One uniform block per (time step, cell), unsmoothed (an image: steps and cells are
-    uniform); cell 1 (the upstream end) at the bottom, so traffic travels up the cell axis;
+    uniform; beyond :data:`MAX_IMAGE_STEPS` steps or :data:`MAX_IMAGE_CELLS` cells, more than a figure's
+    pixels can show, each block is the highest density of the steps and cells it stands for, so that a
+    queue stays visible and the image stays small); cell 1 (the upstream end) at the bottom, so traffic
+    travels up the cell axis;
     the ramps are marked at the right edge; the colour scale (:data:`DENSITY_CMAP`) runs
     from 0 to the jam density (veh/km), one colour bar for all panels where they share it.
     """
@@ -321,7 +340,7 @@ def plot_density(res, axes=None):
         first, last = int(A.e_first[ei]), int(A.e_last[ei])
         L = last - first + 1
         cells = ax.imshow(  # a pcolormesh of uniform cells, drawn in a fraction of its time
-            dens[:, first : last + 1].T,
+            block_max(dens[:, first : last + 1], MAX_IMAGE_STEPS, MAX_IMAGE_CELLS).T,
             origin="lower",
             extent=(0.0, t_end, 0.5, L + 0.5),
             aspect="auto",

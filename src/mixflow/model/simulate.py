@@ -35,8 +35,12 @@ class Rollout:
 
 
 def _as_controls(spec: NetworkSpec, controls, P: int, n_steps: int, spc: int) -> np.ndarray:
+    from mixflow.model.checks import real_array
+
     nc = max(-(-n_steps // spc), 1)
-    c = np.asarray(controls, dtype=np.float64)
+    c = real_array(controls, "controls", ndim=(1, 2, 3), lo=0.0, hi=1.0)
+    if c.ndim >= 2 and c.shape[-2] == 0:
+        raise ValueError(f"controls: of shape {c.shape}: no control step (at least one row is needed; the last holds)")
     if c.ndim == 1:
         c = np.broadcast_to(c, (P, nc, c.shape[0]))
     elif c.ndim == 2:
@@ -155,8 +159,16 @@ def simulate(
     ``lanes`` is how many particles the compiled kernel advances side by side (:data:`LANES`; default
     :func:`lanes_for`); every lane does its particle's own arithmetic, so results do not depend on it.
     """
+    from mixflow.model import checks
     from mixflow.model.controls import Controls, no_control
 
+    checks.spec_arg(spec)
+    checks.state_arg(spec, state)  # the kernel indexes without bounds checks: a state of another network must not pass
+    n_od = len(spec.od_pairs)
+    if compliance is not None:
+        compliance = checks.real_array(compliance, "compliance", ndim=(0, 1), lo=0.0, hi=1.0)
+        if compliance.ndim == 1 and compliance.shape != (n_od,):
+            raise ValueError(f"compliance: one value, or one per OD pair ({n_od}), not {compliance.shape[0]}")
     if controls is None:
         controls = no_control(spec)
     if isinstance(controls, Controls):
@@ -170,16 +182,30 @@ def simulate(
         raise ValueError("a compact rollout runs on the numba engine only")
     P = state.batch
     if demand is None:
+        start_step = checks.integer_arg(start_step, "start_step", lo=0, hi=spec.n_steps)
+        if n_steps is not None:
+            n_steps = checks.integer_arg(n_steps, "n_steps", lo=0, hi=spec.n_steps - start_step)
         end = spec.n_steps if n_steps is None else start_step + n_steps
         demand = spec.demand[start_step:end]
+    else:
+        demand = checks.real_array(demand, "demand", ndim=(2,), lo=0.0)
+        if demand.shape[1] != n_od:
+            raise ValueError(f"demand: shape {demand.shape}: expected (steps, {n_od}), one column per OD pair")
+        if n_steps is not None and checks.integer_arg(n_steps, "n_steps", lo=0) != demand.shape[0]:
+            raise ValueError(f"n_steps: {n_steps}, but demand has {demand.shape[0]} rows (give one or the other)")
     # writable C copies (small): numba compiles a separate kernel for read-only arrays
     demand = np.array(demand, dtype=np.float64, order="C")
     n_steps = demand.shape[0]
     spc = spec.steps_per_control
     ctrl = _as_controls(spec, controls, P, n_steps, spc)
-    mu = spec.mu_per_s if mu_per_s is None else float(mu_per_s)
+    if mu_per_s is None:
+        mu = spec.mu_per_s
+    else:
+        from mixflow.scenario import MAX_MU_PER_S
+
+        mu = float(checks.real_array(mu_per_s, "mu_per_s", ndim=(0,), lo=0.0, hi=MAX_MU_PER_S))
     eps = spec.compliance if compliance is None else np.asarray(compliance, float)
-    eps = np.array(np.broadcast_to(eps, (len(spec.od_pairs),)), dtype=np.float64, order="C")
+    eps = np.array(np.broadcast_to(eps, (n_od,)), dtype=np.float64, order="C")
     if engine == "numpy":
         from mixflow.model import reference
 
@@ -187,6 +213,7 @@ def simulate(
         g, _, _ = record_layout(spec)
         tts = rec[:, :, g["tts"]].sum(axis=(1, 2))
         err = np.abs(rec[:, :, g["cons_err"]]).max(axis=(1, 2)) if n_steps else np.zeros(P)
+        _finite(spec, tts, err, rec if record else None, start_step)
         return Rollout(st, tts, err, rec if record else None)
 
     from mixflow.model import kernel
@@ -206,4 +233,20 @@ def simulate(
     k = kernel_for(P, parallel, lanes)
     fn = kernel.rollout_parallel if k.parallel else kernel.rollout_serial
     fn(*_arguments(tables, st, ctrl, spc, demand, mu, eps, record, rec, tts, err, record_offsets(spec), k.lanes))
+    _finite(spec, tts, err, rec if record else None, start_step)
     return Rollout(None if compact else st, tts, err, rec if record else None)
+
+
+def _finite(spec: NetworkSpec, tts: np.ndarray, err: np.ndarray, records, start_step: int) -> None:
+    """NaN or inf is never a result: a rollout that turned non-finite raises :class:`mixflow.errors.NonFiniteError`
+    (naming the first column and time where there are records; with checked inputs it should not happen)."""
+    if np.isfinite(tts).all() and np.isfinite(err).all():
+        return
+    from mixflow.errors import NonFiniteError
+
+    bad = int(np.flatnonzero(~(np.isfinite(tts) & np.isfinite(err)))[0])
+    if records is not None:
+        from mixflow.model.records import check_finite
+
+        check_finite(spec, records[bad], start_step=start_step)
+    raise NonFiniteError(f"simulate: row {bad} turned non-finite (TTS {tts[bad]}, conservation error {err[bad]})")

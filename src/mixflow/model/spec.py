@@ -604,8 +604,24 @@ def _build_od_pairs(od_pairs, od_route_index, n_boundaries: int, n_onramps: int)
     )
 
 
-def compile_spec(sc: Scenario, *, source: str = "<scenario>") -> NetworkSpec:
-    """Compile a validated scenario into a :class:`NetworkSpec`, element by element."""
+def compile_spec(sc, *, source: str = "<scenario>") -> NetworkSpec:
+    """Compile a validated scenario into a :class:`NetworkSpec`, element by element.
+
+    ``sc`` is a :class:`~mixflow.scenario.Scenario`, or what :func:`~mixflow.scenario.load_scenario` reads (a path)
+    or :func:`~mixflow.scenario.parse_scenario` takes (a dict), validated on the way."""
+    import os
+
+    from mixflow.scenario import load_scenario, parse_scenario
+
+    if isinstance(sc, str | os.PathLike):
+        source = source if source != "<scenario>" else str(sc)
+        sc = load_scenario(sc)
+    elif isinstance(sc, dict):
+        sc = parse_scenario(sc, source=source)
+    elif not isinstance(sc, Scenario):
+        raise TypeError(
+            f"compile_spec: expected a Scenario, a path to a scenario file or a dict, got {type(sc).__name__}"
+        )
     ts = sc.simulation.time_step_s
     regions = _build_regions(sc)
     boundaries = _build_boundaries(sc, regions)

@@ -91,6 +91,21 @@ def empty_state(spec: NetworkSpec, P: int = 1) -> State:
     )
 
 
+def _batch_size(spec: NetworkSpec, P) -> int:
+    """``P`` as a batch size: an integer of at least 1 whose state fits in the memory :class:`mixflow.limits.Limits`
+    allow (half this machine's by default); ``spec`` a NetworkSpec (TypeError / ValueError naming the argument)."""
+    from mixflow.limits import Limits, _gib
+    from mixflow.model.args import integer_arg, spec_arg
+
+    spec_arg(spec)
+    P = integer_arg(P, "P", lo=1)
+    per_row = sum(a[0].nbytes for a in empty_state(spec, 1).arrays())
+    limit = Limits().memory
+    if P * per_row > limit:
+        raise ValueError(f"P: {P} rows of this state take {_gib(P * per_row)}; the memory limit is {_gib(limit)}")
+    return P
+
+
 def initial_state(spec: NetworkSpec, P: int = 1) -> State:
     """The scenario's initial state, split over routes.
 
@@ -100,6 +115,7 @@ def initial_state(spec: NetworkSpec, P: int = 1) -> State:
     nothing is held back before the first step); where no route present
     has demand at t = 0 the split is equal. The initial vehicles count as entered.
     """
+    P = _batch_size(spec, P)
     A = spec.arrays
     k0 = spec.initial["density_veh_m"]
     ktot = k0[A.g_exp] if len(A.g_exp) else np.zeros(0)

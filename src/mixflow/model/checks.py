@@ -1,0 +1,69 @@
+"""What the Python API checks before anything reaches the compiled kernel.
+
+The kernel indexes its arrays without bounds checks (that is what makes it fast), so every array passed to
+:func:`mixflow.simulate` is checked here against the spec first: its type, its shape (a state made for another
+scenario does not fit), its dtype (real numbers; anything else is refused, not truncated) and its values (finite;
+vehicles, demand and ``mu`` not negative; controls and compliance in [0, 1]). Each failure is a ``TypeError`` or
+``ValueError`` naming the argument, what was expected and what was given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mixflow.model.args import _kind, integer_arg, real_array, spec_arg
+
+__all__ = ["spec_arg", "state_arg", "real_array", "integer_arg", "NEGATIVE_ROUNDING_VEH"]  # (args.py re-exported)
+
+#: how far below zero a count of vehicles may be and still be round-off (the kernel's own sums give -1e-13)
+NEGATIVE_ROUNDING_VEH = 1e-9
+
+
+def _expected_shapes(spec, compact: bool) -> dict[str, tuple[int, ...]]:
+    """The shapes (without the batch axis) of a state of ``spec``'s network, per-route or compact."""
+    A = spec.arrays
+    if compact:
+        from mixflow.model.compact import compact_model
+
+        nl, nK, nOn, nOff = compact_model(spec).shape
+        shapes = {"n": (nl,), "K": tuple(nK), "Kon": tuple(nOn), "Koff": tuple(nOff)}
+    else:
+        shapes = {
+            "n": (len(A.leg_region),),
+            "K": (len(A.g_exp), A.c_route.shape[1]),
+            "Kon": (len(A.o_exp), A.o_cls_main.shape[1]),
+            "Koff": (len(A.f_exp), A.f_cls_leg.shape[1]),
+        }
+    return {**shapes, "queue": (len(A.y_first_leg),), "cum": (2,)}
+
+
+def state_arg(spec, state, name: str = "state"):
+    """``state`` (a State or CompactState) if it fits ``spec``'s network: every array float64, of the spec's
+    shape after the batch axis, one batch for all, finite and not negative (but round-off)."""
+    from mixflow.model.compact import CompactState
+    from mixflow.model.state import State
+
+    if not isinstance(state, State | CompactState):
+        raise TypeError(f"{name}: expected a State (from mixflow.initial_state) or a CompactState, got {_kind(state)}")
+    want = _expected_shapes(spec, isinstance(state, CompactState))
+    P = None
+    for field, shape in want.items():
+        a = getattr(state, field)
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64:
+            raise TypeError(f"{name}.{field}: expected a float64 array, got {_kind(a)}")
+        if a.ndim != len(shape) + 1 or a.shape[1:] != shape:
+            raise ValueError(
+                f"{name}.{field}: shape {a.shape} does not fit this spec ({spec.scenario.meta.name}: "
+                f"(P, {', '.join(str(s) for s in shape)})); was the state made for another scenario?"
+            )
+        if P is None:
+            P = a.shape[0]
+        elif a.shape[0] != P:
+            raise ValueError(f"{name}.{field}: {a.shape[0]} rows, but {name}.n has {P}")
+        if a.size and not np.isfinite(a).all():
+            raise ValueError(f"{name}.{field}: holds NaN or inf")
+        if field != "cum" and a.size and a.min() < -NEGATIVE_ROUNDING_VEH:
+            raise ValueError(f"{name}.{field}: holds a negative number of vehicles ({a.min():g})")
+    if P == 0:
+        raise ValueError(f"{name}: has no rows (a batch of at least one is needed)")
+    return state
