@@ -139,6 +139,17 @@ def build(data):
     return spec
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels():
+    """Every compiled kernel, loaded, or compiled two at a time before the first test, on a fresh install (an
+    empty numba cache): the tests would otherwise each wait for the one they need first, one after the other.
+    (The tests of compiling itself use caches of their own.)"""
+    from mixflow.model.compiled import ensure
+    from mixflow.model.simulate import LANES, Kernel
+
+    ensure(None, [Kernel(parallel, lanes) for parallel in (False, True) for lanes in LANES], jobs=2, announce=False)
+
+
 @pytest.fixture(scope="session")
 def paper_spec():
     return compile_spec(load_scenario(PAPER))

@@ -261,3 +261,104 @@ def test_memory_is_the_control_groups_where_that_is_lower(monkeypatch, tmp_path)
     assert lim.physical_memory_bytes() == 2.0**30
     f.write_text("max\n")
     assert lim.physical_memory_bytes() > 2.0**30  # no limit: the machine's
+
+
+# --------------------------------------------------------------------------- faults of the machine and the network
+
+
+def test_a_full_disk_is_one_line_and_the_earlier_run_stays(tmp_path, capsys, monkeypatch):
+    import errno
+
+    import mixflow.io
+
+    out = tmp_path / "run"
+    assert main(["run", str(PAPER), "--out", str(out), "--no-plots", "--no-progress"]) == 0
+    before = (out / "summary.json").read_bytes()
+    capsys.readouterr()
+    real = mixflow.io.write_text
+
+    def full(path, text):
+        if str(path).endswith("manifest.json"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))  # as io.atomic_path raises it
+        real(path, text)
+
+    monkeypatch.setattr(mixflow.io, "write_text", full)
+    assert main(["run", str(PAPER), "--out", str(out), "--no-plots", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "manifest.json: cannot write: No space left on device" in err, err
+    assert (out / "summary.json").read_bytes() == before  # the earlier run, as it was
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging folder, no lock left
+
+
+def test_a_file_where_a_folder_should_be_is_one_line(tmp_path, capsys):
+    (tmp_path / "rep").mkdir()
+    (tmp_path / "rep" / "runs").write_text("not a folder")
+    rc = main(["reproduce", "--quick", "--out", str(tmp_path / "rep")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert "runs" in err and "Not a directory" in err, err
+
+
+def test_stale_staging_folders_of_dead_processes_are_removed(tmp_path, capsys):
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    stale = tmp_path / f".other.staging-{gone.pid}-abc123"
+    (stale / "big").mkdir(parents=True)
+    alive = tmp_path / f".third.staging-{os.getpid()}-abc123"  # a living process's: left alone
+    alive.mkdir()
+    assert main(["run", str(PAPER), "--out", str(tmp_path / "run"), "--no-plots", "--no-progress"]) == 0
+    assert not stale.exists() and alive.exists()
+
+
+def test_an_unreachable_executor_is_one_line_within_seconds(tmp_path):
+    pytest.importorskip("distributed")
+    t0 = time.monotonic()
+    for ex, words in (("tcp://127.0.0.1:1", ["nothing answers there"]), ("tcp://127.0.0.1:99999", ["1 to 65535"])):
+        r = _cli("sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=1", "--executor", ex,
+                 "--out", str(tmp_path / "sw"))  # fmt: skip
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.strip().splitlines()[-1].startswith("mixflow: --executor") and words[0] in r.stderr
+    assert time.monotonic() - t0 < 40
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_non_finite_grid_or_override_value_is_refused_at_once(tmp_path, capsys, value):
+    assert main(["sweep", str(PAPER), "--policy", "ngnc", "--grid", f"demand.scale=1,{value}",
+                 "--out", str(tmp_path / "sw")]) == 2  # fmt: skip
+    assert f"--grid demand.scale: {value} is not a finite number" in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()
+    assert main(["check", str(PAPER), "--override", f"regions.0.xi={value}"]) == 2
+    assert "is not a finite number" in capsys.readouterr().err
+
+
+def test_reproduce_on_another_network_says_what_it_needs(capsys, tmp_path):
+    from .conftest import CORRIDOR
+
+    assert main(["reproduce", "--quick", "--scenario", str(CORRIDOR), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "which need its network" in err and "mixflow sweep" in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_perimeter_gains_beyond_reason_are_refused(tmp_path, capsys):
+    p = tmp_path / "g.toml"
+    p.write_text(PAPER_TEXT.replace("gain_p_per_veh = 4e-4", "gain_p_per_veh = 1e308", 1).replace(
+        "gain_i_per_veh = 4e-5", "gain_i_per_veh = 1e308", 1))  # fmt: skip
+    assert main(["run", str(p), "--policy", "perimeter", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "control.perimeter.gain_p_per_veh" in err and "Traceback" not in err, err
+
+
+def test_an_atomic_write_that_fails_names_the_file_meant_and_leaves_nothing(tmp_path, monkeypatch):
+    import errno
+
+    from mixflow.io import write_text
+
+    def no_space(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", no_space)
+    with pytest.raises(OSError) as info:
+        write_text(tmp_path / "summary.json", "{}")
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(tmp_path / "summary.json")
+    assert list(tmp_path.iterdir()) == []

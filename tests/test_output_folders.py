@@ -242,6 +242,30 @@ def test_reproduce_recomputes_a_damaged_run_and_cleans_up(tmp_path, capsys):
     assert "1 run(s) already finished" in capsys.readouterr().out
 
 
+def test_reproduce_does_not_trust_edited_results(tmp_path, capsys):
+    """A finished run's summary and records carry a checksum: a TTS doubled by hand, or records replaced by
+    zeros of the right shape, make the run one to do again, and the tables come from the recomputed run."""
+    import json
+
+    out = tmp_path / "rep"
+    first = reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=False)
+    summary = out / "runs" / "ngnc" / "summary.json"
+    s = json.loads(summary.read_text())
+    s["tts_veh_h"] *= 2
+    summary.write_text(json.dumps(s))
+    capsys.readouterr()
+    again = reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=True)
+    assert "already finished" not in capsys.readouterr().out
+    assert again["ngnc"]["tts_veh_h"] == first["ngnc"]["tts_veh_h"]
+    rec = out / "runs" / "ngnc" / "records.npz"
+    with np.load(rec) as z:
+        zeros = {k: np.zeros_like(z[k]) for k in z.files}
+    np.savez_compressed(rec, **zeros)
+    reproduce(str(PAPER), str(out), quick=True, runs=ONE, readings=[], progress=True)
+    assert "already finished" not in capsys.readouterr().out
+    assert np.load(rec)["records"].any()
+
+
 def test_reproduce_marks_an_unfinished_folder(tmp_path, monkeypatch):
     import mixflow.experiments.casestudy as cs
 

@@ -320,8 +320,7 @@ def test_ctrl_c_at_any_moment_of_reproduce_is_one_line(tmp_path, after_s):
             time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGINT)
         rc = _wait_or_stacks(proc, 120, tmp_path)
-        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n", after_s
-        assert rc == 130
+        assert ((tmp_path / "stderr.txt").read_text(), rc) == ("mixflow: interrupted\n", 130), after_s
         assert _wait_gone(seen, 30.0) == {}
     finally:
         _end(proc, seen)
@@ -444,3 +443,39 @@ def test_sigusr1_prints_every_threads_stack_and_the_program_goes_on(tmp_path):
         proc.kill()
     assert proc.returncode == 0
     assert "most recent call first" in err and "in main" in err, err
+
+
+def test_a_sigterm_during_the_fork_of_sumo_is_not_lost(tmp_path):
+    """A SIGTERM arriving while a worker forks SUMO was handled in logging's at-fork hook, where the SystemExit it
+    raises is printed ("Exception ignored in: <function _releaseLock ...>") and lost: the worker went on with its
+    run and, its later SIGTERMs ignored as "already unwinding", never ended. Here the hook itself sends the signal."""
+    code = f"""
+import os, signal, sys, time
+from pathlib import Path
+from mixflow.calibration.sumo import run_with_limit
+
+def on_term(signum, frame):
+    raise SystemExit(143)
+
+signal.signal(signal.SIGTERM, on_term)
+armed = [True]
+
+def in_the_fork():
+    if armed[0]:
+        armed[0] = False
+        os.kill(os.getpid(), signal.SIGTERM)
+        sum(range(1000))  # Python code: where the handler would run
+
+os.register_at_fork(after_in_parent=in_the_fork)
+t0 = time.monotonic()
+try:
+    run_with_limit(["sleep", "30"], Path({str(tmp_path)!r}), Path({str(tmp_path / "log")!r}), 60.0)
+except SystemExit:
+    print(f"unwound after {{time.monotonic() - t0:.1f}} s", flush=True)
+    sys.exit(143)
+print("ran to the end", flush=True)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=120)
+    assert r.returncode == 143, (r.stdout, r.stderr)
+    assert r.stdout.startswith("unwound after ") and float(r.stdout.split()[2]) < 10, r.stdout
+    assert "Exception ignored" not in r.stderr, r.stderr

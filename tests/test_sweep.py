@@ -569,3 +569,20 @@ def test_robustness_script_pairs_each_seed_with_its_own_ngnc(tmp_path):
     # paired: NCGC's differences -10, +10 (mean 0), CGC's -20, -50 (mean -35, s_d 21.21, +- 12.706 x 15 = 190.6),
     # over NGNC's mean 150
     assert "| 150 | +0.0% (-84.7 .. +84.7) | -23.3% (-150.4 .. +103.7) |" in rb.table([r], intervals=True)
+
+
+def test_an_edited_row_is_a_run_to_do_again(tmp_path, capsys):
+    """Each run's row carries a checksum: a number changed by hand is not trusted on resume."""
+    out = tmp_path / "e"
+    argv = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,1.0", "--jobs", "1", "--out", str(out)]
+    assert main(argv) == 0
+    rows = {x["fingerprint"]: x for x in _rows(out / "runs.csv")}
+    f = sorted((out / "runs").glob("*.json"))[0]
+    row = json.loads(f.read_text())
+    row["tts_veh_h"] *= 2
+    f.write_text(json.dumps(row))
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "1 finished before, 1 to do" in capsys.readouterr().out
+    again = {x["fingerprint"]: x for x in _rows(out / "runs.csv")}
+    assert {k: v["tts_veh_h"] for k, v in again.items()} == {k: v["tts_veh_h"] for k, v in rows.items()}

@@ -42,6 +42,8 @@ def executor_problem(name: str) -> str | None:
         host, _, port = name[len("tcp://") :].rpartition(":")
         if not host or not port.isdigit():
             return f"{name!r} is not tcp://HOST:PORT"
+        if not 1 <= int(port) <= 65535:
+            return f"{name!r}: the port must be 1 to 65535, not {int(port)}"
     else:
         return f"{name!r} is not one of {', '.join(EXECUTORS)} or tcp://HOST:PORT"
     if name != "processes":
@@ -90,5 +92,32 @@ def open_executor(
         ):
             yield client.get_executor().submit
     else:
-        with Client(name, timeout="20s") as client:
+        _reachable(name)
+        try:
+            client = Client(name, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            from mixflow.errors import UsageError
+
+            raise UsageError(f"--executor {name}: cannot connect to the Dask scheduler ({exc})") from None
+        with client:
             yield client.get_executor().submit
+
+
+#: how long the scheduler's address gets to answer at all before the run is given up (a Client waits 20 s more)
+CONNECT_S = 5.0
+
+
+def _reachable(name: str) -> None:
+    """A UsageError (one line) unless something listens at ``tcp://HOST:PORT``: said within :data:`CONNECT_S`."""
+    import socket
+
+    from mixflow.errors import UsageError
+
+    host, _, port = name[len("tcp://") :].rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    try:
+        with socket.create_connection((host, int(port)), timeout=CONNECT_S):
+            pass
+    except (OSError, ValueError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
+        raise UsageError(f"--executor {name}: nothing answers there ({why}); is `dask scheduler` running?") from None

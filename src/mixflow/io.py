@@ -8,7 +8,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_text", "write_json"]
+__all__ = ["atomic_path", "write_text", "write_json", "sealed", "seal_holds", "file_sha256"]
 
 
 @contextmanager
@@ -24,9 +24,11 @@ def atomic_path(path):
         yield tmp
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; results are ordinary files
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, tmp):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None  # the file meant, not its temp name
         raise
 
 
@@ -63,3 +65,49 @@ def _first_non_finite(obj, key: str = "") -> tuple[str, float] | None:
         if found is not None:
             return found
     return None
+
+
+# --------------------------------------------------------------------------- checksums of finished runs
+
+SEAL = "checksum"  # the key of a record's own checksum (sha256 of the record without it, and of its files)
+
+
+def file_sha256(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _digest(record: dict) -> str:
+    import hashlib
+
+    body = {k: v for k, v in record.items() if k != SEAL}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode()).hexdigest()
+
+
+def sealed(record: dict, files=()) -> dict:
+    """``record`` with its checksum: the sha256 of the ``files`` it comes with (``record["files_sha256"]``) and of
+    the record itself. A resumed job trusts a finished run only while :func:`seal_holds`: an edited number, or
+    files replaced (all zeros of the right shape), make it a run to do again."""
+    out = dict(record)
+    if files:
+        out["files_sha256"] = {Path(f).name: file_sha256(f) for f in files}
+    out[SEAL] = _digest(out)
+    return out
+
+
+def seal_holds(record: dict, folder=None) -> bool:
+    """Whether ``record`` is as :func:`sealed` wrote it, and its files (in ``folder``) are too."""
+    try:
+        if record.get(SEAL) != _digest(record):
+            return False
+        for name, digest in (record.get("files_sha256") or {}).items():
+            if folder is None or file_sha256(Path(folder) / name) != digest:
+                return False
+    except (OSError, ValueError, TypeError):
+        return False
+    return True

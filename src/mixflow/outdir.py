@@ -123,6 +123,36 @@ def _remove_leftovers(out: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError, ValueError):
+        return True  # someone else's process (or not a pid): not ours to judge
+    return True
+
+
+def _remove_stale(parent: Path, keep: Path) -> None:
+    """Staging and old folders beside *any* --out in ``parent`` whose process is gone (``kill -9``, a time-out):
+    ``.NAME.staging-PID-XXXXXX``. A folder of a living process, or of an --out whose lock is held, stays."""
+    try:
+        candidates = [p for p in parent.iterdir() if p.name.startswith(".") and (STAGING in p.name or OLD in p.name)]
+    except OSError:
+        return
+    for p in candidates:
+        mark = STAGING if STAGING in p.name else OLD
+        name, _, rest = p.name[1:].rpartition(mark)
+        pid = rest.split("-", 1)[0]
+        if not name or not pid.isdigit() or p.parent / name == keep or _pid_alive(int(pid)) or not p.is_dir():
+            continue
+        try:
+            with locked(parent / name):  # nobody is writing that --out now
+                shutil.rmtree(p, ignore_errors=True)
+        except OutputError:
+            pass
+
+
 def _check_target(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: --out: exists and is not a directory")
@@ -203,6 +233,7 @@ class RunFolder:
         self._lock.__enter__()
         try:
             _remove_leftovers(self.out)
+            _remove_stale(self.out.parent, self.out)
             _check_target(self.out)
             self.path = self.out.parent / f".{self.out.name}{STAGING}{os.getpid()}-{secrets.token_hex(3)}"
             try:

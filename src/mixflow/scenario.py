@@ -302,7 +302,8 @@ class MPCConfig(_Model):
 class AlineaConfig(_Model):
     """ALINEA ramp metering (Papageorgiou et al. 1991), in density terms."""
 
-    gain_m_s: Pos = 5.0  # K_R: veh/s of metered flow per veh/m of density error
+    # K_R: veh/s of metered flow per veh/m of density error (above 1e4 a millionth of a vehicle per metre swings it)
+    gain_m_s: Annotated[float, Field(gt=0, le=1e4)] = 5.0
     target_density_veh_km: Pos | None = None  # default: the merge bottleneck's K_cb (or the critical density)
 
 
@@ -310,8 +311,9 @@ class PerimeterConfig(_Model):
     """PI perimeter control of each boundary direction on the receiving region's accumulation."""
 
     setpoint: Annotated[str, Field(pattern=r"^(critical|production_peak)$")] = "production_peak"
-    gain_p_per_veh: NonNeg = 4e-4  # K_P
-    gain_i_per_veh: NonNeg = 4e-5  # K_I
+    # K_P, K_I: above 1 per vehicle a single vehicle of error swings a gate from closed to open
+    gain_p_per_veh: Annotated[float, Field(ge=0, le=1.0)] = 4e-4
+    gain_i_per_veh: Annotated[float, Field(ge=0, le=1.0)] = 4e-5
     u_min: Unit = 0.1
 
 

@@ -16,6 +16,7 @@ import hashlib
 import json
 import os
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -167,14 +168,25 @@ _running = False  # a run is in progress in this worker process
 _terminating = False
 
 
+#: the most a terminated worker takes to unwind (kill SUMO, remove temp files) before it ends regardless
+UNWIND_S = 15.0
+
+
 def _on_term(signum, frame):  # noqa: ARG001
-    """SIGTERM in a worker: unwind a run in progress (once), end an idle worker at once."""
+    """SIGTERM in a worker: unwind a run in progress (once), end an idle worker at once.
+
+    The unwinding is bounded: should the SystemExit be lost (raised where Python only prints an exception, as in
+    an at-fork hook), a timer ends the process :data:`UNWIND_S` seconds later, SUMO with it (its parent-death
+    signal)."""
     global _terminating
     if not _running:
         os._exit(143)  # between runs: nothing to clean up, and nothing of the pool's machinery to disturb
     if _terminating:
         return  # already unwinding: let the cleanup finish
     _terminating = True
+    timer = threading.Timer(UNWIND_S, os._exit, (143,))
+    timer.daemon = True
+    timer.start()
     raise SystemExit(143)
 
 
@@ -189,7 +201,10 @@ def _work(args) -> dict:
     global _running
     try:
         _running = True
-        return _run_or_report(*args)
+        result = _run_or_report(*args)
+        if _terminating:  # terminated, but the SystemExit was lost on the way: end now, the result unsent
+            os._exit(143)
+        return result
     except SystemExit:
         # terminated (SIGTERM): SUMO is killed and temp files are gone by now; the pool would hand this
         # worker its next run, so end the process instead

@@ -89,15 +89,23 @@ def run_with_limit(cmd: list[str], cwd: Path, log_path: Path, limit_s: float, en
     """
     t0 = time.monotonic()
     with open(log_path, "wb") as log:
-        # its own session (a process group to kill; Ctrl-C does not reach it), and SIGKILL when this process ends
-        proc = subprocess.Popen(cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, **procs.popen_kwargs())
+        proc = None
         try:
+            # its own session (a process group to kill; Ctrl-C does not reach it), and SIGKILL when this process
+            # ends. Started with SIGINT and SIGTERM held back: one arriving during the fork would be handled in
+            # the at-fork hooks (logging's), where an exception is printed and lost -- a terminated pool worker
+            # would then go on with its run; held, it is delivered once the child is known, and it is killed
+            with procs.interrupts_deferred():
+                proc = subprocess.Popen(
+                    cmd, cwd=cwd, env=env, stdout=log, stderr=subprocess.STDOUT, **procs.popen_kwargs()
+                )
             rc = proc.wait(timeout=limit_s)
         except subprocess.TimeoutExpired:
             _kill(proc)
             raise RunTimeout(f"killed after the time limit of {limit_s:g} s (pid {proc.pid})") from None
         except BaseException:
-            _kill(proc)
+            if proc is not None:
+                _kill(proc)
             raise
     if rc != 0:
         raise RuntimeError(f"{Path(cmd[0]).name} exited with status {rc}")

@@ -31,7 +31,11 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGINT, _interrupted_while_starting)
     from mixflow.cli.main import main as _main
 
+    globals()["main"] = _MAIN  # importing the submodule mixflow.cli.main bound this package's name `main` to it
     return _main(argv, starting=_interrupted_while_starting if quiet else None)
+
+
+_MAIN = main
 
 
 def entry() -> None:

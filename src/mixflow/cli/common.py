@@ -75,14 +75,21 @@ def add_scenario_values(p, *, demand_scale: bool = True) -> None:
         )
 
 
-def toml_value(text: str):
-    """A TOML value: 0.5, 3, true, "name"; a bare word is a string."""
+def toml_value(text: str, where: str | None = None):
+    """A TOML value: 0.5, 3, true, "name"; a bare word is a string. With ``where`` (the option and key, for the
+    message), NaN and inf are refused (a UsageError): no scenario value may be one."""
+    import math
     import tomllib
 
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        v = tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    if where is not None and isinstance(v, float) and not math.isfinite(v):
+        from mixflow.errors import UsageError
+
+        raise UsageError(f"{where}: {text} is not a finite number")
+    return v
 
 
 def scenario_values(args) -> list[tuple[str, object]]:
@@ -97,7 +104,7 @@ def scenario_values(args) -> list[tuple[str, object]]:
             raise UsageError(f"--override {item!r}: expected KEY=VALUE, e.g. simulation.horizon_s=1800")
         if key.startswith(("plant:", "controller:")):
             raise UsageError(f"--override {key}: plant: and controller: keys are for `mixflow sweep`")
-        out.append((key, toml_value(val.strip())))
+        out.append((key, toml_value(val.strip(), f"--override {key}")))
     return out
 
 

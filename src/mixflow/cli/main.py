@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import difflib
+import errno
 import json
 import os
 import signal
@@ -571,6 +572,10 @@ def _quiet_stdout() -> None:
         pass
 
 
+#: the errors of writing that are the machine's, not mixflow's: one line and status 2 instead of a traceback
+_WRITE_ERRNOS = {getattr(errno, n) for n in ("ENOSPC", "EDQUOT", "EFBIG", "EROFS") if hasattr(errno, n)}
+
+
 def main(argv: list[str] | None = None, *, starting=None) -> int:
     """The command line: parse ``argv``, run the command, turn every expected failure into one line and a status.
 
@@ -633,6 +638,14 @@ def _command(argv: list[str] | None) -> int:
     except BrokenPipeError:  # e.g. `mixflow routes x.toml | head`
         _quiet_stdout()
         return 141
+    except OSError as exc:
+        if exc.errno not in _WRITE_ERRNOS and not isinstance(exc, NotADirectoryError):
+            raise
+        # a full disk, a quota, a read-only or a too-small file system, a file where a folder should be: what was
+        # being written is not there (atomic writes; an unfinished run folder is removed, an earlier one kept)
+        what = f"{exc.filename}: " if exc.filename else ""
+        print(f"mixflow: {what}cannot write: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     finally:
         warnings.showwarning = old
 

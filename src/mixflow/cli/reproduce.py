@@ -162,6 +162,12 @@ def _cmd(args) -> int:
     for flag in ("controller_model", "demand_scale", "seeds", "policies", "route_choices", "sumo_mode", "estimator"):
         if getattr(args, flag) is not None:
             raise UsageError(f"--{flag.replace('_', '-')}: only with --plant sumo")
+    from mixflow.experiments.casestudy import paper_network_problem
+    from mixflow.scenario import load_scenario
+
+    why = paper_network_problem(load_scenario(args.scenario, limits=limits_from(args)))
+    if why is not None:
+        raise UsageError(f"{args.scenario}: --scenario: {why}")
     t0 = time.perf_counter()
     readings = default_readings(args.scenario)
     s = reproduce(

@@ -79,7 +79,7 @@ def _cmd(args) -> int:
             raise UsageError(f"--grid {item!r}: expected KEY=V1,V2,..., e.g. behaviour.compliance=0,0.5,1")
         if key in [k for k, _ in grid]:
             raise UsageError(f"--grid {key}: given twice")
-        grid.append((key, tuple(toml_value(v.strip()) for v in vals.split(","))))
+        grid.append((key, tuple(toml_value(v.strip(), f"--grid {key}") for v in vals.split(","))))
     if args.seeds < 1:
         raise UsageError(f"--seeds: must be at least 1 (got {args.seeds})")
     if args.jobs < 1:

@@ -21,7 +21,7 @@ import numpy as np
 from mixflow.model import equations as eq
 from mixflow.model.compact import compact_state
 from mixflow.model.records import NonFiniteError
-from mixflow.model.simulate import simulate
+from mixflow.model.simulate import rollout
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
@@ -78,18 +78,21 @@ class MPCProblem:
         return dec if self.to_controls is None else self.to_controls(dec)
 
     def objective(self, X: np.ndarray) -> np.ndarray:
-        """(P,) veh s: the predicted TTS of every candidate, in one batched model call."""
+        """(P,) veh s: the predicted TTS of every candidate, in one batched model call.
+
+        The start state, the forecast and the compliance are checked once (as :func:`mixflow.simulate` checks
+        them), the candidates' controls at every call; the model then runs without simulate's other checks."""
         X = np.atleast_2d(X)
-        ro = simulate(
-            self.model,
-            (self.state if self.terminal_cost else self._compact_state).repeat(X.shape[0]),
-            controls=self.controls(X),
-            demand=self.demand,
-            mu_per_s=self.mu_per_s,
-            compliance=self.compliance,
-            record=False,
-            parallel=self.parallel,
-        )
+        demand, eps = self._checked
+        P = X.shape[0]
+        ctrl = np.ascontiguousarray(self.controls(X), dtype=np.float64)
+        in_range = ctrl.size == 0 or (ctrl.min() >= 0.0 and ctrl.max() <= 1.0)  # (NaN fails both)
+        if ctrl.shape != (P, ctrl.shape[1], self.model.n_controls) or not in_range:
+            raise ValueError(f"the MPC's candidate controls of shape {ctrl.shape} are not in [0, 1]")
+        batch = self._batches.get(P)
+        if batch is None:
+            batch = self._batches[P] = (self.state if self.terminal_cost else self._compact_state).repeat(P)
+        ro = rollout(self.model, batch, ctrl, demand, self.mu_per_s, eps, record=False, parallel=self.parallel)
         val = ro.tts_veh_s + cost_to_go(self.model, ro.state) if self.terminal_cost else ro.tts_veh_s
         if not np.all(np.isfinite(val)):
             t = self.decision * self.model.steps_per_control * float(self.model.arrays.ts)
@@ -98,6 +101,26 @@ class MPCProblem:
                 "a parameter of the scenario is probably out of range"
             )
         return val
+
+    @cached_property
+    def _checked(self) -> tuple[np.ndarray, np.ndarray]:
+        """(demand, compliance) as the kernel takes them, checked as simulate checks them (once per problem)."""
+        from mixflow.model import checks
+
+        checks.state_arg(self.model, self.state)
+        n_od = len(self.model.od_pairs)
+        demand = checks.real_array(self.demand, "the MPC's forecast demand", ndim=(2,), lo=0.0)
+        eps = checks.real_array(self.compliance, "the MPC's compliance", ndim=(0, 1), lo=0.0, hi=1.0)
+        if demand.shape[1] != n_od or eps.ndim == 1 and eps.shape != (n_od,):
+            raise ValueError(f"the MPC's forecast {demand.shape} or compliance {eps.shape} do not fit {n_od} OD pairs")
+        if not (np.isfinite(self.mu_per_s) and self.mu_per_s >= 0):
+            raise ValueError(f"the MPC's mu_per_s {self.mu_per_s} is not a non-negative number")
+        return (np.array(demand, order="C"), np.array(np.broadcast_to(eps, (n_od,)), dtype=np.float64, order="C"))
+
+    @cached_property
+    def _batches(self) -> dict:
+        """The start state repeated for a swarm of P, per P (the model copies it; it is never changed)."""
+        return {}
 
     @cached_property
     def _compact_state(self):

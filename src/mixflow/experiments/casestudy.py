@@ -34,7 +34,10 @@ import numpy as np
 
 import mixflow.procs as procs
 
-__all__ = ["RUNS", "READING_RUNS", "reproduce", "default_readings", "tables", "PAPER_TABLE2", "PAPER_TABLE3"]
+__all__ = [
+    "RUNS", "READING_RUNS", "reproduce", "default_readings", "tables", "PAPER_TABLE2", "PAPER_TABLE3",
+    "paper_network_problem",
+]  # fmt: skip
 
 PAPER_TABLE2 = {  # average trip completion flows (veh/s)
     "ngnc": {"SR1": 3.676, "SR2": 3.656, "E12": 1.213, "E21": 1.216, "total": 9.761},
@@ -136,7 +139,7 @@ def _worker_init(queue) -> None:
 def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
     """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
     from mixflow.control.factory import make_policy
-    from mixflow.io import atomic_path, write_json
+    from mixflow.io import atomic_path, sealed, write_json
     from mixflow.loop import run_policy
     from mixflow.model.spec import compile_spec
     from mixflow.scenario import parse_scenario
@@ -162,6 +165,7 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> 
     with atomic_path(rdir / "records.npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, records=res.records, controls=res.controls, guided=res.guided)
+    summary = sealed(summary, [rdir / "records.npz"])
     write_json(rdir / "summary.json", summary)  # written last: its presence marks the run finished
     return summary
 
@@ -186,10 +190,13 @@ def _load_result(spec, rdir: Path, summary: dict):
 
 
 def _finished(rdir: Path, fingerprint: str) -> dict | None:
-    """The summary of a finished run with this fingerprint whose records load whole, or None."""
+    """The summary of a finished run with this fingerprint, its checksum holding (summary and records as written)
+    and its records loading whole, or None."""
+    from mixflow.io import seal_holds
+
     try:
         s = json.loads((rdir / "summary.json").read_text())
-        if s.get("fingerprint") != fingerprint:
+        if s.get("fingerprint") != fingerprint or not seal_holds(s, rdir):  # edited or replaced: done again
             return None
         with np.load(rdir / "records.npz") as z:
             rec, ctl = z["records"], z["controls"]
@@ -334,6 +341,20 @@ def _line(text: str, end: str = "") -> None:
 
 
 # ------------------------------------------------------------------------------ outputs
+
+
+def paper_network_problem(sc) -> str | None:
+    """Why scenario ``sc`` cannot be the case study's (None: it can): Tables II and III compare the paper's regions
+    SR1, SR2 and its expressways E12, E21 by name, so the scenario must have those (their values may differ)."""
+    have = {r.name for r in sc.regions} | {e.name for e in sc.expressways}
+    need = [n for n in PAPER_TABLE2["ngnc"] if n != "total"]
+    missing = [n for n in need if n not in have]
+    if not missing:
+        return None
+    return (
+        f"the case study compares with the paper's Tables II and III, which need its network (regions SR1, SR2 and "
+        f"expressways E12, E21); this scenario has no {', '.join(missing)} (for any other network: mixflow sweep)"
+    )
 
 
 def tables(summaries: dict, flow_key: str = "avg_completion_flow") -> tuple[str, str, str]:

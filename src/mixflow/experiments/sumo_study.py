@@ -125,7 +125,7 @@ def _one(
     """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None)."""
     from mixflow.control.estimation import make_estimator
     from mixflow.control.factory import make_policy
-    from mixflow.io import atomic_path, write_json
+    from mixflow.io import atomic_path, sealed, write_json
     from mixflow.loop import run_policy
     from mixflow.plants.sumo import SumoPlant
 
@@ -156,6 +156,7 @@ def _one(
     with atomic_path(rdir / "records.npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, records=res.records, controls=res.controls)
+    summary = sealed(summary, [rdir / "records.npz"])
     write_json(rdir / "summary.json", summary)  # last: marks the run finished
     return name, summary
 
@@ -175,6 +176,8 @@ def _densities(spec, records: np.ndarray) -> dict:
 
 def run_sumo_study(study: SumoStudy, log=print) -> dict:
     """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
+    from mixflow.io import seal_holds
+
     out = Path(study.out)
     plant_data = _data(study.scenario, study.demand_scale, study.horizon_s, study)
     model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
@@ -190,8 +193,11 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
             fp = _fp(plant=data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
             f = out / "runs" / name / "summary.json"
             if f.exists():
-                s = json.loads(f.read_text())
-                if s.get("fingerprint") == fp:
+                try:
+                    s = json.loads(f.read_text())
+                except ValueError:
+                    s = {}
+                if s.get("fingerprint") == fp and seal_holds(s, f.parent):  # edited or replaced: done again
                     summaries[name] = s
                     continue
             todo.append((data, model_data, pol, seed, sd, str(out), fp, name))

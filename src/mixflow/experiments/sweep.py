@@ -308,7 +308,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
     from concurrent.futures import as_completed
 
-    from mixflow.io import write_json, write_text
+    from mixflow.io import seal_holds, sealed, write_json, write_text
     from mixflow.outdir import locked, prepare_resumable
 
     base = _base(spec.scenario, spec.demand_scale)
@@ -331,10 +331,12 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             f = runs / f"{c.fingerprint}.json"
             if f.exists():
                 try:
-                    rows[c.fingerprint] = json.loads(f.read_text())
-                    continue
+                    row = json.loads(f.read_text())
                 except ValueError:
-                    pass
+                    row = {}
+                if seal_holds(row):  # as written: an edited row is a run to do again
+                    rows[c.fingerprint] = row
+                    continue
             todo.append(c)
         groups: dict[str, list[Case]] = {}  # the runs to do, and the cases each one answers
         for c in todo:
@@ -374,6 +376,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                             **result,
                             "fingerprint": c.fingerprint,
                         }
+                        row = sealed(row)
                         write_json(runs / f"{c.fingerprint}.json", row)
                         rows[c.fingerprint] = row
                         what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"

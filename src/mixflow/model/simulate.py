@@ -13,7 +13,7 @@ from mixflow.model.records import record_layout, record_offsets
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State
 
-__all__ = ["Rollout", "simulate", "ENGINES", "LANES", "lanes_for", "Kernel", "kernel_for"]
+__all__ = ["Rollout", "simulate", "rollout", "ENGINES", "LANES", "lanes_for", "Kernel", "kernel_for"]
 
 ENGINES = ("numba", "numpy")
 
@@ -206,6 +206,32 @@ def simulate(
         mu = float(checks.real_array(mu_per_s, "mu_per_s", ndim=(0,), lo=0.0, hi=MAX_MU_PER_S))
     eps = spec.compliance if compliance is None else np.asarray(compliance, float)
     eps = np.array(np.broadcast_to(eps, (n_od,)), dtype=np.float64, order="C")
+    return rollout(spec, state, ctrl, demand, mu, eps, record=record, engine=engine, compact=compact,
+                   parallel=parallel, lanes=lanes, start_step=start_step)  # fmt: skip
+
+
+def rollout(
+    spec: NetworkSpec,
+    state: State | CompactState,
+    ctrl: np.ndarray,
+    demand: np.ndarray,
+    mu: float,
+    eps: np.ndarray,
+    *,
+    record: bool = False,
+    engine: str = "numba",
+    compact: bool = False,
+    parallel: bool | None = None,
+    lanes: int | None = None,
+    start_step: int = 0,
+) -> Rollout:
+    """:func:`simulate`'s core, without its checks: the arguments as simulate makes them (``ctrl`` [P,
+    n_control_steps, n_controls] C-contiguous float64 in [0, 1], ``demand`` [n_steps, n_od] writable C float64,
+    ``eps`` [n_od]) and a state known to fit ``spec``. For a caller that checked its arguments once and then
+    calls this many times (the MPC's objective: one swarm a call); anything else goes through simulate.
+    """
+    P, n_steps, spc = state.batch, demand.shape[0], spec.steps_per_control
+    compact = compact or isinstance(state, CompactState)
     if engine == "numpy":
         from mixflow.model import reference
 
