@@ -168,3 +168,21 @@ def test_any_controls_and_demand_give_a_clear_error_or_a_finite_result(
         return
     assert np.isfinite(ro.tts_veh_s).all() and (ro.tts_veh_s >= 0).all()
     assert all(math.isfinite(x) for x in ro.max_error)
+
+
+def test_even_the_unchecked_core_refuses_arrays_of_the_wrong_shape(paper_spec, corridor_spec):
+    """mixflow.model.simulate.rollout skips simulate's value checks (for the MPC's objective), not its shapes."""
+    from mixflow.model.simulate import rollout
+
+    st0 = initial_state(paper_spec)
+    ctrl = np.ones((1, 1, corridor_spec.n_controls))
+    eps = np.zeros(len(corridor_spec.od_pairs))
+    with pytest.raises(ValueError, match="does not fit this spec"):
+        rollout(corridor_spec, st0, ctrl, np.array(corridor_spec.demand[:3]), 0.01, eps)
+    good = initial_state(corridor_spec)
+    with pytest.raises(ValueError, match="controls"):
+        rollout(corridor_spec, good, np.ones((1, 1, corridor_spec.n_controls + 1)), corridor_spec.demand[:3], 0.01, eps)
+    with pytest.raises(ValueError, match="OD pairs"):
+        rollout(corridor_spec, good, ctrl, np.zeros((3, len(eps) + 1)), 0.01, eps)
+    ro = rollout(corridor_spec, good, ctrl, np.array(corridor_spec.demand[:3]), 0.01, eps)
+    assert np.isfinite(ro.tts_veh_s).all()

@@ -13,7 +13,14 @@ import numpy as np
 
 from mixflow.model.args import _kind, integer_arg, real_array, spec_arg
 
-__all__ = ["spec_arg", "state_arg", "real_array", "integer_arg", "NEGATIVE_ROUNDING_VEH"]  # (args.py re-exported)
+__all__ = [
+    "spec_arg",
+    "state_arg",
+    "real_array",
+    "integer_arg",
+    "kernel_shapes",
+    "NEGATIVE_ROUNDING_VEH",
+]  # (args.py re-exported)
 
 #: how far below zero a count of vehicles may be and still be round-off (the kernel's own sums give -1e-13)
 NEGATIVE_ROUNDING_VEH = 1e-9
@@ -67,3 +74,26 @@ def state_arg(spec, state, name: str = "state"):
     if P == 0:
         raise ValueError(f"{name}: has no rows (a batch of at least one is needed)")
     return state
+
+
+def kernel_shapes(spec, state, ctrl: np.ndarray, demand: np.ndarray, eps: np.ndarray) -> None:
+    """The shapes and dtypes of what the compiled kernel indexes, against the spec: constant time (no values
+    read), so that even the unchecked core (:func:`mixflow.model.simulate.rollout`) cannot be handed arrays it
+    would read or write out of bounds."""
+    from mixflow.model.compact import CompactState
+
+    want = _expected_shapes(spec, isinstance(state, CompactState))
+    P = state.n.shape[0] if isinstance(getattr(state, "n", None), np.ndarray) else -1
+    for field, shape in want.items():
+        a = getattr(state, field, None)
+        if not isinstance(a, np.ndarray) or a.dtype != np.float64 or a.shape != (P, *shape):
+            raise ValueError(f"state.{field}: does not fit this spec ({spec.scenario.meta.name}: (P, {shape}))")
+    n_od = len(spec.od_pairs)
+    if not (isinstance(ctrl, np.ndarray) and ctrl.dtype == np.float64 and ctrl.ndim == 3):
+        raise ValueError("controls: the kernel takes a float64 array [P, n_control_steps, n_controls]")
+    if ctrl.shape[0] != P or ctrl.shape[1] < 1 or ctrl.shape[2] != spec.n_controls:
+        raise ValueError(f"controls: shape {ctrl.shape} does not fit P = {P} and {spec.n_controls} controls")
+    if not (isinstance(demand, np.ndarray) and demand.dtype == np.float64 and demand.ndim == 2):
+        raise ValueError("demand: the kernel takes a float64 array [n_steps, n_od]")
+    if demand.shape[1] != n_od or not (isinstance(eps, np.ndarray) and eps.shape == (n_od,)):
+        raise ValueError(f"demand {demand.shape} or compliance {getattr(eps, 'shape', None)}: not {n_od} OD pairs")

@@ -228,8 +228,13 @@ def rollout(
     """:func:`simulate`'s core, without its checks: the arguments as simulate makes them (``ctrl`` [P,
     n_control_steps, n_controls] C-contiguous float64 in [0, 1], ``demand`` [n_steps, n_od] writable C float64,
     ``eps`` [n_od]) and a state known to fit ``spec``. For a caller that checked its arguments once and then
-    calls this many times (the MPC's objective: one swarm a call); anything else goes through simulate.
+    calls this many times (the MPC's objective: one swarm a call); anything else goes through simulate. Only the
+    shapes and dtypes are checked here (in constant time: no array out of bounds can reach the kernel), not the
+    values.
     """
+    from mixflow.model.checks import kernel_shapes
+
+    kernel_shapes(spec, state, ctrl, demand, eps)  # constant time: nothing of the wrong shape reaches the kernel
     P, n_steps, spc = state.batch, demand.shape[0], spec.steps_per_control
     compact = compact or isinstance(state, CompactState)
     if engine == "numpy":
