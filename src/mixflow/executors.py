@@ -34,12 +34,18 @@ def _dask_missing() -> str:
     return f"needs Dask: {install_hint('distributed')} (the optional extra distributed)"
 
 
+def _host_port(name: str) -> tuple[str, str]:
+    """("HOST", "PORT") of ``tcp://HOST:PORT`` (an IPv6 host keeps its brackets)."""
+    host, _, port = name[len("tcp://") :].rpartition(":")
+    return host, port
+
+
 def executor_problem(name: str) -> str | None:
     """What is wrong with the executor ``name`` (None: nothing), as a phrase for a one-line message."""
     if name in EXECUTORS:
         pass
     elif name.startswith("tcp://"):
-        host, _, port = name[len("tcp://") :].rpartition(":")
+        host, port = _host_port(name)
         if not host or not port.isdigit():
             return f"{name!r} is not tcp://HOST:PORT"
         if not 1 <= int(port) <= 65535:
@@ -113,7 +119,7 @@ def _reachable(name: str) -> None:
 
     from mixflow.errors import UsageError
 
-    host, _, port = name[len("tcp://") :].rpartition(":")
+    host, port = _host_port(name)
     host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
     try:
         with socket.create_connection((host, int(port)), timeout=CONNECT_S):

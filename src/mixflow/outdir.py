@@ -123,19 +123,11 @@ def _remove_leftovers(out: Path) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError, ValueError):
-        return True  # someone else's process (or not a pid): not ours to judge
-    return True
-
-
 def _remove_stale(parent: Path, keep: Path) -> None:
     """Staging and old folders beside *any* --out in ``parent`` whose process is gone (``kill -9``, a time-out):
     ``.NAME.staging-PID-XXXXXX``. A folder of a living process, or of an --out whose lock is held, stays."""
+    from mixflow.procs import pid_alive
+
     try:
         candidates = [p for p in parent.iterdir() if p.name.startswith(".") and (STAGING in p.name or OLD in p.name)]
     except OSError:
@@ -144,7 +136,7 @@ def _remove_stale(parent: Path, keep: Path) -> None:
         mark = STAGING if STAGING in p.name else OLD
         name, _, rest = p.name[1:].rpartition(mark)
         pid = rest.split("-", 1)[0]
-        if not name or not pid.isdigit() or p.parent / name == keep or _pid_alive(int(pid)) or not p.is_dir():
+        if not name or not pid.isdigit() or p.parent / name == keep or pid_alive(int(pid)) or not p.is_dir():
             continue
         try:
             with locked(parent / name):  # nobody is writing that --out now

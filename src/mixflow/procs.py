@@ -64,6 +64,7 @@ __all__ = [
     "Terminated",
     "worker_pool",
     "process_age_s",
+    "pid_alive",
 ]
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
@@ -118,7 +119,7 @@ def worker_init(parent_pid: int | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # (discards a Ctrl-C pending since the start)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # at once, even in compiled code (a fork inherits a handler)
     _unblock()  # the parent started this process with both held back (interrupts_deferred)
-    if os.getppid() != expected and _alive(expected):
+    if os.getppid() != expected and pid_alive(expected):
         raise RuntimeError(
             f"worker_init: this process's parent is {os.getppid()}, not {expected}: the forkserver start method "
             "is not supported (use fork or spawn)"
@@ -130,12 +131,14 @@ def worker_init(parent_pid: int | None = None) -> None:
     threading.Thread(target=_watchdog, args=(expected,), name="parent-watchdog", daemon=True).start()
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` may exist: False only where the system says there is none (another user's
+    process, or a number no pid can be, is not ours to judge: True)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
+    except (PermissionError, OverflowError, ValueError):
         return True
     return True
 

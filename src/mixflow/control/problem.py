@@ -85,9 +85,8 @@ class MPCProblem:
         X = np.atleast_2d(X)
         demand, eps = self._checked
         P = X.shape[0]
-        ctrl = np.ascontiguousarray(self.controls(X), dtype=np.float64)
-        in_range = ctrl.size == 0 or (ctrl.min() >= 0.0 and ctrl.max() <= 1.0)  # (NaN fails both)
-        if ctrl.shape != (P, ctrl.shape[1], self.model.n_controls) or not in_range:
+        ctrl = np.ascontiguousarray(self.controls(X), dtype=np.float64)  # (its shape: rollout checks it)
+        if not (ctrl.size == 0 or (ctrl.min() >= 0.0 and ctrl.max() <= 1.0)):  # (NaN fails both)
             raise ValueError(f"the MPC's candidate controls of shape {ctrl.shape} are not in [0, 1]")
         batch = self._batches.get(P)
         if batch is None:
@@ -108,14 +107,10 @@ class MPCProblem:
         from mixflow.model import checks
 
         checks.state_arg(self.model, self.state)
-        n_od = len(self.model.od_pairs)
-        demand = checks.real_array(self.demand, "the MPC's forecast demand", ndim=(2,), lo=0.0)
-        eps = checks.real_array(self.compliance, "the MPC's compliance", ndim=(0, 1), lo=0.0, hi=1.0)
-        if demand.shape[1] != n_od or eps.ndim == 1 and eps.shape != (n_od,):
-            raise ValueError(f"the MPC's forecast {demand.shape} or compliance {eps.shape} do not fit {n_od} OD pairs")
-        if not (np.isfinite(self.mu_per_s) and self.mu_per_s >= 0):
-            raise ValueError(f"the MPC's mu_per_s {self.mu_per_s} is not a non-negative number")
-        return (np.array(demand, order="C"), np.array(np.broadcast_to(eps, (n_od,)), dtype=np.float64, order="C"))
+        checks.mu_arg(self.mu_per_s, "the MPC's mu_per_s")
+        demand = checks.demand_arg(self.model, self.demand, "the MPC's forecast demand")
+        eps = checks.compliance_arg(self.model, self.compliance, "the MPC's compliance")
+        return demand, np.array(np.broadcast_to(eps, (len(self.model.od_pairs),)), dtype=np.float64, order="C")
 
     @cached_property
     def _batches(self) -> dict:

@@ -19,6 +19,9 @@ __all__ = [
     "real_array",
     "integer_arg",
     "kernel_shapes",
+    "demand_arg",
+    "compliance_arg",
+    "mu_arg",
     "NEGATIVE_ROUNDING_VEH",
 ]  # (args.py re-exported)
 
@@ -97,3 +100,28 @@ def kernel_shapes(spec, state, ctrl: np.ndarray, demand: np.ndarray, eps: np.nda
         raise ValueError("demand: the kernel takes a float64 array [n_steps, n_od]")
     if demand.shape[1] != n_od or not (isinstance(eps, np.ndarray) and eps.shape == (n_od,)):
         raise ValueError(f"demand {demand.shape} or compliance {getattr(eps, 'shape', None)}: not {n_od} OD pairs")
+
+
+def demand_arg(spec, demand, name: str = "demand") -> np.ndarray:
+    """``demand`` as a writable C float64 array [steps, n_od]: finite, not negative, one column per OD pair."""
+    n_od = len(spec.od_pairs)
+    d = real_array(demand, name, ndim=(2,), lo=0.0)
+    if d.shape[1] != n_od:
+        raise ValueError(f"{name}: shape {d.shape}: expected (steps, {n_od}), one column per OD pair")
+    return np.array(d, order="C")  # (a copy: numba compiles a separate kernel for read-only arrays)
+
+
+def compliance_arg(spec, compliance, name: str = "compliance") -> np.ndarray:
+    """``compliance`` as an array: one value or one per OD pair, each in [0, 1]."""
+    n_od = len(spec.od_pairs)
+    eps = real_array(compliance, name, ndim=(0, 1), lo=0.0, hi=1.0)
+    if eps.ndim == 1 and eps.shape != (n_od,):
+        raise ValueError(f"{name}: one value, or one per OD pair ({n_od}), not {eps.shape[0]}")
+    return eps
+
+
+def mu_arg(mu_per_s, name: str = "mu_per_s") -> float:
+    """The logit's mu (per s): finite, not negative, at most the scenario's bound."""
+    from mixflow.scenario import MAX_MU_PER_S
+
+    return float(real_array(mu_per_s, name, ndim=(0,), lo=0.0, hi=MAX_MU_PER_S))

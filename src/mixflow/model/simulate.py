@@ -166,9 +166,7 @@ def simulate(
     checks.state_arg(spec, state)  # the kernel indexes without bounds checks: a state of another network must not pass
     n_od = len(spec.od_pairs)
     if compliance is not None:
-        compliance = checks.real_array(compliance, "compliance", ndim=(0, 1), lo=0.0, hi=1.0)
-        if compliance.ndim == 1 and compliance.shape != (n_od,):
-            raise ValueError(f"compliance: one value, or one per OD pair ({n_od}), not {compliance.shape[0]}")
+        compliance = checks.compliance_arg(spec, compliance)
     if controls is None:
         controls = no_control(spec)
     if isinstance(controls, Controls):
@@ -186,24 +184,16 @@ def simulate(
         if n_steps is not None:
             n_steps = checks.integer_arg(n_steps, "n_steps", lo=0, hi=spec.n_steps - start_step)
         end = spec.n_steps if n_steps is None else start_step + n_steps
-        demand = spec.demand[start_step:end]
+        # a writable C copy (small): numba compiles a separate kernel for read-only arrays
+        demand = np.array(spec.demand[start_step:end], dtype=np.float64, order="C")
     else:
-        demand = checks.real_array(demand, "demand", ndim=(2,), lo=0.0)
-        if demand.shape[1] != n_od:
-            raise ValueError(f"demand: shape {demand.shape}: expected (steps, {n_od}), one column per OD pair")
+        demand = checks.demand_arg(spec, demand)  # (a writable C copy too)
         if n_steps is not None and checks.integer_arg(n_steps, "n_steps", lo=0) != demand.shape[0]:
             raise ValueError(f"n_steps: {n_steps}, but demand has {demand.shape[0]} rows (give one or the other)")
-    # writable C copies (small): numba compiles a separate kernel for read-only arrays
-    demand = np.array(demand, dtype=np.float64, order="C")
     n_steps = demand.shape[0]
     spc = spec.steps_per_control
     ctrl = _as_controls(spec, controls, P, n_steps, spc)
-    if mu_per_s is None:
-        mu = spec.mu_per_s
-    else:
-        from mixflow.scenario import MAX_MU_PER_S
-
-        mu = float(checks.real_array(mu_per_s, "mu_per_s", ndim=(0,), lo=0.0, hi=MAX_MU_PER_S))
+    mu = spec.mu_per_s if mu_per_s is None else checks.mu_arg(mu_per_s)
     eps = spec.compliance if compliance is None else np.asarray(compliance, float)
     eps = np.array(np.broadcast_to(eps, (n_od,)), dtype=np.float64, order="C")
     return rollout(spec, state, ctrl, demand, mu, eps, record=record, engine=engine, compact=compact,
