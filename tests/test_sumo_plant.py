@@ -324,30 +324,51 @@ def _counts(spec, rec, prefix):
 
 @pytest.fixture(scope="module")
 def jammed():
-    """The paper's full demand for 30 min with every gate and meter red: the network locks up."""
+    """The paper's full demand with every gate and meter red: the network locks up. Meso for 30 min with the
+    actuators holding (the default: SUMO teleports nobody in meso) and without (SUMO's 300 s teleports); micro
+    for 10 min with them holding and teleports after 60 s elsewhere."""
     _sumo_or_skip()
     from mixflow.plants.sumo import SumoPlant
 
     out = {}
-    for ttt in (-1.0, 300.0):
-        spec = _variant(1.0, 1800.0, time_to_teleport_s=ttt)
+    for key, mode, horizon, sumo in (
+        ("meso", "meso", 1800.0, {}),
+        ("meso, leaking", "meso", 1800.0, {"actuators_hold": False}),
+        ("micro", "micro", 600.0, {"time_to_teleport_s": 60.0}),
+    ):
+        spec = _variant(1.0, horizon, **sumo)
         c = np.ones(spec.n_controls)
         c[spec.control_slices()["metering"]] = 0.0
         c[spec.control_slices()["perimeter"]] = 0.0
-        with SumoPlant(spec, seed=0) as p:
-            out[ttt] = (spec, run(p, c, spec.n_steps, seed=0), p.stats()["sumo"])
+        with SumoPlant(spec, mode=mode, seed=0) as p:
+            out[key] = (spec, run(p, c, spec.n_steps, seed=0), p.stats()["sumo"])
     return out
 
 
-def test_a_red_meter_and_a_red_gate_pass_nobody_without_teleports(jammed):
-    """time_to_teleport_s = -1: not one vehicle past a red meter or gate in a gridlock; with SUMO's default
-    teleports (300 s) vehicles stuck at them are teleported past: why the option exists."""
-    spec, rec, st = jammed[-1.0]
-    assert _counts(spec, rec, "onramp_").sum() == 0 and _counts(spec, rec, "boundary_").sum() == 0
-    assert st["teleports"] == 0 and st["conservation_error_veh"] == 0
-    spec, rec, st = jammed[300.0]
-    assert st["teleports"] > 0
-    assert _counts(spec, rec, "onramp_").sum() + _counts(spec, rec, "boundary_").sum() > 0
+def _crossings(spec, rec):
+    return _counts(spec, rec, "onramp_").sum() + _counts(spec, rec, "boundary_").sum()
+
+
+def test_a_red_meter_and_a_red_gate_pass_nobody_in_a_gridlock(jammed):
+    """Not one vehicle onto the mainline past a red meter or across a red gate, in meso and in micro; in micro
+    SUMO still teleports vehicles stuck elsewhere (the held ones are of a type it never teleports), reported by
+    place, none at a ramp."""
+    for key in ("meso", "micro"):
+        spec, rec, st = jammed[key]
+        assert _crossings(spec, rec) == 0 and st["conservation_error_veh"] == 0, key
+        assert st["actuators_hold"] and (st["held_at_actuators_max"] > 0) == (key == "micro"), key
+    assert jammed["meso"][2]["teleports"] == 0 and jammed["meso"][2]["time_to_teleport_s"] == -1
+    st = jammed["micro"][2]
+    assert st["teleports"] > 0 and sum(st["teleports_by_place"].values()) == st["teleports"], st
+    assert not [p for p in st["teleports_by_place"] if p.startswith("onramp")], st["teleports_by_place"]
+
+
+def test_without_holding_sumo_teleports_vehicles_past_red_actuators(jammed):
+    """actuators_hold = false with SUMO's 300 s teleports: vehicles stuck at a red meter or gate jump past it
+    (why the default holds), and SUMO's log says where the teleports started, in meso too."""
+    spec, rec, st = jammed["meso, leaking"]
+    assert st["teleports"] > 0 and _crossings(spec, rec) > 0 and st["conservation_error_veh"] == 0
+    assert [p for p in st["teleports_by_place"] if p.startswith("onramp")], st["teleports_by_place"]
 
 
 def test_a_meter_releases_one_vehicle_per_lane_per_green():
@@ -416,7 +437,7 @@ def test_experienced_route_choice_is_the_edges_estimate_until_it_has_trips():
 def test_more_teleports_than_the_scenario_allows_fail_the_run_in_one_line(tmp_path, capsys):
     _sumo_or_skip()
     d = short_paper(1800.0, 1.0)
-    d["plant"] = {"sumo": {"max_teleports": 0, "time_to_teleport_s": 60.0}}
+    d["plant"] = {"sumo": {"max_teleports": 0, "time_to_teleport_s": 60.0, "actuators_hold": False}}
     d["fixed_control"] = {"metering": {x: 0.0 for x in ("SR1:E12", "SR2:E12", "SR2:E21", "SR1:E21")}}
     p = tmp_path / "t.toml"
     p.write_text(tomli_w.dumps(d))

@@ -364,9 +364,12 @@ class SumoConfig(_Model):
     meter: Annotated[str, Field(pattern=r"^(block|one_per_green)$")] = "one_per_green"
     meter_min_cycle_s: Annotated[float, Field(ge=2.5, le=60)] = 4.0
     meter_max_cycle_s: Annotated[float, Field(ge=2.5, le=600)] = 15.0
-    # SUMO's teleports: a vehicle stuck this long jumps ahead (-1: never, so that a red gate or meter holds);
-    # more than max_teleports in a run fail it (None: no limit)
+    # SUMO's teleports: a vehicle stuck this long jumps ahead to the next free edge of its route (-1: never);
+    # actuators_hold: never a vehicle whose route still crosses a gate or meter that is not all green (it waits
+    # for the green, as a driver does), so that a red gate or meter passes nobody; more than max_teleports in a
+    # run fail it (None: no limit)
     time_to_teleport_s: Annotated[float, Field(ge=-1, le=86_400)] = 300.0
+    actuators_hold: bool = True
     max_teleports: Annotated[int, Field(ge=0, le=MAX_COUNT)] | None = None
 
     @model_validator(mode="after")

@@ -76,17 +76,22 @@ measurements; where a column means something else than in the model, it says her
   the region, cell or ramp of the edge its route is at.
 * ``held_*``: 0 (not measured).
 
-A teleport may let a vehicle jump over a counting edge (a gate or a metered stretch), so it can
-miss one boundary or on-ramp count, and it lets a vehicle past a red gate or meter: with
-``[plant.sumo] time_to_teleport_s = -1`` there are none, and a red gate or meter holds; otherwise
-the teleports are counted (by place in micro: meso's lists stay empty) and more than
-``max_teleports`` fail the run (:class:`~mixflow.plants.base.PlantFailure`). Conservation is not
-affected either way.
+**Teleports.** SUMO teleports a vehicle stuck for ``time_to_teleport_s`` (-1: never) to the next
+free edge of its route, which may lie past a red gate or meter. With ``[plant.sumo]
+actuators_hold`` (the default) a vehicle whose route, from the edge it is on, still crosses a gate
+or meter that is not all green is of a vehicle type SUMO never teleports (``timeToTeleport="-1"``;
+its own type again once past, or once the actuator is all green), so a red gate or meter passes
+nobody while teleports elsewhere still clear gridlocks; with no actuator restricting (no control)
+no vehicle changes type and the run is the same as without. A teleport may also jump a counting
+edge and miss one boundary or on-ramp count. Teleports are counted (SUMO's statistics) and by the
+place they started from (SUMO's warnings, read from its log), and more than ``max_teleports`` fail
+the run (:class:`~mixflow.plants.base.PlantFailure`). Conservation is not affected either way.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 import tempfile
 import time
@@ -108,6 +113,17 @@ __all__ = ["SUMO_MODES", "SumoSession", "SumoPlant", "libsumo_missing"]
 SUMO_MODES = ("meso", "micro")
 PROGRAM_ID = "mixflow"
 GUIDED_TYPE = "mixflow_guided"  # the vehicle type of travellers who follow guidance: no rerouting device
+# the same types never teleported: a vehicle whose route still crosses a gate or meter that is not all green
+HELD_TYPE = {"DEFAULT_VEHTYPE": "mixflow_held", GUIDED_TYPE: "mixflow_guided_held"}
+HELD_TYPES_XML = """<additional>
+    <vType id="mixflow_held" timeToTeleport="-1"/>
+    <vType id="mixflow_guided_held" timeToTeleport="-1">
+        <param key="has.rerouting.device" value="false"/>
+    </vType>
+</additional>
+"""
+# SUMO's warning of a teleport of a vehicle stuck too long, in meso: "... from edge 'EDGE':SEGMENT, ..."
+_TELEPORT = re.compile(r"Teleporting vehicle '[^']*'; waited too long, from edge '([^']*)'")
 MESO_SEGMENT_M = 98.0  # meso's segment length (SUMO's default)
 
 
@@ -188,6 +204,16 @@ class SumoSession:
         self.ts, self.spt = ts, round(ts)
         self._index()
         self._started = False
+        # the held vehicle types and SUMO's log of warnings (its teleports, by place) in a folder of this session
+        self._files = tempfile.mkdtemp(prefix="mixflow-sumo-session-")
+        self._types_file = str(Path(self._files) / "held.add.xml")
+        Path(self._types_file).write_text(HELD_TYPES_XML)
+        self._log_file = Path(self._files) / "sumo-warnings.log"
+        # actuators that hold: in micro by the held vehicle types; SUMO's meso (1.28) ignores a type's teleport
+        # time (measured: the same run with and without), so there SUMO teleports no vehicle at all
+        self.holds = self.cfg.actuators_hold and self.time_to_teleport_s > 0 and mode == "micro"
+        if self.cfg.actuators_hold and mode == "meso":
+            self.time_to_teleport_s = -1.0
         self.reset(seed)
 
     # ------------------------------------------------------------------ static indices
@@ -221,6 +247,9 @@ class SumoSession:
             r, e = lab.split(":")
             tls = lay.onramps[(r, e)].meter_tls
             self._meters[tls] = (float(A.e_c2[self.eidx[e]]) * 3600.0, lay.programs[tls][1])
+        # the edge a vehicle enters as it passes an actuator -> the actuator (gate or meter traffic light)
+        self._past_actuator = {e_out: g.tls_id for g in lay.gates.values() for _, e_out in g.links}
+        self._past_actuator.update({o.metered_edge: o.meter_tls for o in lay.onramps.values()})
         self._o_region = [int(x) for x in A.o_region]
         self.leg_key = [
             spec.routes[int(A.leg_route[lg])].legs[self._route_leg_index(int(A.leg_route[lg]), lg)].trip_length_key
@@ -284,6 +313,8 @@ class SumoSession:
             "--no-warnings", "true",
             "--time-to-teleport", f"{self.time_to_teleport_s:g}",
             "--duration-log.disable", "true",
+            "--additional-files", self._types_file,
+            "--error-log", str(self._log_file),  # (warnings off the console: --no-warnings; its teleports read)
         ]  # fmt: skip
         if self.mode == "meso":
             args += ["--mesosim", "true", "--meso-junction-control", "true", "--meso-edgelength", f"{MESO_SEGMENT_M:g}"]
@@ -334,6 +365,12 @@ class SumoSession:
         self.rerouted = 0  # equipped vehicles' route changes seen
         self.left_route_set = 0  # of those, onto a path that is none of the OD pair's routes
         self.teleports_by_place: dict[str, int] = {}
+        self._log_offset = 0
+        self._red: set[str] = set()  # actuators not all green now
+        self._held: set[str] = set()  # vehicles of a held type
+        self._guided_veh: set[str] = set()  # vehicles of GUIDED_TYPE (or its held type)
+        self._rid_actuators: dict[str, tuple[tuple[int, str], ...]] = {}
+        self.held_max = 0
         self.generated = 0
         self.arrived = 0
         self.off_road_max = 0
@@ -380,6 +417,7 @@ class SumoSession:
         if self._started:
             self.tc.close()
             self._started = False
+        shutil.rmtree(self._files, ignore_errors=True)
 
     # ------------------------------------------------------------------ routes
     def _path(self, a: str, b: str) -> tuple[str, ...]:
@@ -480,6 +518,11 @@ class SumoSession:
         dest = self._dest_code(y)
         arrival = "random" if dest < self.nR else "max"  # a trip into a region ends anywhere on its last street
         vtype = GUIDED_TYPE if guided and self.route_choice == "sumo" else "DEFAULT_VEHTYPE"
+        if vtype == GUIDED_TYPE:
+            self._guided_veh.add(vid)
+        if self._red and self._crosses_red(self._actuators_of(rid), 0):
+            vtype = HELD_TYPE[vtype]
+            self._held.add(vid)
         self.tc.vehicle.add(
             vid, rid, typeID=vtype, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
         )
@@ -658,6 +701,64 @@ class SumoSession:
         for lab, eta in zip(spec.onramp_labels, c[sl["metering"]], strict=True):
             r, e = lab.split(":")
             self._set_green(self.lay.onramps[(r, e)].meter_tls, eta)
+        if self.holds:
+            red = {tls for tls, (cycle, g) in self._programs.items() if g < cycle}
+            if red != self._red:
+                self._red = red
+                self._update_holds(list(self.veh))
+
+    # ------------------------------------------------------------------ actuators that hold
+    def _actuators_of(self, rid: str, edges=None) -> tuple[tuple[int, str], ...]:
+        """(position in the route of the edge past the actuator, the actuator) for each gate or meter on route
+        ``rid`` (its ``edges``, where it is not one of ours: SUMO's rerouting made it)."""
+        got = self._rid_actuators.get(rid)
+        if got is None:
+            if edges is None:
+                edges = self._rid_edges.get(rid) or self.tc.route.getEdges(rid)
+            got = tuple((i, self._past_actuator[e]) for i, e in enumerate(edges) if e in self._past_actuator)
+            self._rid_actuators[rid] = got
+        return got
+
+    def _crosses_red(self, actuators, index: int) -> bool:
+        return any(i > index and tls in self._red for i, tls in actuators)
+
+    def _update_holds(self, vehicles) -> None:
+        """Give each vehicle the held type (never teleported) while its route, from the edge it is on, still
+        crosses an actuator that is not all green, and its own type again once it does not."""
+        tc = self.tc
+        for v in vehicles:
+            try:
+                rid = tc.vehicle.getRouteID(v)
+                want = self._crosses_red(self._actuators_of(rid), max(tc.vehicle.getRouteIndex(v), 0))
+                if want == (v in self._held):
+                    continue
+                base = GUIDED_TYPE if v in self._guided_veh else "DEFAULT_VEHTYPE"
+                tc.vehicle.setType(v, HELD_TYPE[base] if want else base)
+            except tc.TraCIException:  # (not known to SUMO at the moment: teleporting, or not yet inserted)
+                continue
+            (self._held.add if want else self._held.discard)(v)
+        self.held_max = max(self.held_max, len(self._held))
+
+    def _count_teleport(self, edge: str) -> None:
+        b = self._bucket_of.get(edge)
+        place = self._place_name(self._edge_bucket(edge) if b is None else b)
+        self.teleports_by_place[place] = self.teleports_by_place.get(place, 0) + 1
+
+    def _read_teleports(self) -> None:
+        """Meso: count the teleports SUMO logged since the last call by the place they started from (SUMO writes
+        its log in blocks: the last few may come later; micro counts them as they start)."""
+        if self.mode != "meso":
+            return
+        try:
+            with open(self._log_file, "rb") as f:
+                f.seek(self._log_offset)
+                data = f.read()
+        except FileNotFoundError:
+            return
+        end = data.rfind(b"\n") + 1  # whole lines only
+        self._log_offset += end
+        for m in _TELEPORT.finditer(data[:end].decode("utf-8", "replace")):
+            self._count_teleport(m.group(1))
 
     # ------------------------------------------------------------------ measuring
     def _counting_edges(self) -> list[tuple[str, str, int]]:
@@ -825,19 +926,26 @@ class SumoSession:
             _, origin_node, dest = self.veh[v]
             self.veh[v] = (y, origin_node, dest)
             self.experienced.reroute(v, y)
+            if self._red:
+                self._update_holds([v])
 
     def _second(self, boundary, on_in, on_out, done) -> None:
         """One SUMO step of 1 s, its arrivals, teleports and crossings added to the counters."""
         tc = self.tc
         tc.simulationStep()
         now = tc.simulation.getTime() - 1.0  # plant time (SUMO's first second placed the initial state)
-        for v in tc.simulation.getStartingTeleportIDList():  # (micro: meso's lists stay empty)
-            route = tc.vehicle.getRoute(v)
-            e = route[min(max(tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
-            place = self._place_name(self._bucket_of.get(e, self.b_other))
-            self.teleports_by_place[place] = self.teleports_by_place.get(place, 0) + 1
+        for v in tc.simulation.getStartingTeleportIDList():  # (micro; meso's list stays empty: its log says)
+            try:
+                route = tc.vehicle.getRoute(v)
+                e = route[min(max(tc.vehicle.getRouteIndex(v), 0), len(route) - 1)] if route else ""
+            except tc.TraCIException:  # teleported beyond its last edge, so ended: where its trip ends
+                d = self.veh[v][2] if v in self.veh else self.b_other
+                e = self.street_edges[self.spec.region_names[d]][0] if d < self.nR else ""
+            self._count_teleport(e)
         for v in tc.simulation.getArrivedIDList():
             info = self.veh.pop(v, None)
+            self._held.discard(v)
+            self._guided_veh.discard(v)
             self.arrived += 1
             self.experienced.arrive(v, now)
             self._rerouting.pop(v, None)
@@ -887,6 +995,9 @@ class SumoSession:
                 tts += float(self.generated - self.arrived)  # in the network or waiting, for 1 s
             if self._rerouting:
                 self._follow_rerouting()
+            if self._held:  # those past their red actuators teleport as any other again
+                self.held_max = max(self.held_max, len(self._held))
+                self._update_holds(list(self._held))
             counts, pending, _ = self._counts()
             if self.measure:
                 self._sample_production()
@@ -975,7 +1086,7 @@ class SumoSession:
         )
 
     def teleports(self) -> int:
-        """Teleports so far, from SUMO's statistics (libsumo's teleport lists stay empty in meso)."""
+        """Teleports so far, from SUMO's statistics (by place: :meth:`stats`, from SUMO's log of warnings)."""
         try:
             return int(float(self.tc.simulation.getParameter("", "stats.teleports.total")))
         except Exception:  # noqa: BLE001 - an older SUMO: its teleport counter
@@ -983,6 +1094,7 @@ class SumoSession:
 
     def stats(self) -> dict:
         pending = len(self.tc.simulation.getPendingVehicles())
+        self._read_teleports()
         return {
             "mode": self.mode,
             "seed": self.seed,
@@ -992,6 +1104,9 @@ class SumoSession:
             "never_inserted": int(pending),
             "teleports": self.teleports(),
             "teleports_by_place": dict(sorted(self.teleports_by_place.items())),
+            "actuators_hold": bool(self.cfg.actuators_hold),
+            "time_to_teleport_s": float(self.time_to_teleport_s),
+            "held_at_actuators_max": int(self.held_max),
             "route_choice": self.route_choice,
             "rerouted": int(self.rerouted),
             "rerouted_off_the_route_set": int(self.left_route_set),
@@ -1106,7 +1221,7 @@ class SumoPlant(PlantBase):
                 raise PlantFailure(
                     f"SUMO teleported {n} vehicles by t = {(self._step + len(recs)) * float(self.spec.arrays.ts):g} s, "
                     f"more than [plant.sumo] max_teleports = {limit}: the run fails"
-                    + (f" (most at {worst})" if worst else " (meso does not say where)")
+                    + (f" (most at {worst})" if worst else "")
                 )
         self._step += len(recs)
         if len(recs):
