@@ -35,7 +35,9 @@ def run_policy(
 
     The plant defaults to :class:`~mixflow.plants.model.ModelPlant` (the model itself, from ``state``
     or the scenario's initial state); ``mu_per_min`` and ``compliance`` set the route choice of the
-    model plant and what the policy assumes of it (default: the scenario's). Every control step T_c:
+    model plant and what the policy assumes of it (default: the scenario's). A plant given is made with its
+    travellers (its ``mu_per_s`` and ``compliance``, where it has them: the policy assumes those); an
+    override it does not already have raises ``ValueError``, since it cannot reach the plant. Every control step T_c:
     ``obs = plant.observe()``, ``plant.apply(policy.decide(spec, obs, k), guided)``,
     ``plant.advance(T_c / T_s)``. ``on_step(k, n)`` is called after each of the n control steps.
     A plant with a ``stats()`` method adds what it returns to the result's ``extra`` (and so to the summary).
@@ -57,12 +59,14 @@ def run_policy(
         mu_per_min = float(checks.real_array(mu_per_min, "mu_per_min", ndim=(0,), lo=0.0, hi=MAX_MU_PER_S * 60))
     if compliance is not None:
         compliance = float(checks.real_array(compliance, "compliance", ndim=(0,), lo=0.0, hi=1.0))
-    mu = spec.mu_per_s if mu_per_min is None else float(mu_per_min) / 60.0
-    eps = spec.compliance if compliance is None else float(compliance)
-    if plant is None:
+    if plant is not None:
+        if state is not None:
+            raise ValueError("give either a plant or an initial state of the model plant, not both")
+        mu, eps = _plant_drivers(spec, plant, None if mu_per_min is None else mu_per_min / 60.0, compliance)
+    else:
+        mu = spec.mu_per_s if mu_per_min is None else float(mu_per_min) / 60.0
+        eps = spec.compliance if compliance is None else float(compliance)
         plant = ModelPlant(spec, state=state, mu_per_s=mu, compliance=eps)
-    elif state is not None:
-        raise ValueError("give either a plant or an initial state of the model plant, not both")
     compile_s = ensure(spec, {*getattr(plant, "kernels", ()), *getattr(policy, "kernels", ())})
     obs = plant.reset()
     policy.reset(spec, mu_per_s=mu, compliance=eps)
@@ -101,3 +105,21 @@ def run_policy(
         guided=guided,
         plant=plant.name,
     )
+
+
+def _plant_drivers(spec: NetworkSpec, plant: Plant, mu_per_s: float | None, compliance: float | None):
+    """(mu per s, compliance) of a plant's travellers, the scenario's where it does not say; an override the
+    plant does not have cannot reach it (it was made with its travellers): ValueError."""
+    have = {"mu_per_s": getattr(plant, "mu_per_s", None), "compliance": getattr(plant, "compliance", None)}
+    for name, want, shown in (("mu_per_s", mu_per_s, "mu_per_min"), ("compliance", compliance, "compliance")):
+        got = have[name]
+        if want is not None and (got is None or abs(float(got) - want) > 1e-12 * max(1.0, abs(want))):
+            scale = 60.0 if shown == "mu_per_min" else 1.0
+            its = "it does not say theirs" if got is None else f"its travellers have {shown} = {float(got) * scale:g}"
+            raise ValueError(
+                f"{shown} = {want * scale:g} cannot reach the plant given (the {plant.name} plant: {its}); "
+                "make the plant with it"
+            )
+    mu = spec.mu_per_s if have["mu_per_s"] is None else float(have["mu_per_s"])
+    eps = spec.compliance if have["compliance"] is None else float(have["compliance"])
+    return mu, eps

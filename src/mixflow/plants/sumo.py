@@ -1160,6 +1160,8 @@ class SumoPlant(PlantBase):
         if why is not None:
             raise SumoMissing(why)
         self.spec, self.mode, self.seed = spec, mode, int(seed)
+        self.mu_per_s = float(spec.mu_per_s)  # the travellers' logit (eq. 20) and compliance, as the session's
+        self.compliance = float(spec.compliance if compliance is None else compliance)
         self._remote = None
         self._tmp = None
         if folder is None:
