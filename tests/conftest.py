@@ -171,9 +171,9 @@ def rng():
 
 
 def sumo_or_skip():
-    """The SUMO binary's path (``mixflow.calibration.sumo.find_sumo``), or skip the test without SUMO."""
+    """The SUMO binary's path (``mixflow.sumo_tools.find_sumo``), or skip the test without SUMO."""
     pytest.importorskip("sumolib")
-    from mixflow.calibration import sumo as sumo_mod
+    import mixflow.sumo_tools as sumo_mod
 
     try:
         return sumo_mod.find_sumo()

@@ -13,7 +13,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from mixflow.calibration import sumo as sumo_mod
+import mixflow.sumo_tools as sumo_mod
 from mixflow.calibration.demand import LOADING_SCENARIOS, draw_trips, expected_count, trips_xml
 from mixflow.calibration.network import CARRIAGEWAYS, detectors_xml, is_arterial_edge, layout, plain_xml
 from mixflow.calibration.stats import (

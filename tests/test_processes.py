@@ -452,7 +452,7 @@ def test_a_sigterm_during_the_fork_of_sumo_is_not_lost(tmp_path):
     code = f"""
 import os, signal, sys, time
 from pathlib import Path
-from mixflow.calibration.sumo import run_with_limit
+from mixflow.sumo_tools import run_with_limit
 
 def on_term(signum, frame):
     raise SystemExit(143)

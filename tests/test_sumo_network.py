@@ -274,7 +274,7 @@ def test_open_loop_meso_run(built, tmp_path):
     tools = sumo_or_skip()
     import sumolib
 
-    from mixflow.calibration.sumo import run_with_limit
+    from mixflow.sumo_tools import run_with_limit
 
     sc, lay, net, net_file = built["paper"]
     rng = random.Random(7)

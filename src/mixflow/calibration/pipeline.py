@@ -28,8 +28,8 @@ from mixflow.calibration.stats import (
     mfd_points,
     run_first_trips,
 )
-from mixflow.calibration.sumo import SumoTools
 from mixflow.io import write_json, write_text
+from mixflow.sumo_tools import SumoTools
 
 __all__ = [
     "Options",

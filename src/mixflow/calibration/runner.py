@@ -28,8 +28,8 @@ import mixflow.procs as procs
 from mixflow.calibration.demand import LoadingScenario, draw_trips, expected_count, trips_xml
 from mixflow.calibration.network import detectors_xml, layout
 from mixflow.calibration.parse import parse_run
-from mixflow.calibration.sumo import SumoTools, log_tail, run_with_limit
 from mixflow.io import write_json, write_text
+from mixflow.sumo_tools import SumoTools, log_tail, run_with_limit
 
 __all__ = ["RunSpec", "run_id", "run_one", "run_batch", "NETWORK_VERSION", "load_result", "network_lengths"]
 

@@ -11,7 +11,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from mixflow.calibration import sumo as _sumo
+import mixflow.sumo_tools as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
 from mixflow.cli.common import add_executor_argument, checked_executor, scenario_arg
 from mixflow.errors import install_hint

@@ -174,8 +174,8 @@ def _make_plant(args, spec, policy):
         if args.sumo_mode is not None:
             raise UsageError("--sumo-mode: only with --plant sumo")
         return None
-    from mixflow.calibration.sumo import SumoMissing
     from mixflow.plants.sumo import SumoPlant
+    from mixflow.sumo_tools import SumoMissing
 
     try:
         return SumoPlant(spec, mode=args.sumo_mode or "meso", seed=0 if args.seed is None else args.seed)
@@ -336,9 +336,9 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_sumo_net(args) -> int:
-    from mixflow.calibration.sumo import SumoMissing
     from mixflow.plants.sumo_network import build_network, layout
     from mixflow.scenario import load_scenario
+    from mixflow.sumo_tools import SumoMissing
 
     sc = load_scenario(args.scenario, limits=limits_from(args))
     lay = layout(sc, source=args.scenario)  # a network that cannot be built fails before SUMO is looked for

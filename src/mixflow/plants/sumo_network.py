@@ -619,10 +619,10 @@ def build_network(
 
     netconvert runs as a child that ends with this process (:func:`mixflow.procs.popen_kwargs`); on a
     failure, an interrupt or the timeout it is killed and no half-written network is left behind.
-    Raises :class:`mixflow.calibration.sumo.SumoMissing` without SUMO, ``RuntimeError`` if netconvert fails.
+    Raises :class:`mixflow.sumo_tools.SumoMissing` without SUMO, ``RuntimeError`` if netconvert fails.
     """
     import mixflow.procs as procs
-    from mixflow.calibration.sumo import find_sumo
+    from mixflow.sumo_tools import find_sumo
 
     tools = find_sumo()
     lay = layout(scenario, source=source)

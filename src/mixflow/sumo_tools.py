@@ -1,4 +1,4 @@
-"""Finding SUMO and running it as a child process with a time limit (the SUMO-specific edge).
+"""Finding SUMO and running it as a child process with a time limit (for the plant and both calibrations).
 
 SUMO comes from the optional extra ``sumo`` (``pip install 'mixflow[sumo]'``: the ``eclipse-sumo``
 and ``sumolib`` wheels).  Nothing here is imported by the statistics, so the pure parts of the
