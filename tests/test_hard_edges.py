@@ -80,12 +80,12 @@ def test_a_directory_and_a_dangling_link_are_refused(tmp_path, capsys):
 
 
 def test_key_parts_are_counted_per_key_not_per_line():
-    from mixflow.scenario import _prescan
+    from mixflow.scenario.load import prescan
 
     inline = "regions = [" + ", ".join(f'{{name = "R{i}", a.b = 1, c.d.e = 2}}' for i in range(100)) + "]\n"
-    assert _prescan(inline, 64) is None  # 300 short keys on one line
-    assert _prescan("x = {" + ".".join("k" * 2 for _ in range(70)) + " = 1}\n", 64) == (1, 70)
-    assert _prescan("[a.b]\nc.d = [1.5, 2.5]\n", 3) is None
+    assert prescan(inline, 64) is None  # 300 short keys on one line
+    assert prescan("x = {" + ".".join("k" * 2 for _ in range(70)) + " = 1}\n", 64) == (1, 70)
+    assert prescan("[a.b]\nc.d = [1.5, 2.5]\n", 3) is None
 
 
 def test_a_generated_grid_with_its_regions_as_one_inline_array_is_accepted(tmp_path, capsys):

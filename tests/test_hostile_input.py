@@ -177,11 +177,11 @@ def test_parser_traps(tmp_path, text, words):
 
 
 def test_floats_and_times_are_not_keys():
-    from mixflow.scenario import _prescan
+    from mixflow.scenario.load import prescan
 
     text = 'a = [1.5, -2.25, +3.0e5, 1979-05-27T07:32:00.999]\nb = "x.y.z.w"\nc = 1 # d.e.f.g\n'
-    assert _prescan(text, 2) is None
-    assert _prescan("a.b.c = 1\n", 2) == (1, 3)
+    assert prescan(text, 2) is None
+    assert prescan("a.b.c = 1\n", 2) == (1, 3)
 
 
 @pytest.mark.parametrize(

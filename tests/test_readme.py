@@ -20,7 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from mixflow.scenario import Scenario, _keys_at
+from mixflow.scenario import Scenario
+from mixflow.scenario.load import keys_at
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -153,7 +154,7 @@ def test_python_blocks_run(scratch):
 
 def _all_keys(loc=()) -> set[str]:
     keys = set()
-    for k in _keys_at(loc):
+    for k in keys_at(loc):
         keys.add(k)
         keys |= _all_keys((*loc, k, 0)) | _all_keys((*loc, k, "NAME")) | _all_keys((*loc, k))
     return keys
