@@ -5,11 +5,13 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from mixflow.cli import main
 from mixflow.experiments.sweep import apply_setting
 from mixflow.loop import run_policy
+from mixflow.model.records import record_layout
 from mixflow.model.spec import compile_spec
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
@@ -74,7 +76,10 @@ def _check_manifest_and_line(out, stdout, argv):
     named = line.split(f"wrote {out}/: ", 1)[1].split(", ")
     top = {p.name for p in out.iterdir() if p.is_file()}
     assert top <= set(named) and named[-1] == "manifest.json"
-    assert f"runs/ ({len(list((out / 'runs').iterdir()))} run records)" in named
+    records = sorted((out / "runs").glob("*.json"))
+    series = [p for p in records if not json.loads(p.read_text())["error"]]  # every run that ran keeps its series
+    assert sorted((out / "runs").glob("*.npz")) == [p.with_suffix(".npz") for p in series]
+    assert f"runs/ ({len(records)} run records; {len(series)} with time series)" in named
     assert not (out / "INCOMPLETE").exists()
 
 
@@ -123,7 +128,11 @@ def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, cap
     assert main(one) == 0
     _check_manifest_and_line(out, capsys.readouterr().out, one)
     assert not (out / "sweep_behaviour_compliance.png").exists() and len(_rows(out / "runs.csv")) == 2
-    assert len(list((out / "runs").iterdir())) == 6
+    assert len(list((out / "runs").glob("*.json"))) == 6
+    with np.load(out / "runs" / f"{rows[0]['fingerprint']}.npz") as z:  # a row's run, to plot without rerunning
+        rec = z["records"]
+    tts_col = record_layout(compile_spec(parse_scenario(d)))[1].index("tts_veh_s")
+    assert rec[:, tts_col].sum() / 3600.0 == pytest.approx(direct["tts_veh_h"], rel=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -360,7 +369,7 @@ def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):
         d["control"]["mpc"].update(particles=4, seed=0)
     for r in model["regions"]:
         r["critical_accumulation_veh"] *= 0.85
-    direct = run_case(plant, model, "cgc", 0, "sumo", "meso")
+    direct, _ = run_case(plant, model, "cgc", 0, "sumo", "meso")
     assert direct["error"] == "" and float(rows["cgc"]["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
 
 

@@ -39,7 +39,6 @@ holds (``runs/`` included) and the command.
 from __future__ import annotations
 
 import copy
-import hashlib
 import json
 import time
 import warnings
@@ -107,8 +106,9 @@ def nrmse(model: np.ndarray, sumo: np.ndarray) -> float:
 
 
 def _fingerprint(data: dict, **kw) -> str:
-    blob = json.dumps({"scenario": data, **kw}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+    from mixflow.experiments.runs import fingerprint
+
+    return fingerprint(scenarios={"scenario": data}, **kw)
 
 
 def _series(spec, records: np.ndarray) -> dict:
@@ -306,6 +306,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     ``model_vs_sumo.json`` and the figures under ``opts.out``; return the calibration dict."""
     import tomli_w
 
+    from mixflow.experiments.runs import mark_incomplete
     from mixflow.io import write_json, write_text
     from mixflow.scenario import load_scenario, scenario_to_dict
 
@@ -319,11 +320,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     jobs.append((hold[0], hold[1], opts.seed + 1000))
     for name in (*_OUTPUTS, "calibrated.toml", "manifest.json"):  # none of an earlier run's may stay behind
         (out / name).unlink(missing_ok=True)
-    write_text(
-        out / "INCOMPLETE",
-        "mixflow calibrate --network is writing this folder; if it is not running any more, run the same command "
-        "again to finish it (finished runs are kept).\n",
-    )
+    mark_incomplete(out, "mixflow calibrate --network")
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
         f"x {opts.holdout_scale:g} held out")  # fmt: skip
     results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log, opts.executor)

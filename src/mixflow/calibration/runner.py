@@ -12,7 +12,6 @@ also when it is killed outright; on Ctrl-C or SIGTERM the parent ends them itsel
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import signal
@@ -65,7 +64,9 @@ class RunSpec:
 
 
 def run_id(spec: RunSpec) -> str:
-    key = hashlib.sha256(json.dumps(spec.key_dict(), sort_keys=True).encode()).hexdigest()[:8]
+    from mixflow.experiments.runs import fingerprint
+
+    key = fingerprint(run=spec.key_dict())[:8]  # (the package version included)
     return f"{spec.scenario.name}-s{spec.share:.3f}-{spec.mode}-{key}"
 
 

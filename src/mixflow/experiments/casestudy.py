@@ -21,7 +21,6 @@ inputs; rerunning with the same ``--out`` skips finished runs. ``--quick`` uses 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sys
@@ -120,10 +119,9 @@ def default_readings(scenario: str) -> list[str]:
 
 
 def _fingerprint(data: dict, run: RunSpec) -> str:
-    from mixflow._version import __version__
+    from mixflow.experiments.runs import fingerprint
 
-    blob = json.dumps({"scenario": data, "run": run.__dict__, "version": __version__}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+    return fingerprint(scenarios={"scenario": data}, run=run.__dict__)
 
 
 _PROGRESS = None  # in a worker: the queue its progress goes to
@@ -139,7 +137,7 @@ def _worker_init(queue) -> None:
 def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
     """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
     from mixflow.control.factory import make_policy
-    from mixflow.io import atomic_path, sealed, write_json
+    from mixflow.experiments.runs import RunStore
     from mixflow.loop import run_policy
     from mixflow.model.spec import compile_spec
     from mixflow.scenario import parse_scenario
@@ -158,16 +156,8 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> 
             _PROGRESS.put((key, k, n))
 
     res = run_policy(spec, policy, progress=False, on_step=on_step)
-    summary = res.summary()
-    summary["run"] = run.name
-    summary["fingerprint"] = fingerprint
-    rdir = Path(out) / "runs" / key
-    with atomic_path(rdir / "records.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, records=res.records, controls=res.controls, guided=res.guided)
-    summary = sealed(summary, [rdir / "records.npz"])
-    write_json(rdir / "summary.json", summary)  # written last: its presence marks the run finished
-    return summary
+    summary = {**res.summary(), "run": run.name}
+    return RunStore(out).save(key, summary, fingerprint, records=res.records, controls=res.controls, guided=res.guided)
 
 
 def _load_result(spec, rdir: Path, summary: dict):
@@ -187,24 +177,6 @@ def _load_result(spec, rdir: Path, summary: dict):
         mu_per_min=summary["mu_per_min"],
         compliance=summary["compliance"],
     )
-
-
-def _finished(rdir: Path, fingerprint: str) -> dict | None:
-    """The summary of a finished run with this fingerprint, its checksum holding (summary and records as written)
-    and its records loading whole, or None."""
-    from mixflow.io import seal_holds
-
-    try:
-        s = json.loads((rdir / "summary.json").read_text())
-        if s.get("fingerprint") != fingerprint or not seal_holds(s, rdir):  # edited or replaced: done again
-            return None
-        with np.load(rdir / "records.npz") as z:
-            rec, ctl = z["records"], z["controls"]
-        if rec.ndim != 2 or ctl.ndim != 2 or rec.shape[0] != ctl.shape[0] or not np.all(np.isfinite(rec)):
-            return None
-        return s
-    except Exception:  # noqa: BLE001 - missing, truncated or foreign files: the run is recomputed
-        return None
 
 
 def reproduce(
@@ -228,7 +200,7 @@ def reproduce(
     all there. ``executor`` is where the runs run (:mod:`mixflow.executors`); on ``tcp://`` the workers
     write their runs under ``out``, which must then be on a disk they share.
     """
-    from mixflow.io import write_text
+    from mixflow.experiments.runs import mark_incomplete
     from mixflow.outdir import locked, prepare_resumable
 
     out_p = Path(out)
@@ -244,11 +216,7 @@ def reproduce(
             (out_p / name).unlink(missing_ok=True)
         for f in out_p.glob("fig*.png"):
             f.unlink()
-        write_text(
-            out_p / "INCOMPLETE",
-            f"mixflow reproduce (pid {os.getpid()}) is writing this folder; if it is not running any more, run "
-            "the same command again to finish it (finished runs are kept).\n",
-        )
+        mark_incomplete(out_p, "mixflow reproduce")
         done = _run_all(items, out_p, jobs, progress, executor)
         summaries = {run.name: done[run.name] for run in runs}
         by_reading = {Path(scenario).stem: (scenario, data, summaries)}
@@ -269,10 +237,13 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
     """Run every (key, scenario data, RunSpec) not finished yet; return the summaries by key."""
     import multiprocessing as mp
 
+    from mixflow.experiments.runs import RunStore
+
     todo, summaries = [], {}
+    store = RunStore(out_p)
     for key, data, run in items:
         fp = _fingerprint(data, run)
-        s = _finished(out_p / "runs" / key, fp)
+        s = store.finished(key, fp)
         if s is not None:
             summaries[key] = s
         else:

@@ -24,7 +24,6 @@ rerun skips the finished ones. Writes ``sumo-tables.md``, ``sumo-tables.csv``, `
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -88,11 +87,10 @@ def _spec(data: dict, source: str):
         return compile_spec(parse_scenario(json.loads(json.dumps(data)), source=source))
 
 
-def _fp(**kw) -> str:
-    from mixflow._version import __version__
+def _fp(*, plant: dict, model: dict, **inputs) -> str:
+    from mixflow.experiments.runs import fingerprint
 
-    blob = json.dumps({**kw, "version": __version__}, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+    return fingerprint(scenarios={"plant": plant, "model": model}, **inputs)
 
 
 def route_choices(plant_data: dict, study: SumoStudy) -> tuple[str, ...]:
@@ -125,7 +123,7 @@ def _one(
     """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None)."""
     from mixflow.control.estimation import make_estimator
     from mixflow.control.factory import make_policy
-    from mixflow.io import atomic_path, sealed, write_json
+    from mixflow.experiments.runs import RunStore
     from mixflow.loop import run_policy
     from mixflow.plants.sumo import SumoPlant
 
@@ -150,15 +148,8 @@ def _one(
     summary = res.summary()
     summary["expressway_density_veh_km"] = _densities(spec, res.records)
     summary["run"] = name
-    summary["fingerprint"] = fp
     summary["wall_s"] = time.perf_counter() - t0
-    rdir = Path(out) / "runs" / name
-    with atomic_path(rdir / "records.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, records=res.records, controls=res.controls)
-    summary = sealed(summary, [rdir / "records.npz"])
-    write_json(rdir / "summary.json", summary)  # last: marks the run finished
-    return name, summary
+    return name, RunStore(out).save(name, summary, fp, records=res.records, controls=res.controls)
 
 
 def _densities(spec, records: np.ndarray) -> dict:
@@ -176,9 +167,10 @@ def _densities(spec, records: np.ndarray) -> dict:
 
 def run_sumo_study(study: SumoStudy, log=print) -> dict:
     """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
-    from mixflow.io import seal_holds
+    from mixflow.experiments.runs import RunStore
 
     out = Path(study.out)
+    store = RunStore(out)
     plant_data = _data(study.scenario, study.demand_scale, study.horizon_s, study)
     model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
     _spec(plant_data, study.scenario)
@@ -191,15 +183,10 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
         for rc, seed, data in runs:
             name = run_name(pol, rc, seed)
             fp = _fp(plant=data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
-            f = out / "runs" / name / "summary.json"
-            if f.exists():
-                try:
-                    s = json.loads(f.read_text())
-                except ValueError:
-                    s = {}
-                if s.get("fingerprint") == fp and seal_holds(s, f.parent):  # edited or replaced: done again
-                    summaries[name] = s
-                    continue
+            s = store.finished(name, fp)  # (edited or replaced: done again)
+            if s is not None:
+                summaries[name] = s
+                continue
             todo.append((data, model_data, pol, seed, sd, str(out), fp, name))
     log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
     from mixflow.outdir import locked, prepare_resumable
@@ -215,18 +202,14 @@ _OUTPUTS = ("sumo-tables.md", "sumo-tables.csv", "summaries.json", "sumo_accumul
 
 def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
     import multiprocessing
-    import os
 
+    from mixflow.experiments.runs import mark_incomplete
     from mixflow.io import write_json, write_text
     from mixflow.outdir import command_line, write_folder_manifest
 
     for name in (*_OUTPUTS, "manifest.json"):
         (out / name).unlink(missing_ok=True)
-    write_text(
-        out / "INCOMPLETE",
-        f"mixflow reproduce --plant sumo (pid {os.getpid()}) is writing this folder; if it is not running any more, "
-        "run the same command again to finish it (finished runs are kept).\n",
-    )
+    mark_incomplete(out, "mixflow reproduce --plant sumo")
     if todo:
         ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker (each starts its own SUMO)
 

@@ -17,11 +17,13 @@ scales demand and initial load of both before the grid (``--demand-scale``, as `
 scenario is validated as a scenario file is: a bad key or value makes that run fail, recorded with its error,
 and the sweep goes on.
 
-Each run has a fingerprint of its inputs (the scenario after the grid's values, the policy, the seed, the
-plant, mixflow's version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically
-(workers return results; they write nothing, so that workers on other machines need no shared disk), and a
-rerun skips the runs already there. Runs of a policy without a model of the network (NGNC, fixed) that
-differ only in ``controller:`` keys are computed once, and their row written under each one's fingerprint.
+Each run has a fingerprint of its inputs (:func:`mixflow.experiments.runs.fingerprint`: the scenarios after
+the grid's values by their keys that differ from the defaults, the policy, the seed, the plant, mixflow's
+version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically, with its time series
+and controls in ``OUT/runs/FINGERPRINT.npz`` (workers return results; they write nothing, so that workers on
+other machines need no shared disk), and a rerun skips the runs already there. Runs of a policy without a
+model of the network (NGNC, fixed) that differ only in ``controller:`` keys are computed once, and their row
+written under each one's fingerprint.
 At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
 installed) holds a row per run in grid order, and ``sweep_KEY.png`` a figure per swept key (TTS at each value,
 a marker per policy and value, with a read-out of the values where there are few); ``manifest.json``, written
@@ -36,15 +38,15 @@ ends the sweep, and a rerun finishes what is missing.
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
-import os
 import socket
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 __all__ = [
     "SweepSpec",
@@ -166,22 +168,16 @@ def _scale_setting(data: dict, key: str, factor) -> None:
 
 
 def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, params=()) -> str:
-    from mixflow._version import __version__
+    from mixflow.experiments.runs import fingerprint
 
-    blob = json.dumps(
-        {
-            "scenario": data,
-            "params": [list(p) for p in params],  # two settings that fail alike are still two runs
-            "policy": policy,
-            "seed": seed,
-            "plant": plant,
-            "mode": mode,
-            "version": __version__,
-        },
-        sort_keys=True,
-        default=str,
+    return fingerprint(
+        scenarios={"plant": data["plant"], "controller": data["controller"]},
+        params=[list(p) for p in params],  # two settings that fail alike are still two runs
+        policy=policy,
+        seed=seed,
+        plant=plant,
+        mode=mode,
     )
-    return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
 def cases(spec: SweepSpec, base: dict, model_base: dict | None = None) -> list[Case]:
@@ -229,12 +225,13 @@ def _work(c: Case, spec: SweepSpec) -> str:
     return _fingerprint({"plant": c.data, "controller": None}, c.policy, c.seed, spec.plant, spec.sumo_mode)
 
 
-def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant: str, mode: str) -> dict:
+def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant: str, mode: str):
     """Worker: one closed-loop run of ``policy`` on the plant of scenario ``data``, the controller knowing the
-    network as ``model_data`` says (None: as the plant is); its figures, or its error. Never raises for a bad
-    scenario or run."""
+    network as ``model_data`` says (None: as the plant is); (its figures or its error, its records and controls
+    or None). Never raises for a bad scenario or run."""
     t0 = time.perf_counter()
     row = {"host": socket.gethostname(), "error": ""}
+    arrays = None
     try:
         if "__error__" in data:
             raise ValueError(data["__error__"])
@@ -266,6 +263,7 @@ def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant:
         else:
             res = run_policy(spec, pol, progress=False)
         s = res.summary()
+        arrays = {"records": res.records, "controls": res.controls}
         row["tts_veh_h"] = float(s["tts_veh_h"])
         for k, v in s["avg_accumulation"].items():
             row[f"avg_acc_{k}"] = float(v)
@@ -275,8 +273,9 @@ def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant:
                 row[k] = s["sumo"][k]
     except Exception as exc:  # noqa: BLE001 - a failing run is recorded, not fatal
         row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        arrays = None
     row["wall_s"] = time.perf_counter() - t0
-    return row
+    return row, arrays
 
 
 def _kernels(groups, plant: str) -> set:
@@ -308,7 +307,8 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
     from concurrent.futures import as_completed
 
-    from mixflow.io import seal_holds, sealed, write_json, write_text
+    from mixflow.experiments.runs import mark_incomplete
+    from mixflow.io import atomic_path, seal_holds, sealed, write_json
     from mixflow.outdir import locked, prepare_resumable
 
     base = _base(spec.scenario, spec.demand_scale)
@@ -319,11 +319,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     with locked(out):
         prepare_resumable(out)
         _remove_outputs(out)  # written anew at the end: none of an earlier sweep's (other keys, say) may stay
-        write_text(
-            out / INCOMPLETE,
-            f"mixflow sweep (pid {os.getpid()}) is filling this folder; if it is not running any more, run the same "
-            "command again to finish it (finished runs are kept).\n",
-        )
+        mark_incomplete(out, "mixflow sweep")
         runs = out / "runs"
         runs.mkdir(exist_ok=True)
         todo = []
@@ -334,7 +330,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                     row = json.loads(f.read_text())
                 except ValueError:
                     row = {}
-                if seal_holds(row):  # as written: an edited row is a run to do again
+                if seal_holds(row, runs):  # as written (its records too): an edited row is a run to do again
                     rows[c.fingerprint] = row
                     continue
             todo.append(c)
@@ -365,7 +361,7 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                 }
                 n = 0
                 for fut in as_completed(futs):
-                    result = fut.result()
+                    result, arrays = fut.result()
                     for c in futs[fut]:
                         n += 1
                         row = {
@@ -376,7 +372,13 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
                             **result,
                             "fingerprint": c.fingerprint,
                         }
-                        row = sealed(row)
+                        files = []
+                        if arrays is not None:  # each run's time series and controls, to plot or explain its row
+                            with atomic_path(runs / f"{c.fingerprint}.npz") as tmp:
+                                with open(tmp, "wb") as fh:
+                                    np.savez_compressed(fh, **arrays)
+                            files = [runs / f"{c.fingerprint}.npz"]
+                        row = sealed(row, files)
                         write_json(runs / f"{c.fingerprint}.json", row)
                         rows[c.fingerprint] = row
                         what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
@@ -395,8 +397,10 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             leave_out=(INCOMPLETE,),
         )  # last: every file the folder holds, each run's record under runs/ included
         (out / INCOMPLETE).unlink()
-    n_records = sum(1 for f in files if f.startswith("runs/"))
-    shown = ", ".join([*wrote, f"runs/ ({n_records} run record{'s' * (n_records != 1)})", MANIFEST])
+    n_records = sum(1 for f in files if f.startswith("runs/") and f.endswith(".json"))
+    n_series = sum(1 for f in files if f.startswith("runs/") and f.endswith(".npz"))
+    runs_line = f"runs/ ({n_records} run record{'s' * (n_records != 1)}; {n_series} with time series)"
+    shown = ", ".join([*wrote, runs_line, MANIFEST])
     log(f"sweep: {len(todo)} runs ({len(groups)} computed) in {wall:.1f} s; wrote {spec.out.rstrip('/')}/: {shown}")
     return ordered
 

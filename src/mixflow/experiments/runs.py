@@ -1,0 +1,110 @@
+"""One run service for every study: what identifies a run, and where finished runs are kept.
+
+**Fingerprint** (:func:`fingerprint`): the sha256 of what decides a run -- each scenario given as its keys
+that differ from the schema's defaults (so that a new key with a default leaves finished runs valid), the other
+inputs as given -- and the package version; 16 hex digits. Two runs with the same fingerprint are the same run.
+
+**Store** (:class:`RunStore`): ``FOLDER/runs/NAME/`` holds ``records.npz`` (the time series and the controls
+applied, compressed, with any other arrays of the run) and ``summary.json`` (its figures, the fingerprint and
+a checksum of itself and of the records, :func:`mixflow.io.sealed`), written atomically, the summary last: its
+presence marks the run finished. A run is reused only while its fingerprint matches, its checksum holds and
+its records load whole and finite; anything else (missing, truncated, edited, foreign) is run again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RunStore", "fingerprint", "scenario_key", "mark_incomplete"]
+
+
+def scenario_key(data: dict | None):
+    """What of a scenario (a dict, as read from TOML) decides a run: the keys that differ from the schema's
+    defaults; ``data`` itself where it does not validate (a sweep's case that fails alike is still one case)."""
+    if data is None:
+        return None
+    from pydantic import ValidationError
+
+    from mixflow.scenario import Scenario
+
+    try:
+        return Scenario.model_validate(data).model_dump(mode="json", exclude_defaults=True)
+    except (ValidationError, ValueError, TypeError, RecursionError):
+        return data
+
+
+def fingerprint(*, scenarios: dict | None = None, **inputs) -> str:
+    """The fingerprint of a run: ``scenarios`` (name -> scenario dict or None) by their non-default keys, the
+    other ``inputs`` (JSON-able) as given, and the package version."""
+    from mixflow._version import __version__
+
+    blob = {
+        "scenarios": {k: scenario_key(v) for k, v in (scenarios or {}).items()},
+        "inputs": inputs,
+        "version": __version__,
+    }
+    text = json.dumps(blob, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def mark_incomplete(out: Path, command: str) -> None:
+    """Say in ``OUT/INCOMPLETE`` that ``command`` is writing the folder (removed when it is done)."""
+    import os
+
+    from mixflow.io import write_text
+
+    write_text(
+        Path(out) / "INCOMPLETE",
+        f"{command} (pid {os.getpid()}) is writing this folder; if it is not running any more, run the same "
+        "command again to finish it (finished runs are kept).\n",
+    )
+
+
+class RunStore:
+    """The finished runs of a study under ``folder/runs/``."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+
+    def path(self, name: str) -> Path:
+        return self.folder / "runs" / name
+
+    def finished(self, name: str, fp: str) -> dict | None:
+        """The summary of run ``name`` if it finished with fingerprint ``fp`` and its files are as written, else
+        None."""
+        from mixflow.io import seal_holds
+
+        rdir = self.path(name)
+        try:
+            s = json.loads((rdir / "summary.json").read_text())
+            if not isinstance(s, dict) or s.get("fingerprint") != fp or not seal_holds(s, rdir):
+                return None
+            with np.load(rdir / "records.npz") as z:
+                rec, ctl = z["records"], z["controls"]
+            if rec.ndim != 2 or ctl.ndim != 2 or rec.shape[0] != ctl.shape[0] or not np.all(np.isfinite(rec)):
+                return None
+            return s
+        except Exception:  # noqa: BLE001 - missing, truncated or foreign files: the run is done again
+            return None
+
+    def save(self, name: str, summary: dict, fp: str, *, records, controls, **arrays) -> dict:
+        """Write run ``name``: its arrays (``records``, ``controls`` and any others) compressed, then its summary
+        with the fingerprint and the checksum; return the summary as written."""
+        from mixflow.io import atomic_path, sealed, write_json
+
+        rdir = self.path(name)
+        with atomic_path(rdir / "records.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, records=records, controls=controls, **arrays)
+        out = sealed({**summary, "fingerprint": fp}, [rdir / "records.npz"])
+        write_json(rdir / "summary.json", out)  # written last: its presence marks the run finished
+        return out
+
+    def arrays(self, name: str) -> dict[str, np.ndarray]:
+        """The arrays of finished run ``name`` (``records``, ``controls``, ...)."""
+        with np.load(self.path(name) / "records.npz") as z:
+            return {k: z[k] for k in z.files}
