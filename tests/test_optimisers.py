@@ -9,8 +9,9 @@ import importlib.util
 import numpy as np
 import pytest
 
-from mixflow.control.optimisers import CMAES, KINDS, DifferentialEvolution, make_optimiser
-from mixflow.control.pso import PSO, Optimiser, OptimResult, PSOOptions
+from mixflow.control.optim import KINDS, PSO, Budget, Optimiser, OptimResult, SwarmCoefficients, make_optimiser
+from mixflow.control.optim.cmaes import CMAES
+from mixflow.control.optim.de import DifferentialEvolution
 
 from .conftest import tiny_metering_problem
 
@@ -48,7 +49,8 @@ class Recorder:
 
 
 def run(kind, f, lo, hi, seed=0, x0=(), **options):
-    return make_optimiser(kind, PSOOptions(**options)).minimise(
+    budget = Budget(**{("population" if k == "particles" else k): v for k, v in options.items()})
+    return make_optimiser(kind, budget).minimise(
         f, np.asarray(lo, float), np.asarray(hi, float), rng=np.random.default_rng(seed), x0=x0
     )
 
@@ -231,14 +233,14 @@ def test_rng_must_be_a_generator(kind):
 @needs_cma
 def test_factory():
     assert tuple(KINDS) == NAMES
-    o = PSOOptions(particles=9, iterations=4)
+    o = Budget(population=9, iterations=4)
     for kind, cls in [("pso", PSO), ("cmaes", CMAES), ("de", DifferentialEvolution)]:
         opt = make_optimiser(kind, o)
-        assert type(opt) is cls and isinstance(opt, Optimiser) and opt.options is o
+        assert type(opt) is cls and isinstance(opt, Optimiser) and opt.budget is o
     with pytest.raises(ValueError, match="pso, cmaes, de"):
         make_optimiser("nelder-mead", o)
-    with pytest.raises(ValueError, match="particles >= 5"):
-        make_optimiser("de", PSOOptions(particles=4))
+    with pytest.raises(ValueError, match="population >= 5"):
+        make_optimiser("de", Budget(population=4))
 
 
 @needs_cma
@@ -275,11 +277,14 @@ def test_tiny_mpc_problem_matches_brute_force(kind, tiny_mpc):
 
 
 def test_the_optimiser_defaults_are_the_scenarios():
-    """One set of defaults: PSOOptions() is what a scenario without [control.mpc] settings gets."""
+    """One set of defaults: Budget() and SwarmCoefficients() are what a scenario without [control.mpc] settings
+    gets (a budget's population is the table's particles)."""
     import dataclasses
 
     from mixflow.scenario import MPCConfig
 
     cfg = MPCConfig()
-    for f in dataclasses.fields(PSOOptions):
-        assert getattr(PSOOptions(), f.name) == getattr(cfg, f.name), f.name
+    for f in dataclasses.fields(Budget):
+        assert getattr(Budget(), f.name) == getattr(cfg, "particles" if f.name == "population" else f.name), f.name
+    for f in dataclasses.fields(SwarmCoefficients):
+        assert getattr(SwarmCoefficients(), f.name) == getattr(cfg, f.name), f.name

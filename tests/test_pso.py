@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mixflow.control.pso import PSOOptions, minimise
+from mixflow.control.optim import Budget, minimise
 
 from .conftest import tiny_metering_problem
 
@@ -24,7 +24,7 @@ def test_sphere():
         -np.ones(5),
         np.ones(5),
         rng=np.random.default_rng(1),
-        options=PSOOptions(particles=30, iterations=300, patience=300),
+        budget=Budget(population=30, iterations=300, patience=300),
     )
     assert res.fun < 1e-6
     np.testing.assert_allclose(res.x, 0.3, atol=2e-3)
@@ -36,7 +36,7 @@ def test_rosenbrock():
         -2 * np.ones(2),
         2 * np.ones(2),
         rng=np.random.default_rng(7),
-        options=PSOOptions(particles=40, iterations=400, patience=400),
+        budget=Budget(population=40, iterations=400, patience=400),
     )
     assert res.fun < 1e-3
     np.testing.assert_allclose(res.x, [1.0, 1.0], atol=0.05)
@@ -50,7 +50,7 @@ def test_bounds_are_respected_and_optimum_on_a_face():
         return X.sum(1)  # minimum at the lower corner
 
     lo, hi = np.array([0.2, -1.0, 0.0]), np.array([0.9, 0.5, 1.0])
-    res = minimise(f, lo, hi, rng=np.random.default_rng(3), options=PSOOptions(particles=12, iterations=80))
+    res = minimise(f, lo, hi, rng=np.random.default_rng(3), budget=Budget(population=12, iterations=80))
     allx = np.concatenate(seen)
     assert np.all(allx >= lo) and np.all(allx <= hi)
     np.testing.assert_allclose(res.x, lo, atol=1e-9)
@@ -73,7 +73,7 @@ def test_warm_start_never_worse_than_its_seed():
         np.ones(5),
         rng=np.random.default_rng(0),
         x0=[x0],
-        options=PSOOptions(particles=10, iterations=3),
+        budget=Budget(population=10, iterations=3),
     )
     assert res.fun <= sphere(x0[None])[0]
 
@@ -84,7 +84,7 @@ def test_stopping_rule_on_a_flat_function():
         np.zeros(4),
         np.ones(4),
         rng=np.random.default_rng(0),
-        options=PSOOptions(particles=8, iterations=500, patience=7),
+        budget=Budget(population=8, iterations=500, patience=7),
     )
     assert res.nit == 7 and res.nfev == 8 * 8
 
@@ -106,7 +106,7 @@ def test_tiny_mpc_problem_matches_brute_force():
         np.zeros(1),
         np.ones(1),
         rng=np.random.default_rng(5),
-        options=PSOOptions(particles=10, iterations=60, patience=20),
+        budget=Budget(population=10, iterations=60, patience=20),
     )
     # The optimum sits on the edge of a cliff (a little more ramp flow triggers the capacity
     # drop), so compare at the grid's resolution: one grid step of eta is worth this much TTS.

@@ -278,7 +278,7 @@ def check_policy(spec, policy_name: str, source: str, limits) -> None:
     """Refuse an MPC run that would not fit the limits; warn when a policy has nothing to act on."""
     problems = policy_problems(spec.scenario, list(spec.routes), policy_name, limits)
     if policy_name in ("ncgc", "cgc"):
-        from mixflow.control.optimisers import missing_package
+        from mixflow.control.optim import missing_package
 
         why = missing_package(spec.scenario.control.mpc.optimiser)
         if why is not None:

@@ -12,10 +12,9 @@ from mixflow.control.estimation import (
 from mixflow.control.factory import make_policy
 from mixflow.control.feedback import FeedbackPolicy
 from mixflow.control.mpc import MPCPolicy
-from mixflow.control.optimisers import CMAES, DifferentialEvolution, make_optimiser
+from mixflow.control.optim import PSO, Budget, Optimiser, OptimResult, SwarmCoefficients, make_optimiser, minimise
 from mixflow.control.policy import POLICIES, BasePolicy, FixedControlPolicy, NoControl, Policy
 from mixflow.control.problem import MPCProblem
-from mixflow.control.pso import PSO, Optimiser, OptimResult, PSOOptions, minimise
 
 __all__ = [
     "POLICIES",
@@ -33,11 +32,10 @@ __all__ = [
     "make_estimator",
     "FeedbackPolicy",
     "PSO",
-    "PSOOptions",
+    "Budget",
+    "SwarmCoefficients",
     "Optimiser",
     "OptimResult",
     "minimise",
-    "CMAES",
-    "DifferentialEvolution",
     "make_optimiser",
 ]

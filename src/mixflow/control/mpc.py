@@ -4,7 +4,7 @@ At every control step k_c the controller estimates the state from the plant's ob
 the optimal-control problem over the prediction horizon N_p (:class:`~mixflow.control.problem.MPCProblem`:
 N_c control moves, the last held to the end of the horizon, TTS (35) of its own prediction model),
 solves it with its optimiser (PSO by default; CMA-ES or differential evolution,
-:mod:`mixflow.control.optimisers`), applies the first move and rolls on (Fig. 8).
+:mod:`mixflow.control.optim`), applies the first move and rolls on (Fig. 8).
 
 The policies are small search strategies over that problem:
 
@@ -28,9 +28,9 @@ import time
 import numpy as np
 
 from mixflow.control.estimation import ModelStateEstimator, StateEstimator, noisy_observation
+from mixflow.control.optim import optimiser_for
 from mixflow.control.policy import BasePolicy
 from mixflow.control.problem import MPCProblem, cost_to_go
-from mixflow.control.pso import PSO, PSOOptions
 from mixflow.model import equations as eq
 from mixflow.model.records import NonFiniteError
 from mixflow.model.reference import route_times
@@ -40,26 +40,7 @@ from mixflow.model.state import State
 from mixflow.plants.base import Observation
 from mixflow.scenario import MPCConfig
 
-__all__ = ["MPCPolicy", "cost_to_go", "optimiser_for"]
-
-
-def optimiser_for(config: MPCConfig):
-    """The optimiser ``config.optimiser`` names, with the swarm settings of ``config``."""
-    options = PSOOptions(
-        particles=config.particles,
-        iterations=config.iterations,
-        patience=config.patience,
-        tolerance=config.tolerance,
-        inertia_start=config.inertia_start,
-        inertia_end=config.inertia_end,
-        cognitive=config.cognitive,
-        social=config.social,
-    )
-    if config.optimiser == "pso":
-        return PSO(options)
-    from mixflow.control.optimisers import make_optimiser
-
-    return make_optimiser(config.optimiser, options)
+__all__ = ["MPCPolicy", "cost_to_go"]
 
 
 class MPCPolicy(BasePolicy):

@@ -252,7 +252,7 @@ class MPCConfig(_Model):
     social: NonNeg = 1.5
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 2024
     search: Annotated[str, Field(pattern=r"^(joint|blocks|alternate)$")] = "blocks"  # CGC: see control/mpc.py
-    optimiser: Annotated[str, Field(pattern=r"^(pso|cmaes|de)$")] = "pso"  # control/optimisers.py
+    optimiser: Annotated[str, Field(pattern=r"^(pso|cmaes|de)$")] = "pso"  # mixflow.control.optim
     guidance: Annotated[str, Field(pattern=r"^(od|regional)$")] = "od"  # what the MPC decides: control/guidance.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
     forecast: Forecast = Forecast()
