@@ -1,4 +1,4 @@
-"""The SUMO network built from a scenario (mixflow.plants.sumo_network), read back with sumolib."""
+"""The SUMO network built from a scenario (mixflow.plants.sumo.network), read back with sumolib."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 from mixflow.model.topology import enumerate_routes
-from mixflow.plants import sumo_network as sn
+from mixflow.plants.sumo import layout as sl
+from mixflow.plants.sumo import network as sn
 from mixflow.scenario import ScenarioError, load_scenario, parse_scenario
 
 from .conftest import sumo_or_skip
@@ -257,7 +258,7 @@ def test_every_route_is_routable_through_its_sequence(case):
     routes = enumerate_routes(sc)
     assert routes
     for rt in routes:
-        wps = sn.route_waypoints(lay, rt)
+        wps = sl.route_waypoints(lay, rt)
         assert wps[0].kind in ("region", "cell") and wps[-1].kind in ("region", "cell")
         for a, b in zip(wps, wps[1:], strict=False):
             path, _cost = net.getShortestPath(net.getEdge(a.edge), net.getEdge(b.edge))
@@ -265,7 +266,7 @@ def test_every_route_is_routable_through_its_sequence(case):
             inner = [e.getID() for e in path[1:-1]]
             bad = [x for x in inner if not _owner_ok(lay, x, a)]
             assert not bad, f"{rt.label}: {a.edge} -> {b.edge} leaves its leg through {bad}"
-        frm, to, via = sn.route_trip(lay, rt)
+        frm, to, via = sl.route_trip(lay, rt)
         assert frm == wps[0].edge and to == wps[-1].edge and all(v in net._id2edge for v in via)
 
 
@@ -283,7 +284,7 @@ def test_open_loop_meso_run(built, tmp_path):
     n = 400
     for k in range(n):
         rt = routes[k % len(routes)]
-        frm, to, via = sn.route_trip(lay, rt)
+        frm, to, via = sl.route_trip(lay, rt)
         if rt.legs[0].__class__.__name__ == "RegionLeg":  # a random street of the origin region
             frm = rng.choice(lay.regions[rt.origin].edges)
         via_attr = f' via="{" ".join(via)}"' if via else ""

@@ -27,6 +27,7 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mixflow.plants.sumo.layout import LANE_WIDTH_M  # (paper, III-C): one lane width for both networks
 from mixflow.sumo_xml import element_list
 
 __all__ = [
@@ -45,7 +46,6 @@ __all__ = [
 GRID_N = 5  # 5x5 intersections (paper, III-C)
 SPACING_M = 500.0  # between adjacent intersections (paper, III-C)
 ARTERIAL_LANES = 3  # each way (paper, III-C)
-LANE_WIDTH_M = 3.5  # (paper, III-C)
 ARTERIAL_SPEED_M_S = 13.89  # chosen: 50 km/h urban limit
 EXPRESSWAY_LANES = 3  # chosen, as the case study's 6000 veh/h mainline (VI-A)
 EXPRESSWAY_SPEED_M_S = 22.22  # chosen: 80 km/h, the case study's V_f1 (VI-A)

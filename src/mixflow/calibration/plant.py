@@ -3,7 +3,7 @@
 :mod:`mixflow.calibration.pipeline` calibrates on the paper's Section III-C network. A controller tested in
 SUMO (:class:`mixflow.plants.sumo.SumoPlant`) plans on the macroscopic model of the network it controls,
 so that model is calibrated here on the network the scenario generates
-(:func:`mixflow.plants.sumo_network.build_network`), from uncontrolled (NGNC) closed-loop runs of the
+(:func:`mixflow.plants.sumo.network.build_network`), from uncontrolled (NGNC) closed-loop runs of the
 SUMO plant at several demand scales:
 
 * **eq. (13) per region, as the model uses it**: the model lets a region's vehicles leave at

@@ -336,7 +336,7 @@ def cmd_scenarios(args) -> int:
 
 
 def cmd_sumo_net(args) -> int:
-    from mixflow.plants.sumo_network import build_network, layout
+    from mixflow.plants.sumo.network import build_network, layout
     from mixflow.scenario import load_scenario
     from mixflow.sumo_tools import SumoMissing
 

@@ -304,7 +304,7 @@ class SumoRegionConfig(_Model):
 
 
 class SumoConfig(_Model):
-    """The SUMO network built from the scenario (mixflow.plants.sumo_network); defaults: Section III-C."""
+    """The SUMO network built from the scenario (mixflow.plants.sumo.network); defaults: Section III-C."""
 
     grid: Annotated[int, Field(ge=2, le=MAX_SUMO_GRID)] = 5  # intersections per side of each region's grid
     spacing_m: Annotated[float, Field(ge=100, le=10_000)] = 500.0  # between adjacent intersections

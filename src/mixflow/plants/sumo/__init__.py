@@ -1,7 +1,7 @@
 """SUMO as the plant: the closed loop on a microsimulation (or SUMO's mesoscopic model) of the scenario.
 
 :class:`SumoPlant` implements :class:`mixflow.plants.base.Plant`. It builds the scenario's SUMO
-network (:func:`mixflow.plants.sumo_network.build_network`) and runs the simulation in a child
+network (:func:`mixflow.plants.sumo.network.build_network`) and runs the simulation in a child
 process (:class:`mixflow.plants.remote.Remote`: libsumo allows one simulation per process), where a
 :class:`SumoSession` lives. The pieces, each a module of this package: ``plant`` (the parent's side),
 ``session`` (the child's: starting SUMO, departures, steps, records), ``places`` (which edge counts where),
@@ -42,7 +42,7 @@ of the drivers who do not follow guidance on its own averaged edge times (a guid
 vehicle type without the device); a path it picks is counted on the mixflow route it passes the same
 regions and expressways as, or as having left the route set (``stats``). A mixflow route
 becomes SUMO edges by the shortest paths between its waypoints
-(:func:`~mixflow.plants.sumo_network.route_waypoints`); of a boundary's links the one on the
+(:func:`~mixflow.plants.sumo.layout.route_waypoints`); of a boundary's links the one on the
 shortest path, cached per (origin street, destination street, route).
 
 **Actuators** (:mod:`mixflow.plants.sumo.actuators`): perimeter rate u is the green fraction of a fixed

@@ -16,7 +16,7 @@ __all__ = ["Places"]
 
 
 class Places:
-    """The buckets of ``spec`` on the SUMO layout ``lay`` (:func:`mixflow.plants.sumo_network.layout`)."""
+    """The buckets of ``spec`` on the SUMO layout ``lay`` (:func:`mixflow.plants.sumo.network.layout`)."""
 
     def __init__(self, spec: NetworkSpec, lay):
         A = spec.arrays

@@ -1,6 +1,6 @@
 """SUMO as the plant, the parent's side: :class:`SumoPlant` runs a :class:`~mixflow.plants.sumo.session.SumoSession`
 in a child process of its own (:class:`mixflow.plants.remote.Remote`: libsumo allows one simulation per
-process) on the scenario's SUMO network (:func:`mixflow.plants.sumo_network.build_network`)."""
+process) on the scenario's SUMO network (:func:`mixflow.plants.sumo.network.build_network`)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ class SumoPlant(PlantBase):
         measure: bool = False,
     ):
         from mixflow.plants.remote import Remote
-        from mixflow.plants.sumo_network import build_network
+        from mixflow.plants.sumo.network import build_network
         from mixflow.scenario import scenario_to_dict
         from mixflow.sumo_tools import SumoMissing
 

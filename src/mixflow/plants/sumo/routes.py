@@ -1,5 +1,5 @@
 """mixflow's routes as SUMO edges: a route becomes the shortest paths between its waypoints
-(:func:`mixflow.plants.sumo_network.route_waypoints`), of a boundary's links the one on the shortest way, cached
+(:func:`mixflow.plants.sumo.layout.route_waypoints`), of a boundary's links the one on the shortest way, cached
 per (route, leg it starts from, origin street, destination street, entry cell); and back, a SUMO path to the
 mixflow route of its OD pair that passes the same regions and expressways in order."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route
+from mixflow.plants.sumo.layout import route_waypoints
 from mixflow.plants.sumo.places import Places
-from mixflow.plants.sumo_network import route_waypoints
 
 __all__ = ["Routes", "leg_index"]
 

@@ -50,7 +50,7 @@ class SumoSession:
         import libsumo
 
         from mixflow.model.spec import compile_spec
-        from mixflow.plants.sumo_network import layout
+        from mixflow.plants.sumo.network import layout
         from mixflow.scenario import parse_scenario, sumo_config
 
         if mode not in SUMO_MODES:
