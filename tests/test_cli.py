@@ -359,13 +359,14 @@ def test_demand_scale_and_overrides_reach_the_controllers_model_too():
     and with K = V, as the plant runs (sweep's plain keys change both)."""
     import numpy as np
 
+    from mixflow.cli.app import build_parser
     from mixflow.cli.common import load
-    from mixflow.cli.main import _controller_model, build_parser
+    from mixflow.cli.run import controller_model
 
     argv = ["run", str(PAPER), "--policy", "cgc", "--controller-model", str(CORRIDOR.parent / "paper-sumo-meso.toml"),
             "--demand-scale", "0.5", "--override", "simulation.horizon_s=1800", "--out", "x"]  # fmt: skip
     args = build_parser().parse_args(argv)
     _, spec = load(args.scenario, demand_scale=0.5, overrides=[("simulation.horizon_s", 1800)])
-    model, _ = _controller_model(args, spec, None)
+    model, _ = controller_model(args, spec, None)
     _, full = load(args.controller_model)
     assert model.n_steps == 180 and np.allclose(model.demand, 0.5 * full.demand[:180])

@@ -1,8 +1,9 @@
 """The command line: ``mixflow run | routes | check | scenarios | reproduce | sweep | calibrate ...``
-(:mod:`mixflow.cli.main`).
+(:mod:`mixflow.cli.app`; ``run`` in :mod:`mixflow.cli.run`, the small commands in :mod:`mixflow.cli.tools`,
+``reproduce``, ``sweep`` and ``calibrate`` in modules of their own).
 
 :func:`main` is quiet on Ctrl-C from its first instruction: until the command's own handling is in place
-(``mixflow.cli.main.main``, which cleans up and exits 130), an interrupt while the program is still
+(``mixflow.cli.app.main``, which cleans up and exits 130), an interrupt while the program is still
 importing what it needs ends it at once with the same one line and status, instead of a traceback.
 """
 
@@ -29,13 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     quiet = signal.getsignal(signal.SIGINT) is signal.default_int_handler
     if quiet:  # (a caller with a handler of its own keeps it)
         signal.signal(signal.SIGINT, _interrupted_while_starting)
-    from mixflow.cli.main import main as _main
+    from mixflow.cli.app import main as _main
 
-    globals()["main"] = _MAIN  # importing the submodule mixflow.cli.main bound this package's name `main` to it
     return _main(argv, starting=_interrupted_while_starting if quiet else None)
-
-
-_MAIN = main
 
 
 def entry() -> None:
@@ -76,7 +73,7 @@ def entry() -> None:
 
 def __getattr__(name: str):
     if name == "build_parser":
-        from mixflow.cli.main import build_parser
+        from mixflow.cli.app import build_parser
 
         return build_parser
     raise AttributeError(f"module 'mixflow.cli' has no attribute {name!r}")

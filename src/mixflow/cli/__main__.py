@@ -1,4 +1,4 @@
-"""``python -m mixflow.cli``: the command line (mixflow.cli.main), as the ``mixflow`` program runs it."""
+"""``python -m mixflow.cli``: the command line (mixflow.cli.app), as the ``mixflow`` program runs it."""
 
 from mixflow.cli import entry
 
