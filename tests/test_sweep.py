@@ -428,7 +428,8 @@ def test_gain_tables_by_hand():
 
     import pandas as pd
 
-    from mixflow.experiments.sweep import SweepSpec, gain_tables
+    from mixflow.experiments.sweep import SweepSpec
+    from mixflow.experiments.sweep_outputs import gain_tables
 
     grid = (("demand.scale", (0.6, 1.0)), ("behaviour.compliance", (0, 1)))
     spec = SweepSpec("x.toml", "o", ("ngnc", "ncgc", "cgc"), grid, seeds=2)
@@ -453,7 +454,8 @@ def test_the_paired_table_by_hand():
     """Each policy against the first, paired by seed in every cell of the grid, with Student's interval."""
     import pandas as pd
 
-    from mixflow.experiments.sweep import SweepSpec, paired_table
+    from mixflow.experiments.sweep import SweepSpec
+    from mixflow.experiments.sweep_outputs import paired_table
 
     spec = SweepSpec("x.toml", "o", ("ngnc", "cgc"), (("demand.scale", (0.8, 1.0)),), seeds=3)
     tts = {("ngnc", 0.8): [100, 110, 90], ("cgc", 0.8): [90, 100, 80], ("ngnc", 1.0): [200, 220, 180],
@@ -488,7 +490,8 @@ def test_the_figure_of_a_one_key_grid_marks_each_point_and_reads_them_out():
     import numpy as np
     import pandas as pd
 
-    from mixflow.experiments.sweep import SweepSpec, key_figure
+    from mixflow.experiments.sweep import SweepSpec
+    from mixflow.experiments.sweep_outputs import key_figure
 
     spec = SweepSpec("x.toml", "o", ("ngnc", "perimeter"), (("demand.scale", (0.8, 1.0)),), seeds=2)
     tts = {("ngnc", 0.8): (12819.0, 12819.0), ("ngnc", 1.0): (34362.0, 34362.0)}
@@ -523,7 +526,8 @@ def test_the_figure_of_more_values_and_of_categories():
     table as 'failed', not on the axis; a string key's values are categories; every key's unit is named."""
     import pandas as pd
 
-    from mixflow.experiments.sweep import SweepSpec, axis_label, key_figure
+    from mixflow.experiments.sweep import SweepSpec
+    from mixflow.experiments.sweep_outputs import axis_label, key_figure
 
     grid = (("behaviour.compliance", (0, 0.5, 1, 2)),)
     spec = SweepSpec("x.toml", "o", ("ngnc",), grid)
