@@ -257,12 +257,12 @@ def test_estimated_columns_match_the_real_csv(paper_spec, corridor_spec):
 
 def test_demand_integration_is_linear_in_profile_points():
     """3 million points and 1080 steps: the exact step means, without a scan per step."""
-    from mixflow.model.spec import _antiderivative
+    from mixflow.model.spec_parts import antiderivative
 
     t = np.linspace(0.0, 10800.0, 3_000_001)
     v = 1.0 + np.sin(t / 1000.0)
     edges = np.arange(1081) * 10.0
-    means = np.diff(_antiderivative(t, v, edges)) / 10.0
+    means = np.diff(antiderivative(t, v, edges)) / 10.0
     exact = 1.0 + (np.cos(edges[:-1] / 1000.0) - np.cos(edges[1:] / 1000.0)) * 1000.0 / 10.0
     assert np.abs(means - exact).max() < 1e-6
 
