@@ -8,8 +8,9 @@ and is left out. The import of matplotlib (and pyplot with the Agg backend) is t
 
     python benchmarks/bench_figures.py [--repeats 7] [--grid] [--against REV_OR_FILE]
 
-``--against`` times another plotting module beside the current one, alternating figure by figure: a git revision
-whose ``src/mixflow/plotting.py`` is read with ``git show`` (``HEAD``, say) or a path to a copy of the file.
+``--against`` times another module of run figures beside the current one, alternating figure by figure: a git
+revision whose ``src/mixflow/run_figures.py`` (``plotting.py`` before it) is read with ``git show`` (``HEAD``,
+say) or a path to a copy of the file.
 """
 
 from __future__ import annotations
@@ -39,15 +40,25 @@ def import_time(repeats: int) -> float:
 
 
 def load_plotting(source: str, tmp: Path):
-    """A plotting module from a file or from ``git show REV:src/mixflow/plotting.py``."""
+    """A module of run figures from a file or from ``git show REV:src/mixflow/run_figures.py`` (``plotting.py``
+    in revisions before it); ``save_figure`` taken from mixflow.plotting where the module has none."""
     path = Path(source)
     if not path.is_file():
         path = tmp / "plotting_against.py"
-        git = ["git", "-C", str(ROOT), "show", f"{source}:src/mixflow/plotting.py"]
-        path.write_text(subprocess.run(git, capture_output=True, text=True, check=True).stdout)
+        for name in ("run_figures.py", "plotting.py"):
+            git = ["git", "-C", str(ROOT), "show", f"{source}:src/mixflow/{name}"]
+            got = subprocess.run(git, capture_output=True, text=True)
+            if got.returncode == 0:
+                break
+        got.check_returncode()
+        path.write_text(got.stdout)
     spec = importlib.util.spec_from_file_location("plotting_against", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    if not hasattr(mod, "save_figure"):
+        import mixflow.plotting
+
+        mod.save_figure = mixflow.plotting.save_figure
     return mod
 
 
@@ -85,11 +96,15 @@ def main() -> None:
     ap.add_argument("--against", help="a git revision or a plotting.py file to time beside the current code")
     args = ap.parse_args()
     print(f"import matplotlib + pyplot (fresh process, median of 5): {import_time(5):.3f} s")
+    from types import SimpleNamespace
+
     import mixflow.plotting
+    import mixflow.run_figures
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        mods = {"current": mixflow.plotting}
+        current = SimpleNamespace(plot_run=mixflow.run_figures.plot_run, save_figure=mixflow.plotting.save_figure)
+        mods = {"current": current}
         if args.against:
             mods[f"against {args.against}"] = load_plotting(args.against, tmp)
         runs = results(args.grid)

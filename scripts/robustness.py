@@ -69,9 +69,9 @@ def table(rows: list[dict], intervals: bool = False) -> str:
 def figure(rows: list[dict], path: Path, title: str | None = None, intervals: bool = False) -> None:
     import numpy as np
 
-    from mixflow.plotting import _plt, save_figure
+    from mixflow.plotting import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(10.5, 3.6))
     x = np.arange(len(rows))
     for i, pol in enumerate(("ncgc", "cgc")):

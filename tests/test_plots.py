@@ -15,13 +15,14 @@ from matplotlib.colors import to_rgba
 from matplotlib.image import AxesImage
 from matplotlib.text import Annotation
 
-from mixflow import compile_spec, plotting, run_policy
+from mixflow import compile_spec, plotting, run_figures, run_policy
 from mixflow.calibration import plots as cal_plots
 from mixflow.calibration.stats import fit_mfd, mfd_speed
 from mixflow.control.policy import FixedControlPolicy, NoControl
 from mixflow.experiments import casestudy_plots
 from mixflow.generate import generate
-from mixflow.plotting import MAX_LEGEND, cell_ticks, guided_ods, line_styles, plot_density, plot_run
+from mixflow.plotting import MAX_LEGEND, line_styles
+from mixflow.run_figures import cell_ticks, guided_ods, plot_density, plot_run
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
 from .conftest import PAPER
@@ -290,7 +291,7 @@ def test_a_panel_of_hundreds_of_lines_names_the_ones_that_vary_most(ngnc, monkey
     rng = np.random.default_rng(0)
     spans = rng.permutation(40).astype(float)  # line i moves over spans[i]
     series = [(f"route {i}", 0.5 + spans[i] / 100.0 * np.sin(6 * t)) for i in range(40)]
-    monkeypatch.setattr(plotting, "_overview_panels", lambda res: [dict(key="guidance", title="Shares",
+    monkeypatch.setattr(run_figures, "_overview_panels", lambda res: [dict(key="guidance", title="Shares",
                         ylabel="θ̂ (–)", series=series, control=True)])  # fmt: skip
     fig = _drawn(plot_run(ngnc, "overview"))
     (ax,) = fig.axes
@@ -497,7 +498,7 @@ def test_legends_stay_short_on_a_3x3_grid(grid9):
     for fig in figs.values():
         assert_legends_capped(fig)
         assert_distinct_styles(fig)
-    for p in plotting._overview_panels(res):
+    for p in run_figures._overview_panels(res):
         ax = _panel(figs["overview"], p["key"])
         grey = [len(c.get_segments()) for c in ax.collections if isinstance(c, LineCollection)]
         assert len(ax.lines) + sum(grey) == len(p["series"]), p["key"]

@@ -200,7 +200,7 @@ class RunResult:
     # ----------------------------------------------------------------- plots
     def plot(self, kind: str = "overview", ax=None):
         """Draw the run; returns the matplotlib Figure. ``kind``: overview | density | mfd."""
-        from mixflow.plotting import plot_run
+        from mixflow.run_figures import plot_run
 
         return plot_run(self, kind=kind, ax=ax)
 

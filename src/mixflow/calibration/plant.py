@@ -407,9 +407,9 @@ def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) 
     scenario's MFD) and ``model_vs_sumo.png`` (accumulations in SUMO and in the model, calibrated or not)."""
     from mixflow.calibration.plots import fit_label, mark_accumulations
     from mixflow.calibration.stats import mfd_speed
-    from mixflow.plotting import _plt, legend_below, save_figure
+    from mixflow.plotting import legend_below, pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 4.6), squeeze=False, layout="constrained")
     for i, name in enumerate(regions):
         ax = axes[0, i]

@@ -5,17 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 from mixflow.plotting import (
-    _horizon_h,
-    _plt,
     legend_outside,
     legend_with_ends,
     line_styles,
     mark_ends,
-    plot_density,
     plot_series,
+    pyplot,
     split_series,
     time_arrows,
 )
+from mixflow.run_figures import horizon_h, plot_density
 
 __all__ = ["all_figures"]
 
@@ -29,7 +28,7 @@ def _policy_figure(res, title):
     region i), lettered row by row as in the paper; cells of a row with nothing to show
     are left out.
     """
-    plt = _plt()
+    plt = pyplot()
     spec = res.spec
     t = res.time_s / 3600.0
     nE, nR = len(spec.expressway_names), len(spec.region_names)
@@ -63,7 +62,7 @@ def _policy_figure(res, title):
             ax.set_title(f"({letter[i, j]}) {r}: {what}\nmean {fmt.format(y.mean())} {unit} (dashed)", fontsize=10)
             ax.set_ylabel(f"{what.split(' M')[0]} ({unit})")
             ax.set_xlabel("time (h)")
-            ax.set_xlim(0.0, _horizon_h(res))
+            ax.set_xlim(0.0, horizon_h(res))
             ax.grid(alpha=0.3)
     fig.suptitle(title)
     return fig
@@ -72,7 +71,7 @@ def _policy_figure(res, title):
 def _mu_sweep(res_by_mu):
     """Fig. 11: accumulations of regions and expressways under NGNC for several logit mu (past the legend's
     entries, the largest over all panels named, in the same colours in every panel)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(
         1, len(res_by_mu), figsize=(5 * len(res_by_mu) + 1.5, 3.8), sharey=True, squeeze=False, layout="constrained"
     )
@@ -91,7 +90,7 @@ def _mu_sweep(res_by_mu):
             f"({_LETTERS[k]}) NGNC, μ = {mu:g} /min\nmean total accumulation {tot.mean():.0f} veh", fontsize=10
         )
         ax.set_xlabel("time (h)")
-        ax.set_xlim(0.0, _horizon_h(res))
+        ax.set_xlim(0.0, horizon_h(res))
         ax.grid(alpha=0.3)
     axs[0, 0].set_ylabel("accumulation (veh)")
     legend_outside(axs[0, -1])
@@ -102,7 +101,7 @@ def _mu_sweep(res_by_mu):
 def _mfd(res_by_policy):
     """Fig. 14: each region's trajectory in the (accumulation, outflow) plane per policy; arrowheads point the
     way time runs, from a circle at the start to a square at the end."""
-    plt = _plt()
+    plt = pyplot()
     spec = next(iter(res_by_policy.values())).spec
     nR = len(spec.region_names)
     fig, axs = plt.subplots(1, nR, figsize=(5.5 * nR + 1.5, 4.2), squeeze=False, layout="constrained")
@@ -127,7 +126,7 @@ def _mfd(res_by_policy):
 
 def _totals(res_by_policy):
     """Fig. 15: total trip completion flow and total accumulation per policy."""
-    from mixflow.plotting import plot_compare
+    from mixflow.run_figures import plot_compare
 
     fig = plot_compare({k.upper(): v for k, v in res_by_policy.items()})
     fig.suptitle("Fig. 15: the policies compared")
@@ -138,7 +137,7 @@ def _eps_sweep(res_by_eps):
     """Fig. 16: CGC for several compliance rates epsilon: (a) the total accumulation over time, (b) the TTS and
     (c) the mean total accumulation against epsilon, each in a panel of its own (the TTS is nearly the mean total
     accumulation times the horizon, so on two y axes of one panel the two lines would hide each other)."""
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained", width_ratios=(1.4, 1, 1))
     eps, tts, acc = [], [], []
     items = sorted(res_by_eps.items())
@@ -152,7 +151,7 @@ def _eps_sweep(res_by_eps):
     axs[0].set_title("(a) total accumulation over time")
     axs[0].set_xlabel("time (h)")
     axs[0].set_ylabel("total accumulation (veh)")
-    axs[0].set_xlim(0.0, max(_horizon_h(r) for r in res_by_eps.values()))
+    axs[0].set_xlim(0.0, max(horizon_h(r) for r in res_by_eps.values()))
     legend_outside(axs[0])
     for ax, y, fmt, colour, what, ylabel in (
         (axs[1], tts, "s--", "C3", "(b) TTS", "TTS (veh h)"),

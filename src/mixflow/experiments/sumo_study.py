@@ -399,12 +399,12 @@ def _csv(v) -> str:
 def _figure(out: Path, study: SumoStudy, plant_data: dict, rc: str) -> None:
     """Each policy's accumulations in SUMO, first seed, the drivers choosing routes by ``rc``."""
     from mixflow.model.records import record_layout
-    from mixflow.plotting import _plt, save_figure
+    from mixflow.plotting import pyplot, save_figure
 
     spec = _spec(plant_data, study.scenario)
     g = record_layout(spec)[0]
     names = list(spec.region_names) + list(spec.expressway_names)
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(names), figsize=(3.8 * len(names), 3.2), squeeze=False, layout="constrained")
     ts = float(spec.arrays.ts)
     seed = study.seeds[0]

@@ -169,7 +169,7 @@ def key_figure(spec: SweepSpec, df, key: str):
 
     from matplotlib.ticker import StrMethodFormatter
 
-    from mixflow.plotting import _plt
+    from mixflow.plotting import pyplot
 
     ok = df[df["error"] == ""] if "error" in df else df
     if key not in ok or ok["tts_veh_h"].notna().sum() == 0:
@@ -179,7 +179,7 @@ def key_figure(spec: SweepSpec, df, key: str):
     pos = {v: (float(v) if numeric else float(i)) for i, v in enumerate(values)}
     pols = list(dict.fromkeys([*spec.policies, *ok["policy"]]))
     readout = len(values) <= _READOUT_MAX
-    plt = _plt()
+    plt = pyplot()
     fig = plt.figure(figsize=(6.4, 3.6 + (0.24 * (len(pols) + 1) if readout else 0.0)), layout="constrained")
     if readout:
         gs = fig.add_gridspec(2, 1, height_ratios=[3.4, 0.3 * (len(pols) + 1)])
@@ -285,12 +285,12 @@ def _gain_maps(out: Path, spec: SweepSpec, df) -> list[str]:
     """``sweep_gains.png`` (a heat map per comparison of :func:`gain_tables`) and ``sweep_gains.md``."""
 
     from mixflow.io import write_text
-    from mixflow.plotting import _plt, save_figure
+    from mixflow.plotting import pyplot, save_figure
 
     tables = gain_tables(spec, df)
     (k1, _), (k2, _) = spec.grid
     md = [f"TTS change (%), mean over {spec.seeds} seed(s): {k1} down, {k2} across\n"]
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(tables), figsize=(5.0 * len(tables), 3.6), squeeze=False, layout="constrained")
     for ax, (pol, base, t) in zip(axes[0], tables, strict=True):
         vals = t.to_numpy(float)
