@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from mixflow import compile_spec, load_scenario
-from mixflow.experiments.casestudy import PAPER_TABLE2, PAPER_TABLE3, READING_RUNS, flow_key, reading_of
+from mixflow.experiments.casestudy import READING_RUNS
+from mixflow.experiments.casestudy_tables import PAPER_TABLE2, PAPER_TABLE3, flow_key, reading_of
 from mixflow.loop import run_policy
 from mixflow.scenario import scenario_to_dict
 
