@@ -73,3 +73,19 @@ def test_routes_json_cli(capsys):
     assert main(["routes", str(PAPER), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert ["SR1", "E12", "SR2"] in out and ["E12"] in out and len(out) == 20
+
+
+def test_loading_and_compiling_search_the_routes_once(monkeypatch):
+    """The route search (which grows with the network) runs once for a scenario loaded and compiled: the check
+    on loading and the layout of the spec share it; a second scenario object is searched anew."""
+    import mixflow.model.topology as topo
+    from mixflow import compile_spec, load_scenario
+
+    calls = []
+    real = topo.choose_routes
+    monkeypatch.setattr(topo, "choose_routes", lambda sc, ods=None: calls.append(sc) or real(sc, ods))
+    sc = load_scenario(PAPER)
+    spec = compile_spec(sc)
+    assert len(calls) == 1 and len(spec.routes) == len(real(sc).routes)
+    compile_spec(load_scenario(PAPER))
+    assert len(calls) == 2

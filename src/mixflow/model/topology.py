@@ -390,10 +390,23 @@ def choose_routes(sc: Scenario, ods: set[tuple[str, str]] | None = None) -> Rout
     return RouteChoiceSet(tuple(rt for rt, _ in kept), tuple(t for _, t in kept), tuple(cut), (kmax, detour))
 
 
+#: the route sets of the last scenarios searched, by identity (a scenario is immutable): loading checks the
+#: routes and compiling lays them out, one search for both
+_SEARCHED: dict[int, tuple[Scenario, tuple[Route, ...]]] = {}
+_SEARCHED_MAX = 8
+
+
 def enumerate_routes(sc: Scenario) -> list[Route]:
     """The routes of the OD pairs with demand, at most ``[routes] max_per_od`` per pair within ``max_detour`` of
-    the fastest (:func:`choose_routes`), in the order of :func:`all_routes`."""
-    return list(choose_routes(sc).routes)
+    the fastest (:func:`choose_routes`), in the order of :func:`all_routes`; searched once per scenario object."""
+    hit = _SEARCHED.get(id(sc))
+    if hit is not None and hit[0] is sc:
+        return list(hit[1])
+    routes = tuple(choose_routes(sc).routes)
+    if len(_SEARCHED) >= _SEARCHED_MAX:
+        _SEARCHED.pop(next(iter(_SEARCHED)))
+    _SEARCHED[id(sc)] = (sc, routes)
+    return list(routes)
 
 
 def od_routes(routes: list[Route]) -> dict[tuple[str, str], list[Route]]:
