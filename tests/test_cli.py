@@ -370,3 +370,12 @@ def test_demand_scale_and_overrides_reach_the_controllers_model_too():
     model, _ = controller_model(args, spec, None)
     _, full = load(args.controller_model)
     assert model.n_steps == 180 and np.allclose(model.demand, 0.5 * full.demand[:180])
+
+
+def test_set_values_are_for_the_fixed_policy_only(tmp_path, capsys):
+    """--set with another policy: one line naming --set and the first value, exit 2, no folder."""
+    out = tmp_path / "o"
+    rc = main(["run", str(PAPER), "--policy", "ngnc", "--set", "perimeter.SR1:SR2=0.5", "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "--set" in err and "perimeter.SR1:SR2" in err, err
+    assert "fixed policy only" in err and not out.exists()

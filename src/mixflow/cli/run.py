@@ -66,7 +66,7 @@ def cmd_run(args) -> int:
     sc, spec = _load_as_given(args, args.scenario, limits)
     fixed_ov = parse_assignments(args.set) if args.set else {}
     model, estimator = controller_model(args, spec, limits)
-    policy = make_policy(spec, args.policy, overrides=args.set, source=args.scenario, model=model, estimator=estimator)
+    policy = make_policy(spec, args.policy, overrides=fixed_ov, source=args.scenario, model=model, estimator=estimator)
     check_policy(spec, args.policy, args.scenario, limits)
     plant = _make_plant(args, spec, policy)
     beat = Heartbeat(f"run {policy.name}", phase="simulating", enabled=not args.no_progress)

@@ -51,26 +51,32 @@ def make_policy(
     spec: NetworkSpec,
     name: str,
     *,
-    overrides: list[str] | None = None,
+    overrides: list[str] | dict | None = None,
     source: str = "",
     model: NetworkSpec | None = None,
     estimator=None,
 ) -> Policy:
     """The policy ``name`` with the scenario's settings. ``model`` is the network as the controller knows it
     (default ``spec``): the MPC (cgc, ncgc) predicts with it, the feedback baselines take their set-points from
-    it; ``estimator`` turns observations into the MPC's model states (default: the model plant's exact state)."""
+    it; ``estimator`` turns observations into the MPC's model states (default: the model plant's exact state).
+    ``overrides``: the fixed policy's control values, as ``--set`` items or as :func:`parse_assignments` made
+    them (parsed once)."""
+    if isinstance(overrides, list):
+        overrides = parse_assignments(overrides) if overrides else None
+    if overrides is not None and not any(overrides.values()):
+        overrides = None
     if name == "ngnc":
         if overrides:
-            raise ScenarioError("--set", overrides[0], "control values apply to the fixed policy only")
+            first = next(f"{k}.{label}" for k, v in overrides.items() for label in v)
+            raise ScenarioError("--set", first, "control values apply to the fixed policy only")
         return NoControl()
     if name == "fixed":
         fc = spec.scenario.fixed_control
         per, met, gui = dict(fc.perimeter), dict(fc.metering), dict(fc.guidance)
         if overrides:  # the scenario's own values were checked on load: problems are the overrides'
-            ov = parse_assignments(overrides)
-            per.update(ov["perimeter"])
-            met.update(ov["metering"])
-            gui.update(ov["guidance"])
+            per.update(overrides["perimeter"])
+            met.update(overrides["metering"])
+            gui.update(overrides["guidance"])
         src = "--set" if overrides else (source or "fixed_control")
         return FixedControlPolicy(spec, perimeter=per, metering=met, guidance=gui, source=src)
     control = spec.scenario.control
