@@ -133,3 +133,23 @@ def test_the_library_never_imports_the_command_line():
     }
     offenders = {m: d for m, d in offenders.items() if d}
     assert not offenders, offenders
+
+
+def test_the_kernel_compiles_with_numbas_own_pipeline_where_its_passes_cannot_be_set_up():
+    """Another numba whose internals the kernel's passes do not fit: the pipeline falls back to numba's default,
+    says so once, and a function compiled with it runs (a subprocess: nothing of this one changes)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, warnings\n"
+        "sys.modules['mixflow.model.numba_passes'] = None\n"  # an import of it now fails, as numba's changes would
+        "with warnings.catch_warnings(record=True) as w:\n"
+        "    warnings.simplefilter('always')\n"
+        "    import mixflow.model.pipeline as p\n"
+        "import numba\n"
+        "f = numba.njit(pipeline_class=p.KernelCompiler)(lambda x: 2 * x)\n"
+        "print(p.KernelCompiler is numba.core.compiler.Compiler, f(21), len(w), 'numba passes' in str(w[0].message))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.split() == ["True", "42", "1", "True"], out.stdout + out.stderr
