@@ -49,7 +49,6 @@ __all__ = [
     "enumerate_routes",
     "free_flow_time",
     "od_routes",
-    "routes_with_demand",
 ]
 
 
@@ -414,8 +413,3 @@ def od_routes(routes: list[Route]) -> dict[tuple[str, str], list[Route]]:
     for rt in routes:
         out.setdefault((rt.origin, rt.destination), []).append(rt)
     return out
-
-
-def routes_with_demand(sc: Scenario) -> list[Route]:
-    """The routes of the OD pairs that have demand, in :func:`all_routes` order (:func:`enumerate_routes`)."""
-    return enumerate_routes(sc)
