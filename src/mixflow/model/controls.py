@@ -31,10 +31,6 @@ class Controls:
     values: np.ndarray
     guided: np.ndarray
 
-    def compliance(self, eps: float) -> np.ndarray:
-        """[n_od]: epsilon where guided, 0 elsewhere (eq. 33 applies to guided OD pairs only)."""
-        return np.where(self.guided, float(eps), 0.0)
-
 
 def shares_to_guidance(shares) -> np.ndarray:
     """Route shares (summing to 1) -> the m - 1 stick-breaking guidance variables."""
