@@ -30,6 +30,8 @@ VENV = ROOT / ".venv"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / ("python.exe" if os.name == "nt" else "python")
 STAMP = VENV / ".mixflow-installed"
+#: the test suite's workers (pytest-xdist): one per core, at most four (more would only crowd the timing tests)
+TEST_WORKERS = max(1, min(4, os.cpu_count() or 1))
 
 
 #: the optional extras (pyproject.toml) each job needs
@@ -96,7 +98,8 @@ def main(argv: list[str]) -> int:
     job, rest = argv[0], argv[1:]
     commands = {
         "venv": None,
-        "test": [str(PY), "-m", "pytest", *rest],
+        # the suite on pytest-xdist's workers, a test file to each (its module fixtures run once), at most four
+        "test": [str(PY), "-m", "pytest", "-n", str(TEST_WORKERS), "--dist", "loadfile", *rest],
         "case-study": [str(BIN / "mixflow"), "reproduce", *rest],
         "calibrate": [str(BIN / "mixflow"), "calibrate", *rest],
         "bench": [str(PY), "benchmarks/bench_model.py", *rest],

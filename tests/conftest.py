@@ -139,11 +139,13 @@ def build(data):
     return spec
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compiled_kernels():
+def pytest_sessionstart(session):
     """Every compiled kernel, loaded, or compiled two at a time before the first test, on a fresh install (an
     empty numba cache): the tests would otherwise each wait for the one they need first, one after the other.
+    With pytest-xdist this runs once, in the controller, before its workers start; they load the kernels.
     (The tests of compiling itself use caches of their own.)"""
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller compiled them
+        return
     from mixflow.model.compiled import ensure
     from mixflow.model.simulate import LANES, Kernel
 
