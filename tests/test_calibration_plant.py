@@ -8,10 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from mixflow.calibration.plant import PlantCalibrationOptions, _fit, nrmse, scaled_scenario
+from mixflow.calibration.plant import PlantCalibrationOptions, _fit, nrmse
 from mixflow.calibration.stats import mfd_speed
 from mixflow.cli import main
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+from mixflow.scenario.edit import scale_demand_and_initial
 
 from .conftest import PAPER, sumo_or_skip
 
@@ -22,9 +23,9 @@ def test_nrmse_by_hand():
     assert nrmse([0, 0], [0, 0]) == 0.0
 
 
-def test_scaled_scenario_scales_demand_and_initial_load_only():
+def test_scale_demand_and_initial_scales_demand_and_initial_load_only():
     d = scenario_to_dict(load_scenario(PAPER))
-    s = scaled_scenario(d, 0.5, horizon_s=1800.0)
+    s = scale_demand_and_initial(d, 0.5, horizon_s=1800.0)
     assert [x["rate_veh_s"] * 2 for x in s["demand"]] == pytest.approx([x["rate_veh_s"] for x in d["demand"]])
     assert [r["initial_accumulation_veh"] for r in s["regions"]] == [3000.0, 1500.0]
     assert s["simulation"]["horizon_s"] == 1800.0 and d["simulation"]["horizon_s"] == 10800

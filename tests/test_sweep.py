@@ -304,7 +304,7 @@ def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(t
 def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     """--controller-model: the controller's model from another file (controller:KEY changes it, a plain key
     both); --demand-scale: demand and initial load of both before the grid. Checked against a direct run."""
-    from mixflow.calibration.plant import scaled_scenario
+    from mixflow.scenario.edit import scale_demand_and_initial
     from mixflow.control.factory import make_policy
 
     plant_path = _toml(tmp_path / "plant.toml", two_regions())
@@ -317,8 +317,8 @@ def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     argv += ["--grid", "behaviour.compliance=0.25", "--out", str(out)]
     assert main(argv) == 0, capsys.readouterr().err
     (row,) = _rows(out / "runs.csv")
-    plant = scaled_scenario(two_regions(), 1.5)
-    model = scaled_scenario(believed, 1.5)
+    plant = scale_demand_and_initial(two_regions(), 1.5)
+    model = scale_demand_and_initial(believed, 1.5)
     for r in model["regions"]:
         r["critical_accumulation_veh"] *= 1.2
     for d in (plant, model):

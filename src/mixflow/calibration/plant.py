@@ -48,7 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "scaled_scenario", "nrmse"]
+from mixflow.scenario.edit import scale_demand_and_initial
+
+__all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "nrmse"]
 
 DEFAULT_SCALES = (0.25, 0.35, 0.45)
 DEFAULT_HOLDOUT = 0.4
@@ -73,28 +75,6 @@ class PlantCalibrationOptions:
     free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
     min_legs: int = MIN_LEGS
     write_as: Path | None = None  # default: out / "calibrated.toml"
-
-
-def scaled_scenario(data: dict, scale: float, horizon_s: float | None = None) -> dict:
-    """The scenario dict with every OD rate, initial region accumulation and initial expressway density
-    times ``scale`` (and the horizon ``horizon_s``, where given)."""
-    d = copy.deepcopy(data)
-    for dm in d["demand"]:
-        for key in ("rate_veh_s", "rates_veh_s"):
-            if dm.get(key) is not None:
-                dm[key] = _times(dm[key], scale)
-    for r in d["regions"]:
-        r["initial_accumulation_veh"] = r.get("initial_accumulation_veh", 0.0) * scale
-    for e in d.get("expressways", []):
-        if "initial_density_veh_km" in e:
-            e["initial_density_veh_km"] = e["initial_density_veh_km"] * scale
-    if horizon_s is not None:
-        d["simulation"]["horizon_s"] = float(horizon_s)
-    return d
-
-
-def _times(v, scale):
-    return [x * scale for x in v] if isinstance(v, list) else v * scale
 
 
 def nrmse(model: np.ndarray, sumo: np.ndarray) -> float:
@@ -315,8 +295,11 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     out = Path(opts.out)
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    jobs = [(f"fit-x{s:g}", scaled_scenario(base, s, opts.horizon_s), opts.seed + i) for i, s in enumerate(opts.scales)]
-    hold = (f"holdout-x{opts.holdout_scale:g}", scaled_scenario(base, opts.holdout_scale, opts.horizon_s))
+    jobs = [
+        (f"fit-x{s:g}", scale_demand_and_initial(base, s, opts.horizon_s), opts.seed + i)
+        for i, s in enumerate(opts.scales)
+    ]
+    hold = (f"holdout-x{opts.holdout_scale:g}", scale_demand_and_initial(base, opts.holdout_scale, opts.horizon_s))
     jobs.append((hold[0], hold[1], opts.seed + 1000))
     for name in (*_OUTPUTS, "calibrated.toml", "manifest.json"):  # none of an earlier run's may stay behind
         (out / name).unlink(missing_ok=True)
@@ -341,7 +324,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     )
     load_check = _check_scenario(cal_data)
     write_text(target, header + tomli_w.dumps(cal_data))
-    model_cal, regions, exps = _model_series(scaled_scenario(cal_data, opts.holdout_scale, opts.horizon_s))
+    model_cal, regions, exps = _model_series(scale_demand_and_initial(cal_data, opts.holdout_scale, opts.horizon_s))
     model_raw, _, _ = _model_series(hold[1])
     comparison = {
         "holdout": {"scale": opts.holdout_scale, "seed": opts.seed + 1000, "mode": opts.mode},

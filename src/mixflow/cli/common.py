@@ -122,13 +122,11 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None, overrid
     if demand_scale is not None and not (math.isfinite(demand_scale) and demand_scale > 0):
         raise UsageError(f"--demand-scale: must be a positive number (got {demand_scale:g})")
     if mu is not None or compliance is not None or seed is not None or overrides or demand_scale is not None:
-        from mixflow.experiments.sweep import apply_setting
+        from mixflow.scenario.edit import apply_setting, scale_demand_and_initial
 
         data = scenario_to_dict(sc)
         if demand_scale is not None:
-            from mixflow.calibration.plant import scaled_scenario
-
-            data = scaled_scenario(data, demand_scale)
+            data = scale_demand_and_initial(data, demand_scale)
         for key, value in overrides:
             try:
                 apply_setting(data, key, value)

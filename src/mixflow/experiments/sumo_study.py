@@ -14,7 +14,7 @@ against NGNC with the same drivers, and against the strongest baseline, the unco
 of the route choices) with the lowest mean TTS.
 
 ``demand_scale`` scales the demand and the initial load of both the plant's and the controller's scenario
-(:func:`mixflow.calibration.plant.scaled_scenario`): the generated SUMO network passes less traffic than
+(:func:`mixflow.scenario.edit.scale_demand_and_initial`): the generated SUMO network passes less traffic than
 the paper's MFDs assume (see the README), so the paper's own demand jams it for every policy.
 
 Every run is written to ``OUT/runs/NAME/`` (``summary.json`` last, with a fingerprint of its inputs); a
@@ -65,12 +65,12 @@ class SumoStudy:
 
 
 def _data(path: str, scale: float, horizon_s: float | None, study: SumoStudy) -> dict:
-    from mixflow.calibration.plant import scaled_scenario
     from mixflow.scenario import load_scenario, scenario_to_dict
+    from mixflow.scenario.edit import scale_demand_and_initial
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        d = scaled_scenario(scenario_to_dict(load_scenario(path)), scale, horizon_s)
+        d = scale_demand_and_initial(scenario_to_dict(load_scenario(path)), scale, horizon_s)
     if study.particles is not None:
         d["control"]["mpc"]["particles"] = study.particles
     if study.iterations is not None:

@@ -60,6 +60,7 @@ __all__ = [
 
 from mixflow.executors import EXECUTORS
 from mixflow.experiments.sweep_outputs import CONTROLLER_ONLY, PLANT_ONLY
+from mixflow.scenario.edit import apply_setting, scale_demand_and_initial
 
 
 @dataclass(frozen=True)
@@ -90,79 +91,6 @@ class Case:
 #: the policies that act without a model of the network (make_policy gives them none): what a controller:
 #: key changes cannot change their runs
 MODEL_FREE = ("ngnc", "fixed")
-
-
-def apply_setting(data: dict, key: str, value) -> None:
-    """Set the dotted ``key`` of the scenario dict ``data`` to ``value`` (in place); KeyError with the reason.
-    A key ending in ``*`` multiplies the value there by ``value`` instead (``regions.*.xi*``: every region's
-    xi, each times ``value``)."""
-    if key.endswith("*"):
-        _scale_setting(data, key[:-1], value)
-        return
-    if key == "demand.scale":
-        for d in data["demand"]:
-            for k in ("rate_veh_s", "rates_veh_s"):
-                if d.get(k) is not None:
-                    d[k] = [x * float(value) for x in d[k]] if isinstance(d[k], list) else d[k] * float(value)
-        return
-    if _for_each_entry(data, key, apply_setting, value):
-        return
-    parts = key.split(".")
-    _table(data, parts, create=True)[parts[-1]] = value
-
-
-def _table(data: dict, parts: list[str], *, create: bool) -> dict:
-    """The table of ``data`` that holds the last of the dotted ``parts``, entries of a list of named tables
-    (regions, expressways) found by their name; tables the scenario leaves out are made where ``create``."""
-    node = data
-    for i, part in enumerate(parts[:-1]):
-        if isinstance(node, list):  # a list of named tables: regions, expressways
-            named = [x for x in node if isinstance(x, dict) and x.get("name") == part]
-            if not named:
-                raise KeyError(f"{'.'.join(parts[:i])} has no entry named {part!r}")
-            node = named[0]
-        elif isinstance(node, dict):
-            if not create and part not in node:
-                raise KeyError(f"{'.'.join(parts[: i + 1])} is not in the scenario")
-            node = node.setdefault(part, {})
-        else:
-            raise KeyError(f"{'.'.join(parts[: i + 1])} is a value, not a table")
-    if not isinstance(node, dict):
-        raise KeyError(f"{'.'.join(parts[:-1])} is not a table")
-    return node
-
-
-def _for_each_entry(data: dict, key: str, fn, value) -> bool:
-    """A key through every entry of a list of named tables (``regions.*.xi``): ``fn(data, key, value)`` with
-    each entry's name for the ``*``; False (nothing done) where ``key`` has no ``*``."""
-    parts = key.split(".")
-    if "*" not in parts[:-1]:
-        return False
-    i = parts.index("*")
-    entries = data
-    for part in parts[:i]:
-        entries = entries.get(part) if isinstance(entries, dict) else None
-    if not isinstance(entries, list):
-        raise KeyError(f"{'.'.join(parts[:i])} is not a list of named tables")
-    for x in entries:
-        fn(data, ".".join([*parts[:i], x["name"], *parts[i + 1 :]]), value)
-    return True
-
-
-def _scale_setting(data: dict, key: str, factor) -> None:
-    """``key`` times ``factor`` (in place); names and ``*`` resolve as in :func:`apply_setting`."""
-    if isinstance(factor, bool) or not isinstance(factor, int | float):
-        raise KeyError(f"a factor must be a number (got {factor!r})")
-    if _for_each_entry(data, key, _scale_setting, factor):
-        return
-    parts = key.split(".")
-    table = _table(data, parts, create=False)
-    if table.get(parts[-1]) is None:
-        raise KeyError(f"{key} has no value to scale")
-    value = table[parts[-1]]
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise KeyError(f"{key} is not a number, cannot scale it")
-    table[parts[-1]] = value * float(factor)
 
 
 def _fingerprint(data: dict, policy: str, seed: int, plant: str, mode: str, params=()) -> str:
@@ -295,9 +223,7 @@ def _base(path: str, scale: float) -> dict:
         warnings.simplefilter("ignore")
         d = scenario_to_dict(load_scenario(path))
     if scale != 1.0:  # untouched otherwise, so that the runs' fingerprints stay what they were
-        from mixflow.calibration.plant import scaled_scenario
-
-        d = scaled_scenario(d, scale)
+        d = scale_demand_and_initial(d, scale)
     return d
 
 
