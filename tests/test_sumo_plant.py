@@ -249,7 +249,7 @@ def test_cli_controller_model_must_be_the_same_network(tmp_path, capsys):
 
 
 def test_cli_without_sumo_is_one_line(tmp_path, capsys, monkeypatch):
-    import mixflow.plants.sumo as ps
+    import mixflow.plants.sumo.plant as ps  # (where SumoPlant looks it up)
 
     monkeypatch.setattr(ps, "libsumo_missing", lambda: "SUMO is not installed: install the optional extra")
     out = tmp_path / "out"
