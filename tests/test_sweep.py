@@ -304,8 +304,8 @@ def test_ngnc_runs_that_differ_only_in_the_controllers_model_are_computed_once(t
 def test_controller_model_file_and_demand_scale(tmp_path, capsys):
     """--controller-model: the controller's model from another file (controller:KEY changes it, a plain key
     both); --demand-scale: demand and initial load of both before the grid. Checked against a direct run."""
-    from mixflow.scenario.edit import scale_demand_and_initial
     from mixflow.control.factory import make_policy
+    from mixflow.scenario.edit import scale_demand_and_initial
 
     plant_path = _toml(tmp_path / "plant.toml", two_regions())
     believed = two_regions()

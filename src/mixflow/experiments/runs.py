@@ -32,9 +32,19 @@ def scenario_key(data: dict | None):
     from mixflow.scenario import Scenario
 
     try:
-        return Scenario.model_validate(data).model_dump(mode="json", exclude_defaults=True)
+        return _pruned(Scenario.model_validate(data).model_dump(mode="json", exclude_defaults=True))
     except (ValidationError, ValueError, TypeError, RecursionError):
         return data
+
+
+def _pruned(x):
+    """``x`` without the tables left empty (a table of defaults only is the table left out)."""
+    if isinstance(x, dict):
+        out = {k: _pruned(v) for k, v in x.items()}
+        return {k: v for k, v in out.items() if v != {}}
+    if isinstance(x, list):
+        return [_pruned(v) for v in x]
+    return x
 
 
 def fingerprint(*, scenarios: dict | None = None, **inputs) -> str:
