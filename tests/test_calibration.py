@@ -333,7 +333,7 @@ def _fake_batch(monkeypatch, *, ok: bool):
     fake = sumo_mod.SumoTools("/bin/false", "/bin/false", "/nonexistent", "0")
     monkeypatch.setattr(sumo_mod, "find_sumo", lambda: fake)
 
-    def build(folder, netconvert, env=None):
+    def build(folder, tools):
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "calib.net.xml").write_text("<net/>\n")
         return folder / "calib.net.xml"
@@ -517,7 +517,7 @@ def test_failed_run_is_reported_and_does_not_lose_the_others(tmp_path):
     from mixflow.calibration.runner import run_batch
 
     tools = sumo_or_skip()
-    net = build_network(tmp_path / "network", tools.netconvert, env=tools.env())
+    net = build_network(tmp_path / "network", tools)
     specs = make_specs(Options(out=tmp_path, quick=True, shares=(0.0, 0.5), scenarios=("L1",)))
     specs[1] = dataclasses.replace(specs[1], limit_s=0.05)  # cannot finish in 50 ms
     seen = []

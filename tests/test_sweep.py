@@ -142,6 +142,10 @@ def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, cap
         (["--grid", "demand.scale=1", "--grid", "demand.scale=2"], ["given twice"]),
         (["--executor", "ray"], ["--executor"]),
         (["--seeds", "0"], ["--seeds"]),
+        (["--override", "behaviour.compliance"], ["--override", "KEY=VALUE"]),
+        (["--override", "behaviour.nokey=1"], ["behaviour.nokey", "unknown key"]),
+        (["--override", "plant.sumo.route_choice=psychic"], ["plant.sumo.route_choice", "instantaneous"]),
+        (["--override", "plant:behaviour.compliance=0"], ["--override", "for `mixflow sweep`"]),
     ],
 )
 def test_sweep_bad_options_are_one_line(tmp_path, capsys, extra, words):
@@ -340,6 +344,29 @@ def test_controller_model_file_and_demand_scale(tmp_path, capsys):
         err = capsys.readouterr().err
         assert rc == 2 and err.strip().count("\n") == 0, err
         assert all(w in err for w in words), err
+
+
+def test_override_sets_a_key_in_every_run_before_the_grid(tmp_path, capsys):
+    """--override KEY=VALUE: set in the plant's scenario and the controller's model of every run, after
+    --demand-scale and before the grid; a run is the direct run of the scenario with the key set."""
+    from mixflow.scenario.edit import scale_demand
+
+    path = _toml(tmp_path / "s.toml", two_regions())
+    out = tmp_path / "sw"
+    argv = ["sweep", str(path), "--policy", "perimeter", "--override", "behaviour.compliance=0.25"]
+    argv += ["--override", "regions.*.critical_accumulation_veh*=0.8", "--grid", "demand.scale=1.2"]
+    assert main(argv + ["--out", str(out)]) == 0, capsys.readouterr().err
+    (row,) = _rows(out / "runs.csv")
+    d = two_regions()
+    d["behaviour"]["compliance"] = 0.25
+    for r in d["regions"]:
+        r["critical_accumulation_veh"] *= 0.8
+    scale_demand(d, 1.2)
+    spec = compile_spec(parse_scenario(d))
+    direct = run_policy(spec, "perimeter", progress=False).summary()
+    assert float(row["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
+    plain = run_policy(compile_spec(parse_scenario(two_regions())), "perimeter", progress=False).summary()
+    assert direct["tts_veh_h"] != pytest.approx(plain["tts_veh_h"], rel=1e-6)  # the overrides made a difference
 
 
 def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):

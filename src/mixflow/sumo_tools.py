@@ -18,7 +18,7 @@ from pathlib import Path
 import mixflow.procs as procs
 from mixflow.errors import install_hint
 
-__all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "run_with_limit", "RunTimeout"]
+__all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "netconvert", "run_with_limit", "RunTimeout"]
 
 INSTALL_HINT = (
     f"SUMO is not installed: install the optional extra sumo with {install_hint('sumo')} (eclipse-sumo, sumolib)"
@@ -110,6 +110,62 @@ def run_with_limit(cmd: list[str], cwd: Path, log_path: Path, limit_s: float, en
     if rc != 0:
         raise RuntimeError(f"{Path(cmd[0]).name} exited with status {rc}")
     return time.monotonic() - t0
+
+
+#: netconvert's options for every network mixflow builds (its plain XML gives every edge its lane width)
+NETCONVERT_OPTIONS = (
+    "--no-turnarounds", "true",
+    "--tls.default-type", "static",
+    "--offset.disable-normalization", "true",
+    "--no-warnings", "true",
+)  # fmt: skip
+
+#: the plain-XML files netconvert reads, by the suffix of their name, and the option that names each
+_PLAIN = {"nod": "-n", "edg": "-e", "con": "-x", "tll": "-i"}
+
+
+def netconvert(
+    tools: SumoTools,
+    folder: Path,
+    stem: str,
+    files: dict[str, str],
+    options=(),
+    timeout_s: float = 120.0,
+) -> Path:
+    """The one network builder: write the plain-XML ``files`` (text by suffix: ``nod``, ``edg``, ``con``, ``tll``)
+    as ``folder/STEM.SUFFIX.xml`` and run netconvert on them with :data:`NETCONVERT_OPTIONS` and ``options``;
+    return ``folder/STEM.net.xml``.
+
+    netconvert runs as a child that ends with this process (:func:`mixflow.procs.popen_kwargs`); on a failure
+    (a non-zero status, or an error in its output), an interrupt or the timeout it is killed and no half-written
+    network is left behind. Raises ``RuntimeError`` with the tail of its output if it fails.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cmd = [tools.netconvert]
+    for suffix, text in files.items():
+        (folder / f"{stem}.{suffix}.xml").write_text(text)
+        cmd += [_PLAIN[suffix], f"{stem}.{suffix}.xml"]
+    net = folder / f"{stem}.net.xml"
+    tmp = folder / f".{stem}.net.xml.tmp"
+    cmd += [*NETCONVERT_OPTIONS, *options, "-o", tmp.name]
+    with procs.interrupts_deferred():
+        proc = subprocess.Popen(
+            cmd, cwd=folder, env=tools.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **procs.popen_kwargs()
+        )
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except BaseException:  # the timeout or an interrupt: end the child, leave nothing half-written
+        proc.kill()
+        proc.wait()
+        tmp.unlink(missing_ok=True)
+        raise
+    text = out.decode("utf-8", "replace")
+    if proc.returncode != 0 or not tmp.exists() or "Error" in text:
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"netconvert failed (exit {proc.returncode}): {text[-2000:]}")
+    tmp.replace(net)
+    return net
 
 
 def _kill(proc: subprocess.Popen) -> None:

@@ -23,7 +23,6 @@ This module only writes XML text (pure functions); :func:`build_network` runs ``
 
 from __future__ import annotations
 
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -222,33 +221,12 @@ def detectors_xml(lay: NetworkLayout, ramp_lengths: dict[str, float], period_s: 
     return "\n".join(lines)
 
 
-def build_network(workdir: Path, netconvert: str, env: dict | None = None, timeout_s: float = 120.0) -> Path:
-    """Write the plain XML into ``workdir`` and run netconvert; return the path of ``calib.net.xml``."""
-    workdir.mkdir(parents=True, exist_ok=True)
-    lay = layout()
-    nod, edg, con = plain_xml(lay)
-    (workdir / "calib.nod.xml").write_text(nod)
-    (workdir / "calib.edg.xml").write_text(edg)
-    (workdir / "calib.con.xml").write_text(con)
-    net = workdir / "calib.net.xml"
-    tmp = workdir / ".calib.net.xml.tmp"
-    cmd = [
-        netconvert,
-        "-n", "calib.nod.xml", "-e", "calib.edg.xml", "-x", "calib.con.xml",
-        "--default.lanewidth", str(LANE_WIDTH_M),
-        "--no-turnarounds", "true",
-        "--tls.default-type", "static",
-        "--offset.disable-normalization", "true",
-        "--no-warnings", "true",
-        "-o", tmp.name,
-    ]  # fmt: skip
-    try:
-        proc = subprocess.run(cmd, cwd=workdir, env=env, capture_output=True, text=True, timeout=timeout_s)
-    except BaseException:  # an interrupt or the timeout: leave no half-written network behind
-        tmp.unlink(missing_ok=True)
-        raise
-    if proc.returncode != 0 or not tmp.exists():
-        tail = (proc.stdout + proc.stderr)[-2000:]
-        raise RuntimeError(f"netconvert failed (exit {proc.returncode}): {tail}")
-    tmp.replace(net)
-    return net
+def build_network(workdir: Path, tools) -> Path:
+    """Write the plain XML into ``workdir`` and run netconvert (:func:`mixflow.sumo_tools.netconvert`, the builder
+    of every network mixflow writes; ``tools`` from :func:`mixflow.sumo_tools.find_sumo`); return the path of
+    ``calib.net.xml``."""
+    from mixflow.sumo_tools import netconvert
+
+    nod, edg, con = plain_xml(layout())
+    files = {"nod": nod, "edg": edg, "con": con}
+    return netconvert(tools, workdir, "calib", files, ("--default.lanewidth", str(LANE_WIDTH_M)))

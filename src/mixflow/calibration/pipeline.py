@@ -264,7 +264,7 @@ def calibrate(
     net_path = out / "network" / "calib.net.xml"
     stamp = out / "network" / "VERSION"
     if not net_path.exists() or not stamp.exists() or stamp.read_text().strip() != NETWORK_VERSION:
-        build_network(out / "network", tools.netconvert, env=tools.env())
+        build_network(out / "network", tools)
         write_text(stamp, NETWORK_VERSION + "\n")
     specs = make_specs(opts)
     total_veh = sum(expected_count(s.scenario) for s in specs)

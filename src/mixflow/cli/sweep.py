@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import math
+import warnings
 
 from mixflow.cli.common import (
     add_executor_argument,
+    add_scenario_values,
     check_controller_model,
     checked_executor,
     policy_arg,
     scenario_arg,
+    scenario_values,
     toml_value,
 )
 
@@ -53,6 +56,7 @@ def add_sweep_parser(sub) -> None:
         metavar="X",
         help="scale the demand and initial load of plant and controller's model before the grid (default 1)",
     )
+    add_scenario_values(p, demand_scale=False)
     add_executor_argument(p)
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="workers (default 2)")
     p.add_argument("--out", required=True, help="output directory (resumable)")
@@ -98,6 +102,8 @@ def _cmd(args) -> int:
         raise UsageError(f"--demand-scale: must lie in (0, 3] (got {args.demand_scale:g})")
     if args.controller_model is not None:
         check_controller_model(args.scenario, args.controller_model)
+    overrides = tuple(scenario_values(args))
+    _check_overrides(args, overrides)
     spec = SweepSpec(
         scenario=args.scenario,
         out=args.out,
@@ -110,9 +116,31 @@ def _cmd(args) -> int:
         jobs=args.jobs,
         controller_model=args.controller_model,
         demand_scale=args.demand_scale,
+        overrides=overrides,
     )
     rows = run_sweep(spec, log=lambda s: print(s, flush=True))
     failed = [r for r in rows if r.get("error")]
     if failed:
         print(f"sweep: {len(failed)} of {len(rows)} runs failed (their error is in runs.csv)")
     return 0
+
+
+def _check_overrides(args, overrides) -> None:
+    """Each ``--override`` applied to the scenario (and the controller's model) and validated now: a bad key or
+    value is a usage error before any run, not a sweep of failed runs."""
+    from mixflow.errors import UsageError
+    from mixflow.experiments.sweep import _base
+    from mixflow.scenario import parse_scenario
+
+    if not overrides:
+        return
+    for path in (args.scenario, args.controller_model):
+        if path is None:
+            continue
+        try:
+            data = _base(path, 1.0, overrides)
+        except KeyError as exc:
+            raise UsageError(f"--override: {exc.args[0]}") from None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the runs warn where they load it
+            parse_scenario(data, source=f"{path} with --override")  # a ScenarioError: its one-line message

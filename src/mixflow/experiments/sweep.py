@@ -13,7 +13,9 @@ model made to differ from the plant, e.g. ``plant:demand.scale`` (demand the con
 instead of setting it (``controller:regions.*.critical_accumulation_veh*``: each region's own n_cr times the
 value). The controller's model starts from ``controller_model`` where given (``--controller-model``: another
 scenario of the same network, the calibrated one of ``mixflow calibrate --network``), and ``demand_scale``
-scales demand and initial load of both before the grid (``--demand-scale``, as ``reproduce``'s). Every run's
+scales demand and initial load of both before the grid (``--demand-scale``, as ``reproduce``'s), then
+``overrides`` set keys in both (``--override KEY=VALUE``, as ``run``'s: ``plant.sumo.route_choice="sumo"``,
+the drivers of every run). Every run's
 scenario is validated as a scenario file is: a bad key or value makes that run fail, recorded with its error,
 and the sweep goes on.
 
@@ -76,6 +78,7 @@ class SweepSpec:
     jobs: int = 2
     controller_model: str | None = None  # a scenario file the controller's model starts from (else the scenario)
     demand_scale: float = 1.0  # every OD rate and initial load of both, before the grid (as ``reproduce``)
+    overrides: tuple[tuple[str, object], ...] = ()  # dotted keys set in both, after the scale, before the grid
 
 
 @dataclass(frozen=True)
@@ -215,8 +218,9 @@ def _kernels(groups, plant: str) -> set:
     return out
 
 
-def _base(path: str, scale: float) -> dict:
-    """The scenario file as a dict, its demand and initial load times ``scale`` (as ``reproduce --demand-scale``)."""
+def _base(path: str, scale: float, overrides=()) -> dict:
+    """The scenario file as a dict, its demand and initial load times ``scale`` (as ``reproduce --demand-scale``),
+    then the dotted keys of ``overrides`` set (a KeyError names a bad one)."""
     from mixflow.scenario import load_scenario, scenario_to_dict
 
     with warnings.catch_warnings():
@@ -224,6 +228,8 @@ def _base(path: str, scale: float) -> dict:
         d = scenario_to_dict(load_scenario(path))
     if scale != 1.0:  # untouched otherwise, so that the runs' fingerprints stay what they were
         d = scale_demand_and_initial(d, scale)
+    for key, value in overrides:
+        apply_setting(d, key, value)
     return d
 
 
@@ -236,8 +242,10 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     from mixflow.io import atomic_path, seal_holds, sealed, write_json
     from mixflow.outdir import locked, prepare_resumable
 
-    base = _base(spec.scenario, spec.demand_scale)
-    model_base = None if spec.controller_model is None else _base(spec.controller_model, spec.demand_scale)
+    base = _base(spec.scenario, spec.demand_scale, spec.overrides)
+    model_base = None
+    if spec.controller_model is not None:
+        model_base = _base(spec.controller_model, spec.demand_scale, spec.overrides)
     out = Path(spec.out)
     all_cases = cases(spec, base, model_base)
     rows: dict[str, dict] = {}

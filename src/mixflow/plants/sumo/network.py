@@ -48,7 +48,6 @@ Generation is deterministic (file order everywhere).
 from __future__ import annotations
 
 import math
-import subprocess
 from collections import deque
 from pathlib import Path
 
@@ -426,47 +425,12 @@ def build_network(
 ) -> Path:
     """Write the plain XML of ``scenario``'s network into ``folder`` and run netconvert; return the ``.net.xml``.
 
-    netconvert runs as a child that ends with this process (:func:`mixflow.procs.popen_kwargs`); on a
-    failure, an interrupt or the timeout it is killed and no half-written network is left behind.
+    netconvert runs as :func:`mixflow.sumo_tools.netconvert` runs it for every network mixflow builds.
     Raises :class:`mixflow.sumo_tools.SumoMissing` without SUMO, ``RuntimeError`` if netconvert fails.
     """
-    import mixflow.procs as procs
-    from mixflow.sumo_tools import find_sumo
+    from mixflow.sumo_tools import find_sumo, netconvert
 
     tools = find_sumo()
     lay = layout(scenario, source=source)
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    stem = name or scenario.meta.name
-    files = plain_xml(lay)
-    for suffix, text in files.items():
-        (folder / f"{stem}.{suffix}.xml").write_text(text)
-    net = folder / f"{stem}.net.xml"
-    tmp = folder / f".{stem}.net.xml.tmp"
-    cmd = [
-        tools.netconvert,
-        "-n", f"{stem}.nod.xml", "-e", f"{stem}.edg.xml", "-x", f"{stem}.con.xml", "-i", f"{stem}.tll.xml",
-        "--default.lanewidth", str(LANE_WIDTH_M),
-        "--no-turnarounds", "true",
-        "--tls.default-type", "static",
-        "--tls.cycle.time", f"{lay.signal_cycle_s:g}",
-        "--offset.disable-normalization", "true",
-        "--no-warnings", "true",
-        "-o", tmp.name,
-    ]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, cwd=folder, env=tools.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **procs.popen_kwargs()
-    )
-    try:
-        out, _ = proc.communicate(timeout=timeout_s)
-    except BaseException:  # the timeout or an interrupt: end the child, leave nothing half-written
-        proc.kill()
-        proc.wait()
-        tmp.unlink(missing_ok=True)
-        raise
-    text = out.decode("utf-8", "replace")
-    if proc.returncode != 0 or not tmp.exists() or "Error" in text:
-        tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"netconvert failed (exit {proc.returncode}): {text[-2000:]}")
-    tmp.replace(net)
-    return net
+    options = ("--default.lanewidth", str(LANE_WIDTH_M), "--tls.cycle.time", f"{lay.signal_cycle_s:g}")
+    return netconvert(tools, Path(folder), name or scenario.meta.name, plain_xml(lay), options, timeout_s)
