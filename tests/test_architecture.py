@@ -153,3 +153,11 @@ def test_the_kernel_compiles_with_numbas_own_pipeline_where_its_passes_cannot_be
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.split() == ["True", "42", "1", "True"], out.stdout + out.stderr
+
+
+def test_the_numpy_reference_is_reached_only_as_an_engine():
+    """The reference step is the kernel's specification: the library reaches it only where a caller asks for
+    ``engine="numpy"`` (mixflow.model.simulate); what the controllers need of the numpy side lives elsewhere
+    (mixflow.model.flows, mixflow.model.travel_times)."""
+    users = sorted(m for m, deps in _graph().items() if "mixflow.model.reference" in deps)
+    assert users == ["mixflow.model.simulate"], users

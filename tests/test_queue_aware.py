@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mixflow import compile_spec, initial_state, parse_scenario, simulate
-from mixflow.model.reference import route_times
+from mixflow.model.flows import route_times
 from mixflow.model.state import empty_state
 
 from .conftest import base, const, expressway, region

@@ -32,8 +32,8 @@ from mixflow.control.optim import optimiser_for
 from mixflow.control.policy import BasePolicy
 from mixflow.control.problem import MPCProblem, cost_to_go
 from mixflow.model import equations as eq
+from mixflow.model.flows import route_times
 from mixflow.model.records import NonFiniteError
-from mixflow.model.reference import route_times
 from mixflow.model.simulate import simulate
 from mixflow.model.spec import NetworkSpec
 from mixflow.model.state import State

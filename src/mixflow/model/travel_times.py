@@ -12,10 +12,11 @@ import numpy as np
 from mixflow.model import equations as eq
 from mixflow.model.spec import NetworkSpec
 
-__all__ = ["route_travel_times"]
+__all__ = ["route_travel_times", "cell_params"]
 
 
-def _cell_params(A):
+def cell_params(A):
+    """The mainline cells' V_f1, C_1, K_j1, w_1 and L_s, cell by cell (from their expressway)."""
     e = A.g_exp
     return A.e_vf1[e], A.e_c1[e], A.e_kj1[e], A.e_w1[e], A.e_ls[e]
 
@@ -45,7 +46,7 @@ def route_travel_times(spec: NetworkSpec, nr, Ktot, Kon_tot, Koff_tot, phi_leg=N
             else:
                 T[:, y] += A.leg_atl[lg] / v[:, A.leg_region[lg]]
     if len(A.g_exp):
-        vf1, c1, kj1, w1, ls = _cell_params(A)
+        vf1, c1, kj1, w1, ls = cell_params(A)
         tt = eq.cell_travel_time(ls, Ktot, vf1, w1, kj1)  # [P, nCells]
         e_on, e_off = A.o_exp, A.f_exp
         tt_on = eq.cell_travel_time(A.e_lr[e_on], Kon_tot, A.e_vf2[e_on], A.e_w2[e_on], A.e_kj2[e_on])
