@@ -416,15 +416,60 @@ def test_run_with_limit_kills_the_child(tmp_path):
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
-    # relative --out and --as, as typed in a shell: SUMO runs in each run's folder, not in this cwd
+    """``calibrate --quick`` as typed in a shell (relative --out and --as: SUMO runs in each run's folder, not in
+    this cwd), interrupted first by Ctrl-C while SUMO runs, then run again to the end: what the interrupted one
+    left (``interrupted``) and the process of the one that finished (``proc``)."""
+    import signal
+
+    from .test_processes import _end, _wait_for_sumo, _wait_gone, _wait_or_stacks
+
     sumo_or_skip()
     cwd = tmp_path_factory.mktemp("calibrate")
+    out = cwd / "out" / "cal"
+    typed = ["calibrate", "--quick", "--out", "out/cal", "--write-scenario", str(PAPER), "--as", "calibrated.toml"]
+    with open(cwd / "stdout.txt", "w") as so, open(cwd / "stderr.txt", "w") as se:
+        first = subprocess.Popen(
+            [sys.executable, "-m", "mixflow.cli", *typed, "--jobs", "2"],
+            cwd=cwd, env=SUBPROCESS_ENV, stdout=so, stderr=se, start_new_session=True,
+        )  # fmt: skip
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_sumo(first, cwd)
+        started = {p.name for p in (out / "runs").iterdir()}
+        os.killpg(first.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
+        rc = _wait_or_stacks(first, 120, cwd)
+        left = _wait_gone(seen, 10.0)
+    finally:
+        _end(first, seen)
+    interrupted = {
+        "rc": rc,
+        "stderr": (cwd / "stderr.txt").read_text(),
+        "left": left,
+        "started": started,
+        "finished": {p.parent.name for p in out.glob("runs/*/result.json")},
+        "tmp": list(out.rglob(".*.tmp")),
+    }
     proc = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal",
-         "--write-scenario", str(PAPER), "--as", "calibrated.toml"],
+        [sys.executable, "-m", "mixflow.cli", *typed],
         capture_output=True, text=True, timeout=600, cwd=cwd, env=SUBPROCESS_ENV,
     )  # fmt: skip
-    return {"cwd": cwd, "out": cwd / "out" / "cal", "proc": proc, "target": cwd / "calibrated.toml"}
+    return {"cwd": cwd, "out": out, "proc": proc, "target": cwd / "calibrated.toml", "interrupted": interrupted}
+
+
+def test_ctrl_c_while_sumo_runs_exits_130_quietly_and_the_rerun_completes(quick):
+    """Ctrl-C: status 130, one line, every worker and SUMO gone, nothing half-written, no run taken up after it
+    finished; the rerun does the runs that were broken off, skips the finished ones, and completes."""
+    i = quick["interrupted"]
+    assert (i["rc"], i["stderr"]) == (130, "mixflow: interrupted\n")  # one line, no traceback
+    assert i["left"] == {} and not i["tmp"]
+    assert i["finished"] <= i["started"] and i["started"] - i["finished"]  # the runs SUMO was busy with: no result
+    proc = quick["proc"]
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = [x for x in proc.stdout.splitlines() if x.startswith("[")]
+    assert len(lines) == 15 and sum("skipped, finished before" in x for x in lines) == len(i["finished"])
+    cal = json.loads((quick["out"] / "calibration.json").read_text())
+    assert cal["complete"] and not cal["failed_runs"] and {r["status"] for r in cal["runs"]} == {"ok"}
+    assert i["started"] <= {p.parent.name for p in quick["out"].glob("runs/*/result.json")}
 
 
 def test_quick_calibration_end_to_end(quick):

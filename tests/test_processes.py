@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -244,38 +243,7 @@ def test_kill_9_of_calibrate_ends_its_workers_and_sumo(tmp_path):
         _end(proc, seen)
 
 
-def test_ctrl_c_exits_130_quietly_and_a_rerun_completes(tmp_path):
-    sumo_or_skip()
-    out = tmp_path / "cal"
-    proc = _calibrate(out, tmp_path)
-    seen: dict[int, int] = {}
-    try:
-        seen = _wait_for_sumo(proc, tmp_path)
-        started = {p.name for p in (out / "runs").iterdir()}
-        os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        assert _wait_or_stacks(proc, 120, tmp_path) == 130
-        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"  # one line, no traceback
-        assert _wait_gone(seen, 10.0) == {}
-    finally:
-        _end(proc, seen)
-    assert not list(out.rglob(".*.tmp"))
-    finished = {p.parent.name for p in out.glob("runs/*/result.json")}
-    assert finished <= started  # no run taken up after the interrupt was finished
-    assert started - finished  # the runs SUMO was busy with were broken off: no result
-    rerun = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--jobs", "2", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        env=SUBPROCESS_ENV,
-        timeout=600,
-    )
-    assert rerun.returncode == 0, rerun.stderr[-3000:]
-    lines = [x for x in rerun.stdout.splitlines() if x.startswith("[")]
-    assert len(lines) == 15
-    assert sum("skipped, finished before" in x for x in lines) == len(finished)
-    cal = json.loads((out / "calibration.json").read_text())
-    assert cal["complete"] and not cal["failed_runs"] and {r["status"] for r in cal["runs"]} == {"ok"}
-    assert started <= {p.parent.name for p in out.glob("runs/*/result.json")}
+# Ctrl-C of calibrate while SUMO runs, and the rerun that completes: tests/test_calibration.py (its quick run)
 
 
 # --------------------------------------------------------------------------- mixflow reproduce
@@ -340,30 +308,7 @@ def test_kill_9_of_reproduce_ends_its_workers(tmp_path):
         _end(proc, seen)
 
 
-def test_ctrl_c_of_reproduce_exits_130_quietly(tmp_path):
-    out = tmp_path / "rep"
-    proc = _reproduce(out, tmp_path)
-    seen: dict[int, int] = {}
-    try:
-        seen = _wait_for_workers(proc, tmp_path)
-        time.sleep(1.0)
-        os.killpg(proc.pid, signal.SIGINT)
-        assert _wait_or_stacks(proc, 300, tmp_path) == 130
-        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
-        assert _wait_gone(seen, 10.0) == {}
-    finally:
-        _end(proc, seen)
-    assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
-    rerun = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", "reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)],
-        capture_output=True,
-        text=True,
-        env=SUBPROCESS_ENV,
-        timeout=600,
-    )
-    assert rerun.returncode == 0, rerun.stderr[-3000:]
-    assert not (out / "INCOMPLETE").exists() and (out / "manifest.json").exists()
-    assert not list(out.rglob(".*.tmp"))
+# Ctrl-C of reproduce while its workers run, and the rerun that completes: tests/test_reproduce.py
 
 
 # --------------------------------------------------------------------------- procs.interrupts_deferred in this process

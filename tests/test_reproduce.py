@@ -53,9 +53,29 @@ def _check_outputs(out):
     return s
 
 
-def test_reproduce_quick_and_resume(tmp_path, capsys):
-    out = tmp_path / "rq"
+def test_reproduce_quick_interrupted_completed_and_resumed(tmp_path, capsys):
+    """Ctrl-C while the workers run: status 130, one line, every worker gone, the folder marked INCOMPLETE;
+    the rerun completes it (every output, no temporary file left); a third run reruns nothing."""
+    import os
+    import signal
+
+    from .test_processes import _end, _reproduce, _wait_for_workers, _wait_gone, _wait_or_stacks
+
+    out = tmp_path / "rep"
+    proc = _reproduce(out, tmp_path)  # reproduce --quick --jobs 2, in a session of its own
+    seen: dict[int, int] = {}
+    try:
+        seen = _wait_for_workers(proc, tmp_path)
+        time.sleep(1.0)  # the workers are at work
+        os.killpg(proc.pid, signal.SIGINT)
+        assert _wait_or_stacks(proc, 300, tmp_path) == 130
+        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
+        assert _wait_gone(seen, 10.0) == {}
+    finally:
+        _end(proc, seen)
+    assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--scenario", str(PAPER)]) == 0
+    assert not (out / "INCOMPLETE").exists() and not list(out.rglob(".*.tmp"))
     s = _check_outputs(out)
     assert s["cgc"]["mpc"]["decisions"] == 180
     assert s["cgc"]["avg_accumulation"]["total"] < s["ngnc"]["avg_accumulation"]["total"]
