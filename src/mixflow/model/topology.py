@@ -49,6 +49,7 @@ __all__ = [
     "enumerate_routes",
     "free_flow_time",
     "od_routes",
+    "region_neighbours",
 ]
 
 
@@ -93,16 +94,22 @@ class Route:
         return "->".join(self.nodes)
 
 
+def region_neighbours(sc: Scenario) -> dict[str, list[str]]:
+    """Each region's neighbours across a boundary, in the order the scenario lists its boundaries."""
+    adj: dict[str, list[str]] = {r.name: [] for r in sc.regions}
+    for b in sc.boundaries:
+        a, c = b.regions
+        adj[a].append(c)
+        adj[c].append(a)
+    return adj
+
+
 def _graph(sc: Scenario):
     """(region names, expressway names, each region's neighbours in region order, expressways by name,
     each expressway's ramps as sorted (cell, region, "on" | "off"))."""
     region_names = [r.name for r in sc.regions]
     exp_names = [e.name for e in sc.expressways]
-    adj: dict[str, list[str]] = {r: [] for r in region_names}
-    for b in sc.boundaries:
-        a, c = b.regions
-        adj[a].append(c)
-        adj[c].append(a)
+    adj = region_neighbours(sc)
     for r in adj:
         adj[r].sort(key=region_names.index)
     exps = {e.name: e for e in sc.expressways}

@@ -88,12 +88,10 @@ def _fail(source: str, field_: str, problem: str):
 def _place(sc: Scenario, source: str):
     """Column of each region, its western neighbour (parent), eastern neighbours (children), and the
     regions in breadth-first order (part by part)."""
+    from mixflow.model.topology import region_neighbours
+
     names = [r.name for r in sc.regions]
-    adj: dict[str, list[str]] = {n: [] for n in names}
-    for b in sc.boundaries:
-        a, c = b.regions
-        adj[a].append(c)
-        adj[c].append(a)
+    adj = region_neighbours(sc)
     column: dict[str, int] = {}
     parent: dict[str, str | None] = {}
     children: dict[str, list[str]] = {n: [] for n in names}
