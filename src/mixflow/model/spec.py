@@ -1,8 +1,9 @@
 """The network *spec*: a scenario compiled once into index arrays (SI units).
 
-Everything the step functions need is here, as read-only numpy arrays gathered in the
-namedtuple :class:`SpecArrays` (which numba accepts as one argument). Names, routes and
-the column layout of recorded time series stay on :class:`NetworkSpec` for the edges
+The compiled kernel reads the spec's record tables (:class:`~mixflow.model.tables.KernelTables`, one per
+index space); the numpy reference and the edges read the same numbers as the namedtuple :class:`SpecArrays`,
+one read-only array per quantity, its parameters views of the tables' fields (:data:`~mixflow.model.tables.VIEWS`).
+Names, routes and the column layout of recorded time series stay on :class:`NetworkSpec` for the edges
 (CLI, tables, plots).
 
 Index spaces
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 from collections import namedtuple
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -46,6 +48,7 @@ from mixflow.model.spec_parts import (
     read_only,
     select_routes,
 )
+from mixflow.model.tables import KernelTables, build_tables, views
 from mixflow.model.topology import Route
 from mixflow.scenario import Scenario
 
@@ -153,9 +156,11 @@ SpecArrays = namedtuple("SpecArrays", _FIELDS)
 
 @dataclass(frozen=True, eq=False)
 class NetworkSpec:
-    """Immutable compiled network. ``arrays`` is what the step functions read."""
+    """Immutable compiled network. ``tables`` is what the compiled kernel reads, ``arrays`` what the numpy
+    reference reads (its parameters views of ``tables``)."""
 
     arrays: SpecArrays
+    tables: KernelTables = field(repr=False, compare=False)
     scenario: Scenario
     region_names: tuple[str, ...]
     expressway_names: tuple[str, ...]
@@ -227,7 +232,8 @@ def compile_spec(sc, *, source: str = "<scenario>") -> NetworkSpec:
     ods = build_od_pairs(od_pairs, od_route_index, len(boundaries.labels), len(exps.onramp_labels))
     scalars = dict(ts=read_only(ts, F64), tt_queue_aware=read_only(sc.behaviour.travel_time == "queue_aware", I64))
     fields = {**scalars, **regions.fields, **boundaries.fields, **exps.fields, **layout.fields(), **slots, **ods.fields}
-    arrays = SpecArrays(**fields)
+    tables = build_tables(SimpleNamespace(**fields))
+    arrays = SpecArrays(**(fields | views(tables)))  # one copy of each parameter: the tables'
 
     n_steps = round(sc.simulation.horizon_s / ts)
     dem = demand_matrix(sc, od_pairs, n_steps, ts)
@@ -238,6 +244,7 @@ def compile_spec(sc, *, source: str = "<scenario>") -> NetworkSpec:
     }
     return NetworkSpec(
         arrays=arrays,
+        tables=tables,
         scenario=sc,
         region_names=tuple(regions.names),
         expressway_names=tuple(exps.names),

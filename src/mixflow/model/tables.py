@@ -1,9 +1,8 @@
-"""The compiled kernel's view of the spec: one record table per index space.
+"""The compiled network's layout: one record table per index space, as the kernel reads it.
 
-:class:`~mixflow.model.spec.SpecArrays` holds about 80 arrays, one per quantity, which is the
-readable form for the numpy reference and the edges. The kernel reads the same numbers from
-:class:`KernelTables`, where each index space (regions, legs, cells, slots, ...) is *one* numpy
-record array whose fields are that space's quantities, so that
+:func:`~mixflow.model.spec.compile_spec` compiles a scenario straight into :class:`KernelTables`, where each
+index space (regions, legs, cells, slots, ...) is *one* numpy record array whose fields are that space's
+quantities, so that
 
 * a stage keeps a handful of table pointers live, not dozens (they no longer spill to the stack);
 * the index fields are unsigned where they cannot be negative (``u4``): numba then skips Python's
@@ -14,20 +13,26 @@ record array whose fields are that space's quantities, so that
 * the parameters a loop needs sit beside its indices: each ramp carries its direction's ramp
   diagram, each cell its length, so the hot loops read no second table.
 
-Every number is copied, not recomputed, so the kernel does exactly the arithmetic it did on
-``SpecArrays``. The tables are built once per :class:`~mixflow.model.spec.NetworkSpec` and cached.
+The numpy reference and the edges read :class:`~mixflow.model.spec.SpecArrays`, one array per quantity:
+its parameters of regions, legs and expressway directions are views of these tables' fields (:data:`VIEWS`:
+one copy of each number), its indices the signed arrays with their ``-1`` sentinels, so that the reference
+stays an independent reading of the equations. The tables are built once per spec, at compile time.
 """
 
 from __future__ import annotations
 
 from collections import namedtuple
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP, NetworkSpec
+from mixflow.model.spec_parts import LEG_END_BOUNDARY, LEG_END_COMPLETE, LEG_END_ONRAMP
 
-__all__ = ["KernelTables", "RECORDS", "kernel_tables", "kernel_arguments"]
+if TYPE_CHECKING:
+    from mixflow.model.spec import NetworkSpec
+
+__all__ = ["KernelTables", "RECORDS", "VIEWS", "build_tables", "kernel_tables", "kernel_arguments", "views"]
 
 U4, I4, F8 = np.uint32, np.int32, np.float64
 
@@ -191,10 +196,29 @@ def _origin_region(first_leg, leg_region) -> np.ndarray:
     return out
 
 
-@lru_cache(maxsize=64)
+#: the quantities :class:`~mixflow.model.spec.SpecArrays` reads as views of a table: (table, the prefix of their
+#: names there) -> the table's fields; ``r_vf`` is ``region["vf"]``, ``leg_atl`` is ``leg["atl"]``, ...
+VIEWS = {
+    ("region", "r_"): ("vf", "ncr", "xi", "gamma", "nmax", "cmax"),
+    ("leg", "leg_"): ("atl", "inv_atl"),
+    ("exp", "e_"): ("ls", "vf1", "c1", "kj1", "w1", "cb", "kcb", "lam", "lr"),
+}
+
+
+def views(tables: KernelTables) -> dict[str, np.ndarray]:
+    """The :data:`VIEWS` of ``tables``, by their :class:`~mixflow.model.spec.SpecArrays` name (read-only)."""
+    return {prefix + f: getattr(tables, t)[f] for (t, prefix), fields in VIEWS.items() for f in fields}
+
+
 def kernel_tables(spec: NetworkSpec) -> KernelTables:
-    """The tables of ``spec`` (built once per spec)."""
-    A = spec.arrays
+    """The tables of ``spec``, as :func:`~mixflow.model.spec.compile_spec` built them."""
+    return spec.tables
+
+
+def build_tables(A) -> KernelTables:
+    """The tables of the compiled quantities ``A`` (anything with :class:`~mixflow.model.spec.SpecArrays`'s
+    names: :func:`~mixflow.model.spec.compile_spec` passes them as it builds them). Every number is copied,
+    not recomputed."""
     e_on, e_off = A.o_exp, A.f_exp
     ends = np.asarray(A.leg_end)
     starts_upstream = np.asarray(A.y_origin_exp) >= 0
