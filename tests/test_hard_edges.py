@@ -230,12 +230,12 @@ def test_the_size_estimate_holds_what_a_long_expressway_run_allocates(tmp_path):
     (8.7 GB at 100,000 cells, against 1.9 GB for the run itself)."""
 
     from mixflow.limits import estimate
-    from mixflow.model.topology import enumerate_routes
+    from mixflow.model.topology import kept_routes
     from mixflow.scenario import load_scenario
 
     p = tmp_path / "long.toml"
     p.write_text(PAPER_TEXT.replace("\ncells = 17", "\ncells = 30000", 1))
-    size = estimate(sc := load_scenario(p), enumerate_routes(sc))
+    size = estimate(sc := load_scenario(p), kept_routes(sc))
     code = (
         "import resource, sys\nfrom mixflow.cli import main\nrc = main(sys.argv[1:])\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)\nsys.exit(rc)\n"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from mixflow import enumerate_routes, load_scenario
+from mixflow import kept_routes, load_scenario
 from mixflow.cli import main
 
 from .conftest import CORRIDOR, PAPER
@@ -28,7 +28,7 @@ def table_one(i, j):
 
 
 def test_paper_routes_are_table_one():
-    routes = {r.nodes for r in enumerate_routes(load_scenario(PAPER))}
+    routes = {r.nodes for r in kept_routes(load_scenario(PAPER))}
     expected = table_one("SR1", "SR2") | table_one("SR2", "SR1")
     assert len(expected) == 20
     assert routes == expected
@@ -52,7 +52,7 @@ def test_alternatives_paper(paper_spec):
 
 
 def test_corridor_rules_and_multinomial():
-    routes = enumerate_routes(load_scenario(CORRIDOR))
+    routes = kept_routes(load_scenario(CORRIDOR))
     exp = {"EWE", "EEW"}
     for r in routes:
         assert sum(n in exp for n in r.nodes) <= 1  # expressway at most once

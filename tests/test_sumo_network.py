@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mixflow.model.topology import enumerate_routes
+from mixflow.model.topology import kept_routes
 from mixflow.plants.sumo import layout as sl
 from mixflow.plants.sumo import network as sn
 from mixflow.scenario import ScenarioError, load_scenario, parse_scenario
@@ -255,7 +255,7 @@ def _owner_ok(lay, edge_id: str, wp_from) -> bool:
 
 def test_every_route_is_routable_through_its_sequence(case):
     sc, lay, net, _ = case
-    routes = enumerate_routes(sc)
+    routes = kept_routes(sc)
     assert routes
     for rt in routes:
         wps = sl.route_waypoints(lay, rt)
@@ -279,7 +279,7 @@ def test_open_loop_meso_run(built, tmp_path):
 
     sc, lay, net, net_file = built["paper"]
     rng = random.Random(7)
-    routes = enumerate_routes(sc)
+    routes = kept_routes(sc)
     trips = ["<routes>"]
     n = 400
     for k in range(n):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route, enumerate_routes, od_routes
+from mixflow.model.topology import ExpresswayLeg, RegionLeg, Route, kept_routes, od_routes
 from mixflow.scenario import Scenario, ScenarioError
 
 KMH = 1 / 3.6
@@ -227,7 +227,7 @@ def build_expressways(sc: Scenario, regions: Regions) -> Expressways:
 
 def select_routes(sc: Scenario, source: str) -> tuple[list, list[Route], tuple]:
     """The OD pairs with demand (in node order) and their routes, consecutive per OD pair."""
-    by_od = od_routes(enumerate_routes(sc))
+    by_od = od_routes(kept_routes(sc))
     for i, d in enumerate(sc.demand):
         if (d.origin, d.destination) not in by_od:
             raise ScenarioError(

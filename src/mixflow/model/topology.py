@@ -17,7 +17,7 @@ For the paper's two regions and bidirectional expressway this yields the 20 rout
 of Table I (rule 2 is why there is no SR1 -> SR2 -> E21).
 
 On a larger network the allowed routes grow exponentially (a grid of 4 x 4 regions has
-375,058), so :func:`enumerate_routes` keeps a bounded set per OD pair (``[routes]`` of the
+375,058), so :func:`kept_routes` keeps a bounded set per OD pair (``[routes]`` of the
 scenario): the ``max_per_od`` fastest by free-flow time among those at most ``max_detour``
 (relative) slower than the fastest. It finds them by an A* search per OD pair over partial
 routes, in the order of their free-flow time so far plus a lower bound of the time left (from a
@@ -46,7 +46,7 @@ __all__ = [
     "RouteChoiceSet",
     "all_routes",
     "choose_routes",
-    "enumerate_routes",
+    "kept_routes",
     "free_flow_time",
     "od_routes",
     "region_neighbours",
@@ -402,7 +402,7 @@ _SEARCHED: dict[int, tuple[Scenario, tuple[Route, ...]]] = {}
 _SEARCHED_MAX = 8
 
 
-def enumerate_routes(sc: Scenario) -> list[Route]:
+def kept_routes(sc: Scenario) -> list[Route]:
     """The routes of the OD pairs with demand, at most ``[routes] max_per_od`` per pair within ``max_detour`` of
     the fastest (:func:`choose_routes`), in the order of :func:`all_routes`; searched once per scenario object."""
     hit = _SEARCHED.get(id(sc))

@@ -154,10 +154,10 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", limits=None) -> Sc
     if problems:  # what the size is without the routes (a lower bound) is worth saying too
         problems += [p for p in scenario_problems(sc, [], limits) if p not in problems]
     else:
-        from mixflow.model.topology import RouteSearchTooLarge, enumerate_routes, od_routes
+        from mixflow.model.topology import RouteSearchTooLarge, kept_routes, od_routes
 
         try:
-            routes = enumerate_routes(sc)
+            routes = kept_routes(sc)
         except RouteSearchTooLarge as exc:
             raise ScenarioError(source, "routes", str(exc)) from None
         problems = route_problems(sc, od_routes(routes), source) + scenario_problems(sc, routes, limits)
