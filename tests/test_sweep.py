@@ -388,9 +388,9 @@ def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):
     rows = {r["policy"]: r for r in _rows(out / "runs.csv")}
     assert [rows[p]["error"] for p in ("ngnc", "cgc")] == ["", ""]
     assert all(rows[p]["plant"] == "sumo" and float(rows[p]["conservation_error_veh"]) == 0 for p in rows)
-    from mixflow.experiments.sweep import _base
+    from mixflow.experiments.sweep import base_scenario
 
-    plant, model = _base(str(PAPER), 0.4), _base(str(calibrated), 0.4)
+    plant, model = base_scenario(str(PAPER), 0.4), base_scenario(str(calibrated), 0.4)
     for d in (plant, model):
         d["simulation"]["horizon_s"] = 600
         d["control"]["mpc"].update(particles=4, seed=0)

@@ -129,7 +129,7 @@ def _check_overrides(args, overrides) -> None:
     """Each ``--override`` applied to the scenario (and the controller's model) and validated now: a bad key or
     value is a usage error before any run, not a sweep of failed runs."""
     from mixflow.errors import UsageError
-    from mixflow.experiments.sweep import _base
+    from mixflow.experiments.sweep import base_scenario
     from mixflow.scenario import parse_scenario
 
     if not overrides:
@@ -138,7 +138,7 @@ def _check_overrides(args, overrides) -> None:
         if path is None:
             continue
         try:
-            data = _base(path, 1.0, overrides)
+            data = base_scenario(path, 1.0, overrides)
         except KeyError as exc:
             raise UsageError(f"--override: {exc.args[0]}") from None
         with warnings.catch_warnings():

@@ -218,7 +218,7 @@ def _kernels(groups, plant: str) -> set:
     return out
 
 
-def _base(path: str, scale: float, overrides=()) -> dict:
+def base_scenario(path: str, scale: float, overrides=()) -> dict:
     """The scenario file as a dict, its demand and initial load times ``scale`` (as ``reproduce --demand-scale``),
     then the dotted keys of ``overrides`` set (a KeyError names a bad one)."""
     from mixflow.scenario import load_scenario, scenario_to_dict
@@ -242,10 +242,10 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     from mixflow.io import atomic_path, seal_holds, sealed, write_json
     from mixflow.outdir import locked, prepare_resumable
 
-    base = _base(spec.scenario, spec.demand_scale, spec.overrides)
+    base = base_scenario(spec.scenario, spec.demand_scale, spec.overrides)
     model_base = None
     if spec.controller_model is not None:
-        model_base = _base(spec.controller_model, spec.demand_scale, spec.overrides)
+        model_base = base_scenario(spec.controller_model, spec.demand_scale, spec.overrides)
     out = Path(spec.out)
     all_cases = cases(spec, base, model_base)
     rows: dict[str, dict] = {}

@@ -8,7 +8,7 @@ import operator
 
 import numpy as np
 
-__all__ = ["spec_arg", "real_array", "integer_arg"]
+__all__ = ["spec_arg", "real_array", "integer_arg", "kind_of"]
 
 
 def spec_arg(spec, name: str = "spec"):
@@ -16,11 +16,11 @@ def spec_arg(spec, name: str = "spec"):
     from mixflow.model.spec import NetworkSpec
 
     if not isinstance(spec, NetworkSpec):
-        raise TypeError(f"{name}: expected a NetworkSpec (from mixflow.compile_spec), got {_kind(spec)}")
+        raise TypeError(f"{name}: expected a NetworkSpec (from mixflow.compile_spec), got {kind_of(spec)}")
     return spec
 
 
-def _kind(x) -> str:
+def kind_of(x) -> str:
     if x is None:
         return "None"
     if isinstance(x, np.ndarray):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixflow.model.args import _kind, integer_arg, real_array, spec_arg
+from mixflow.model.args import integer_arg, kind_of, real_array, spec_arg
 
 __all__ = [
     "spec_arg",
@@ -54,13 +54,15 @@ def state_arg(spec, state, name: str = "state"):
     from mixflow.model.state import State
 
     if not isinstance(state, State | CompactState):
-        raise TypeError(f"{name}: expected a State (from mixflow.initial_state) or a CompactState, got {_kind(state)}")
+        raise TypeError(
+            f"{name}: expected a State (from mixflow.initial_state) or a CompactState, got {kind_of(state)}"
+        )
     want = _expected_shapes(spec, isinstance(state, CompactState))
     P = None
     for field, shape in want.items():
         a = getattr(state, field)
         if not isinstance(a, np.ndarray) or a.dtype != np.float64:
-            raise TypeError(f"{name}.{field}: expected a float64 array, got {_kind(a)}")
+            raise TypeError(f"{name}.{field}: expected a float64 array, got {kind_of(a)}")
         if a.ndim != len(shape) + 1 or a.shape[1:] != shape:
             raise ValueError(
                 f"{name}.{field}: shape {a.shape} does not fit this spec ({spec.scenario.meta.name}: "
