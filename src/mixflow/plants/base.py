@@ -1,7 +1,7 @@
 """What a controller can ask of the traffic it controls: the plant interface.
 
-A *plant* is whatever the closed loop runs on -- mixflow's own model (:class:`ModelPlant`) or,
-later, a microsimulation. The loop (:func:`mixflow.loop.run_policy`) talks to it through four
+A *plant* is whatever the closed loop runs on -- mixflow's own model (:class:`ModelPlant`) or SUMO, in meso or
+micro (:class:`mixflow.plants.sumo.SumoPlant`). The loop (:func:`mixflow.loop.run_policy`) talks to it through four
 calls, as UXsim's run-in-slices loop and sym-metanet's ``F(x, u, d) -> x+`` do:
 
 * ``reset(seed=)`` starts it again from its initial state and returns the first observation;
