@@ -13,7 +13,7 @@ from pathlib import Path
 
 import mixflow.sumo_tools as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
-from mixflow.cli.common import add_executor_argument, checked_executor, scenario_arg
+from mixflow.cli.common import add_executor_argument, at_least, checked_executor, demand_factor, scenario_arg
 from mixflow.errors import install_hint
 
 __all__ = ["add_calibrate_parser", "cmd_calibrate"]
@@ -162,10 +162,8 @@ def _options(args):
     from mixflow.calibration.stats import FlagLimits
     from mixflow.errors import UsageError
 
-    if args.jobs < 1:
-        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
-    if args.first_trips is not None and args.first_trips < 1:
-        raise UsageError(f"--first-trips: must be at least 1 (got {args.first_trips})")
+    at_least(args.jobs, "--jobs")
+    at_least(args.first_trips, "--first-trips")
     if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
         raise UsageError(f"--n-cr: must be a positive number of vehicles (got {args.n_cr:g})")
     if args.run_timeout is not None and not (math.isfinite(args.run_timeout) and args.run_timeout > 0):
@@ -339,12 +337,10 @@ def _calibrate_network(args) -> int:
     scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
     hold = DEFAULT_HOLDOUT if args.holdout_scale is None else args.holdout_scale
     horizon = 900.0 if (args.quick and args.horizon is None) else args.horizon
-    if not (math.isfinite(hold) and 0.0 < hold <= 3.0):
-        raise UsageError(f"--holdout-scale: must lie in (0, 3] (got {hold:g})")
+    demand_factor(hold, "--holdout-scale")
     if horizon is not None and not (math.isfinite(horizon) and horizon >= 60):
         raise UsageError(f"--horizon: must be at least 60 s (got {horizon:g})")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    at_least(args.jobs, "--jobs")
     if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
         raise UsageError(f"--n-cr: must be a positive number of vehicles (got {args.n_cr:g})")
     out = Path(args.out)

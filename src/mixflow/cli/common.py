@@ -189,3 +189,23 @@ def check_controller_model(scenario: str, path: str) -> None:
         why = model_mismatch(compile_spec(load_scenario(scenario)), compile_spec(model))
     if why is not None:
         raise UsageError(f"{path}: --controller-model: {why}")
+
+
+def at_least(value, option: str, lo: int = 1) -> None:
+    """A UsageError unless the count ``value`` of ``option`` (``--jobs``, ``--seeds``) is at least ``lo``; None
+    (the option not given) passes."""
+    if value is not None and value < lo:
+        from mixflow.errors import UsageError
+
+        raise UsageError(f"{option}: must be at least {lo} (got {value})")
+
+
+def demand_factor(value: float, option: str) -> float:
+    """``value`` if it is a factor of the demand a study may take (in (0, 3]), else a UsageError naming ``option``."""
+    import math
+
+    if not (math.isfinite(value) and 0.0 < value <= 3.0):
+        from mixflow.errors import UsageError
+
+        raise UsageError(f"{option}: must lie in (0, 3] (got {value:g})")
+    return value

@@ -5,7 +5,14 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from mixflow.cli.common import add_executor_argument, check_controller_model, checked_executor, scenario_arg
+from mixflow.cli.common import (
+    add_executor_argument,
+    at_least,
+    check_controller_model,
+    checked_executor,
+    demand_factor,
+    scenario_arg,
+)
 from mixflow.experiments import casestudy as _casestudy
 from mixflow.experiments.casestudy import (
     READING_RUNS,
@@ -97,7 +104,6 @@ def _names(flag: str, what: str, text: str, allowed) -> tuple[str, ...]:
 
 
 def _cmd_sumo(args) -> int:
-    import math
 
     from mixflow.errors import UsageError
     from mixflow.experiments.sumo_study import SumoStudy, run_sumo_study
@@ -108,8 +114,7 @@ def _cmd_sumo(args) -> int:
     if why is not None:
         raise UsageError(why)
     scale = 1.0 if args.demand_scale is None else args.demand_scale
-    if not (math.isfinite(scale) and 0 < scale <= 3):
-        raise UsageError(f"--demand-scale: must lie in (0, 3] (got {scale:g})")
+    demand_factor(scale, "--demand-scale")
     try:
         seeds = tuple(int(x) for x in (args.seeds or "0,1").split(","))
     except ValueError:
@@ -155,8 +160,7 @@ def _cmd(args) -> int:
     from mixflow.cli.common import limits_from
     from mixflow.errors import UsageError
 
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    at_least(args.jobs, "--jobs")
     if args.plant == "sumo":
         return _cmd_sumo(args)
     for flag in ("controller_model", "demand_scale", "seeds", "policies", "route_choices", "sumo_mode", "estimator"):

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import math
 import warnings
 
 from mixflow.cli.common import (
     add_executor_argument,
     add_scenario_values,
+    at_least,
     check_controller_model,
     checked_executor,
+    demand_factor,
     policy_arg,
     scenario_arg,
     scenario_values,
@@ -84,10 +85,8 @@ def _cmd(args) -> int:
         if key in [k for k, _ in grid]:
             raise UsageError(f"--grid {key}: given twice")
         grid.append((key, tuple(toml_value(v.strip(), f"--grid {key}") for v in vals.split(","))))
-    if args.seeds < 1:
-        raise UsageError(f"--seeds: must be at least 1 (got {args.seeds})")
-    if args.jobs < 1:
-        raise UsageError(f"--jobs: must be at least 1 (got {args.jobs})")
+    at_least(args.seeds, "--seeds")
+    at_least(args.jobs, "--jobs")
     ex = checked_executor(args)
     if args.sumo_mode is not None and args.plant != "sumo":
         raise UsageError("--sumo-mode: only with --plant sumo")
@@ -98,8 +97,7 @@ def _cmd(args) -> int:
         if why is not None:
             raise UsageError(why)
     load_scenario(args.scenario)  # a bad base scenario fails now, with its one-line message
-    if not (math.isfinite(args.demand_scale) and 0 < args.demand_scale <= 3):
-        raise UsageError(f"--demand-scale: must lie in (0, 3] (got {args.demand_scale:g})")
+    demand_factor(args.demand_scale, "--demand-scale")
     if args.controller_model is not None:
         check_controller_model(args.scenario, args.controller_model)
     overrides = tuple(scenario_values(args))
