@@ -116,21 +116,13 @@ def _finished(path: Path, fp: str) -> dict | None:
 
 def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, fp: str) -> dict:
     """Worker: one NGNC run of the SUMO plant with measurements, written to ``folder/NAME.json``."""
+    from mixflow.experiments.worker import RunRequest, execute
     from mixflow.io import write_json
-    from mixflow.loop import run_policy
-    from mixflow.model.spec import compile_spec
-    from mixflow.plants.sumo import SumoPlant
-    from mixflow.scenario import parse_scenario
 
     path = folder / f"{name}.json"
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        spec = compile_spec(parse_scenario(data))
-    with SumoPlant(spec, mode=mode, seed=seed, measure=True, timeout_s=3600.0) as plant:
-        res = run_policy(spec, "ngnc", plant=plant, progress=False)
-        m = plant.measurements()
-        st = plant.stats()["sumo"]
+    run = execute(RunRequest(data, "ngnc", plant_kind="sumo", seed=seed, mode=mode, measure=True))
+    res, spec, m, st = run.result, run.spec, run.measurements, run.sumo
     out = {
         "name": name,
         "fingerprint": fp,

@@ -117,27 +117,21 @@ def _worker_init(queue) -> None:
 
 
 def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
-    """Worker: simulate one run, write its files atomically under OUT/runs/KEY, return its summary."""
-    from mixflow.control.factory import make_policy
+    """Worker: simulate one run (:func:`mixflow.experiments.worker.execute`), write its files atomically under
+    OUT/runs/KEY, return its summary."""
     from mixflow.experiments.runs import RunStore
-    from mixflow.loop import run_policy
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import parse_scenario
+    from mixflow.experiments.worker import RunRequest, execute
 
     d = json.loads(json.dumps(data))
     mu_key = "logit_mu_per_s" if "logit_mu_per_s" in d["behaviour"] else "logit_mu_per_min"
     d["behaviour"][mu_key] = run.mu  # the paper's mu values, in the scenario's unit
     d["behaviour"]["compliance"] = run.eps
-    spec = compile_spec(parse_scenario(d, source=f"{run.name} scenario"))
-    policy = make_policy(spec, run.policy)
-    if hasattr(policy, "parallel"):
-        policy.parallel = False  # one thread per worker: runs in parallel use the cores
 
     def on_step(k, n):
         if _PROGRESS is not None:
             _PROGRESS.put((key, k, n))
 
-    res = run_policy(spec, policy, progress=False, on_step=on_step)
+    res = execute(RunRequest(d, run.policy), on_step=on_step).result
     summary = {**res.summary(), "run": run.name}
     return RunStore(out).save(key, summary, fingerprint, records=res.records, controls=res.controls, guided=res.guided)
 

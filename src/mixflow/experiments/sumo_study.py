@@ -79,12 +79,9 @@ def _data(path: str, scale: float, horizon_s: float | None, study: SumoStudy) ->
 
 
 def _spec(data: dict, source: str):
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import parse_scenario
+    from mixflow.experiments.worker import compile_quietly
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return compile_spec(parse_scenario(json.loads(json.dumps(data)), source=source))
+    return compile_quietly(data, source)
 
 
 def _fp(*, plant: dict, model: dict, **inputs) -> str:
@@ -120,31 +117,20 @@ def run_name(policy: str, route_choice: str | None, seed: int | None) -> str:
 def _one(
     plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, out: str, fp: str, name: str
 ):
-    """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None)."""
-    from mixflow.control.estimation import make_estimator
-    from mixflow.control.factory import make_policy
+    """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None), through
+    :func:`mixflow.experiments.worker.execute`."""
     from mixflow.experiments.runs import RunStore
-    from mixflow.loop import run_policy
-    from mixflow.plants.sumo import SumoPlant
+    from mixflow.experiments.worker import RunRequest, execute
 
     t0 = time.perf_counter()
-    spec = _spec(plant_data, "the plant's scenario")
-    mpc = policy_name in ("cgc", "ncgc")
     # the MPC's settings, its swarm's seed among them, are the plant scenario's [control.mpc]
     # (mixflow.control.factory): every run's swarm draws the same numbers, the seeds vary SUMO
-    model = _spec(model_data, "the controller's model")
     if seed is None:  # the model plant: the controller's model as the plant
-        policy = make_policy(model, policy_name)
-        if hasattr(policy, "parallel"):
-            policy.parallel = False
-        res = run_policy(model, policy, progress=False)
+        req = RunRequest(model_data, policy_name)
     else:
-        est = make_estimator(study["estimator"]) if mpc else None
-        policy = make_policy(spec, policy_name, model=model, estimator=est)
-        if hasattr(policy, "parallel"):
-            policy.parallel = False
-        with SumoPlant(spec, mode=study["mode"], seed=seed, timeout_s=3600.0) as plant:
-            res = run_policy(spec, policy, plant=plant, progress=False)
+        req = RunRequest(plant_data, policy_name, model_data, "sumo", seed, study["mode"], estimator=study["estimator"])
+    run = execute(req)
+    res, spec = run.result, run.spec
     summary = res.summary()
     summary["expressway_density_veh_km"] = _densities(spec, res.records)
     summary["run"] = name

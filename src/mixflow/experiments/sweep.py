@@ -164,33 +164,9 @@ def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant:
     try:
         if "__error__" in data:
             raise ValueError(data["__error__"])
-        from mixflow.loop import run_policy
-        from mixflow.model.spec import compile_spec
-        from mixflow.scenario import parse_scenario
+        from mixflow.experiments.worker import RunRequest, execute
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            spec = compile_spec(parse_scenario(data, source="the plant's scenario"))
-            model = None
-            if model_data is not None:
-                model = compile_spec(parse_scenario(model_data, source="the controller's scenario"))
-        from mixflow.control.factory import make_policy
-
-        est = None
-        if plant == "sumo" and policy in ("cgc", "ncgc"):
-            from mixflow.control.estimation import make_estimator
-
-            est = make_estimator("measured")
-        pol = make_policy(spec, policy, model=model, estimator=est)
-        if hasattr(pol, "parallel"):
-            pol.parallel = False  # one thread per run: runs in parallel use the cores
-        if plant == "sumo":
-            from mixflow.plants.sumo import SumoPlant
-
-            with SumoPlant(spec, mode=mode, seed=seed) as p:
-                res = run_policy(spec, pol, plant=p, progress=False)
-        else:
-            res = run_policy(spec, pol, progress=False)
+        res = execute(RunRequest(data, policy, model_data, plant, seed, mode)).result
         s = res.summary()
         arrays = {"records": res.records, "controls": res.controls}
         row["tts_veh_h"] = float(s["tts_veh_h"])
