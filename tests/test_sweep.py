@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -354,19 +357,32 @@ def test_override_sets_a_key_in_every_run_before_the_grid(tmp_path, capsys):
     path = _toml(tmp_path / "s.toml", two_regions())
     out = tmp_path / "sw"
     argv = ["sweep", str(path), "--policy", "perimeter", "--override", "behaviour.compliance=0.25"]
-    argv += ["--override", "regions.*.critical_accumulation_veh*=0.8", "--grid", "demand.scale=1.2"]
+    argv += ["--override", "regions.*.critical_accumulation_veh*=0.5", "--grid", "demand.scale=1.2"]
     assert main(argv + ["--out", str(out)]) == 0, capsys.readouterr().err
     (row,) = _rows(out / "runs.csv")
     d = two_regions()
     d["behaviour"]["compliance"] = 0.25
     for r in d["regions"]:
-        r["critical_accumulation_veh"] *= 0.8
+        r["critical_accumulation_veh"] *= 0.5  # the PI controller's set-point low enough that it acts
     scale_demand(d, 1.2)
     spec = compile_spec(parse_scenario(d))
-    direct = run_policy(spec, "perimeter", progress=False).summary()
+    res = run_policy(spec, "perimeter", progress=False)
+    direct = res.summary()
     assert float(row["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
     plain = run_policy(compile_spec(parse_scenario(two_regions())), "perimeter", progress=False).summary()
     assert direct["tts_veh_h"] != pytest.approx(plain["tts_veh_h"], rel=1e-6)  # the overrides made a difference
+    # scripts/sweep_controls.py explains the row from the sweep's records: the rates the direct run applied
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sweep_controls.py"
+    r = subprocess.run([sys.executable, str(script), str(out), "--scenario", str(path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    (line,) = r.stdout.splitlines()
+    got = json.loads(line)
+    u = res.controls[:, spec.control_slices()["perimeter"]]
+    for i, b in enumerate(spec.boundary_labels):
+        assert got["mean_rate"][b] == pytest.approx(round(float(u[:, i].mean()), 3), abs=1e-12)
+        assert got["share_below_0.9"][b] == pytest.approx(round(float((u[:, i] < 0.9).mean()), 3), abs=1e-12)
+    assert got["demand.scale"] == "1.2" and got["policy"] == "perimeter"
+    assert any(v < 1.0 for v in got["mean_rate"].values())  # the PI controller acted: the check could fail
 
 
 def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):
