@@ -142,6 +142,16 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     rc = main(argv)
     assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
     assert "runs/fit-x9.json" in _manifest(out)["files"]
+    # two SUMO seeds per held-out scale: one run more (the first kept), each held-out run compared, the worst
+    # per region and expressway, and the first one's comparison at the top as before
+    assert main([*argv, "--holdout-seeds", "2"]) == 0
+    assert capsys.readouterr().out.count("done before, kept") == 2
+    two = json.loads((out / "model_vs_sumo.json").read_text())
+    assert [(h["scale"], h["seed"]) for h in two["held_out"]] == [(0.4, 1001), (0.4, 1002)]
+    assert two["nrmse"] == two["held_out"][0]["nrmse"] == cmp["nrmse"] and two["holdout"]["seed"] == 1001
+    assert two["held_out"][0]["mean_sumo"] != two["held_out"][1]["mean_sumo"]  # another SUMO seed, another run
+    assert two["nrmse_worst"] == {n: max(h["nrmse"][n] for h in two["held_out"]) for n in cmp["nrmse"]}
+    assert (out / "runs" / "holdout-x0.4-s1002.json").exists()
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:

@@ -27,9 +27,11 @@ SUMO plant at several demand scales:
   ``min_legs`` ended legs keeps the scenario's value (and says so).
 * n_max, c_max, the expressways and the behaviour stay as the scenario has them.
 
-The calibrated scenario is then checked on a **held-out** NGNC demand (another scale and seed): the
-model (calibrated, and the scenario as it was) against SUMO, as the NRMSE of each region's accumulation
-and each expressway's vehicles (RMSE over the run / SUMO's mean), in ``model_vs_sumo.json``.
+The calibrated scenario is then checked on **held-out** NGNC runs (other scales and seeds: each of
+``holdout_scales`` with ``holdout_seeds`` SUMO seeds from seed + 1000): the model (calibrated, and the scenario
+as it was) against SUMO, as the NRMSE of each region's accumulation and each expressway's vehicles (RMSE over
+the run / SUMO's mean), in ``model_vs_sumo.json``: every held-out run under ``held_out``, the worst per region
+and expressway under ``nrmse_worst``, and the first held-out run's at the top (the one the figure draws).
 
 Every run is written to ``runs/NAME.json`` atomically with a fingerprint of its inputs; a rerun with the
 same ``out`` skips the finished ones. The folder ends with ``manifest.json``, written last: every file it
@@ -65,7 +67,8 @@ class PlantCalibrationOptions:
     scenario: Path
     out: Path
     scales: tuple[float, ...] = DEFAULT_SCALES
-    holdout_scale: float = DEFAULT_HOLDOUT
+    holdout_scales: tuple[float, ...] = (DEFAULT_HOLDOUT,)
+    holdout_seeds: int = 1  # held-out runs per scale, SUMO seeds seed + 1000 ..
     seed: int = 0
     mode: str = "meso"
     jobs: int = 2
@@ -273,6 +276,23 @@ def _compare(sumo: dict, model: dict, regions: list[str], exps: list[str]) -> di
     return out
 
 
+def _held_out(held: dict, model_cal: dict, model_raw: dict, regions: list[str], exps: list[str]) -> dict:
+    """One held-out run against the model, calibrated and as it was: NRMSE, SUMO's means and the TTS."""
+    return {
+        "nrmse": _compare(held, model_cal, regions, exps),
+        "nrmse_uncalibrated": _compare(held, model_raw, regions, exps),
+        "mean_sumo": {
+            **{n: float(np.mean(np.asarray(held["region_acc"])[:, i])) for i, n in enumerate(regions)},
+            **{n: float(np.mean(np.asarray(held["exp_acc"])[:, i])) for i, n in enumerate(exps)},
+        },
+        "tts_veh_h": {
+            "sumo": float(np.sum(held["tts_veh_s"]) / 3600.0),
+            "model_calibrated": float(np.sum(model_cal["tts_veh_s"]) / 3600.0),
+            "model_uncalibrated": float(np.sum(model_raw["tts_veh_s"]) / 3600.0),
+        },
+    }
+
+
 def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None] = print) -> dict:
     """Run the fitting and held-out SUMO runs, fit, write ``calibration.json``, the calibrated scenario,
     ``model_vs_sumo.json`` and the figures under ``opts.out``; return the calibration dict."""
@@ -291,15 +311,22 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
         (f"fit-x{s:g}", scale_demand_and_initial(base, s, opts.horizon_s), opts.seed + i)
         for i, s in enumerate(opts.scales)
     ]
-    hold = (f"holdout-x{opts.holdout_scale:g}", scale_demand_and_initial(base, opts.holdout_scale, opts.horizon_s))
-    jobs.append((hold[0], hold[1], opts.seed + 1000))
+    held_jobs = [  # (name, scenario, SUMO seed, scale); the first seed's name as before: its run is reused
+        (f"holdout-x{s:g}" + (f"-s{opts.seed + 1000 + j}" if j else ""),
+         scale_demand_and_initial(base, s, opts.horizon_s), opts.seed + 1000 + j, s)
+        for s in opts.holdout_scales
+        for j in range(opts.holdout_seeds)
+    ]  # fmt: skip
+    jobs += [j[:3] for j in held_jobs]
     for name in (*_OUTPUTS, "calibrated.toml", "manifest.json"):  # none of an earlier run's may stay behind
         (out / name).unlink(missing_ok=True)
     mark_incomplete(out, "mixflow calibrate --network")
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
-        f"x {opts.holdout_scale:g} held out")  # fmt: skip
+        f"x {', '.join(f'{s:g}' for s in opts.holdout_scales)} held out"
+        f"{f' ({opts.holdout_seeds} seeds each)' if opts.holdout_seeds > 1 else ''}")  # fmt: skip
     results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log, opts.executor)
-    fit_runs, held = results[:-1], results[-1]
+    n_fit = len(opts.scales)
+    fit_runs, held_runs = results[:n_fit], results[n_fit:]
     fit = _fit(base, fit_runs, opts)
     points = fit.pop("points")
     cal_data = _calibrated(base, fit)
@@ -316,23 +343,21 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     )
     load_check = _check_scenario(cal_data)
     write_text(target, header + tomli_w.dumps(cal_data))
-    model_cal, regions, exps = _model_series(scale_demand_and_initial(cal_data, opts.holdout_scale, opts.horizon_s))
-    model_raw, _, _ = _model_series(hold[1])
+    models = {}  # per held-out scale: the model's series, calibrated and as it was (the same for every seed)
+    for s in opts.holdout_scales:
+        cal_s, regions, exps = _model_series(scale_demand_and_initial(cal_data, s, opts.horizon_s))
+        models[s] = (cal_s, _model_series(scale_demand_and_initial(base, s, opts.horizon_s))[0])
+    each = [_held_out(h, *models[j[3]], regions, exps) | {"scale": j[3], "seed": j[2]}
+            for h, j in zip(held_runs, held_jobs, strict=True)]  # fmt: skip
+    first = each[0]
     comparison = {
-        "holdout": {"scale": opts.holdout_scale, "seed": opts.seed + 1000, "mode": opts.mode},
-        "nrmse": _compare(held, model_cal, regions, exps),
-        "nrmse_uncalibrated": _compare(held, model_raw, regions, exps),
-        "mean_sumo": {
-            **{n: float(np.mean(np.asarray(held["region_acc"])[:, i])) for i, n in enumerate(regions)},
-            **{n: float(np.mean(np.asarray(held["exp_acc"])[:, i])) for i, n in enumerate(exps)},
-        },
-        "tts_veh_h": {
-            "sumo": float(np.sum(held["tts_veh_s"]) / 3600.0),
-            "model_calibrated": float(np.sum(model_cal["tts_veh_s"]) / 3600.0),
-            "model_uncalibrated": float(np.sum(model_raw["tts_veh_s"]) / 3600.0),
-        },
+        "holdout": {"scale": first["scale"], "seed": first["seed"], "mode": opts.mode},
+        **{k: v for k, v in first.items() if k not in ("scale", "seed")},
+        "held_out": each,
+        "nrmse_worst": {n: max(e["nrmse"][n] for e in each) for n in first["nrmse"]},
     }
     write_json(out / "model_vs_sumo.json", comparison)
+    held, (model_cal, model_raw) = held_runs[0], models[held_jobs[0][3]]
     cal = {
         "scenario": str(opts.scenario),
         "mode": opts.mode,

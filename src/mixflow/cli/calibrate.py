@@ -13,7 +13,7 @@ from pathlib import Path
 
 import mixflow.sumo_tools as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
-from mixflow.cli.common import add_executor_argument, at_least, checked_executor, demand_factor, scenario_arg
+from mixflow.cli.common import add_executor_argument, at_least, checked_executor, scenario_arg
 from mixflow.errors import install_hint
 
 __all__ = ["add_calibrate_parser", "cmd_calibrate"]
@@ -55,10 +55,16 @@ def add_calibrate_parser(sub) -> None:
     )
     p.add_argument(
         "--holdout-scale",
-        type=float,
         default=None,
-        metavar="X",
-        help="with --network: demand scale of the held-out run (default: 0.4)",
+        metavar="X,X,...",
+        help="with --network: demand scales of the held-out runs (default: 0.4)",
+    )
+    p.add_argument(
+        "--holdout-seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --network: held-out runs per scale, SUMO seeds SEED+1000 .. SEED+1000+N-1 (default 1)",
     )
     p.add_argument(
         "--horizon",
@@ -239,6 +245,7 @@ def cmd_calibrate(args) -> int:
     for flag, val in (
         ("--scales", args.scales),
         ("--holdout-scale", args.holdout_scale),
+        ("--holdout-seeds", args.holdout_seeds),
         ("--horizon", args.horizon),
         ("--sumo-mode", args.sumo_mode),
         ("--free-shape", args.free_shape or None),
@@ -335,9 +342,9 @@ def _calibrate_network(args) -> int:
     load_scenario(args.network)  # a bad scenario fails now, with its one-line message
     # --quick: the same runs, 15 minutes long (the initial load makes the regions congest at once)
     scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
-    hold = DEFAULT_HOLDOUT if args.holdout_scale is None else args.holdout_scale
+    hold = (DEFAULT_HOLDOUT,) if args.holdout_scale is None else _scales(args.holdout_scale, "--holdout-scale")
     horizon = 900.0 if (args.quick and args.horizon is None) else args.horizon
-    demand_factor(hold, "--holdout-scale")
+    at_least(args.holdout_seeds, "--holdout-seeds")
     if horizon is not None and not (math.isfinite(horizon) and horizon >= 60):
         raise UsageError(f"--horizon: must be at least 60 s (got {horizon:g})")
     at_least(args.jobs, "--jobs")
@@ -352,7 +359,8 @@ def _calibrate_network(args) -> int:
         scenario=Path(args.network),
         out=out.resolve(),
         scales=scales,
-        holdout_scale=hold,
+        holdout_scales=hold,
+        holdout_seeds=args.holdout_seeds or 1,
         seed=args.seed,
         mode=args.sumo_mode or "meso",
         jobs=args.jobs,
@@ -380,9 +388,14 @@ def _calibrate_network(args) -> int:
             f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
             f"{f['production_peak_accumulation_veh']:.0f} veh), R2 {f['r2']:.2f}"
         )
-    print(f"held-out NGNC run (demand x {hold:g}): NRMSE of the model against SUMO, calibrated (as the scenario was)")
-    for k, v in cmp["nrmse"].items():
-        print(f"  {k}: {100 * v:.1f}% ({100 * cmp['nrmse_uncalibrated'][k]:.1f}%)")
+    for h in cmp["held_out"]:
+        print(f"held-out NGNC run (demand x {h['scale']:g}, SUMO seed {h['seed']}): NRMSE of the model against SUMO, "
+              "calibrated (as the scenario was)")  # fmt: skip
+        for k, v in h["nrmse"].items():
+            print(f"  {k}: {100 * v:.1f}% ({100 * h['nrmse_uncalibrated'][k]:.1f}%)")
+    if len(cmp["held_out"]) > 1:
+        worst = ", ".join(f"{k} {100 * v:.1f}%" for k, v in cmp["nrmse_worst"].items())
+        print(f"worst over the {len(cmp['held_out'])} held-out runs: {worst}")
     shown = args.write_as if args.write_as is not None else f"{args.out.rstrip('/')}/calibrated.toml"
     print(f"wrote {shown} and {args.out.rstrip('/')}/: calibration.json, model_vs_sumo.json, mfd_fit.png, "
           f"model_vs_sumo.png, runs/ ({len(cal['runs'])} runs), manifest.json")  # fmt: skip
