@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mixflow.model import equations as eq
-from mixflow.model.reference import route_travel_times
+from mixflow.model.travel_times import route_travel_times
 
 
 def test_sending_eq1_2():

@@ -156,8 +156,7 @@ def netconvert(
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     except BaseException:  # the timeout or an interrupt: end the child, leave nothing half-written
-        proc.kill()
-        proc.wait()
+        _kill(proc)
         tmp.unlink(missing_ok=True)
         raise
     text = out.decode("utf-8", "replace")

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mixflow import procs
+from mixflow.experiments.worker import compile_quietly
 from mixflow.plants.route_times import ROUTE_CHOICES  # [plant.sumo] route_choice
 
 __all__ = ["ROUTE_CHOICES", "SUMO_POLICIES", "SumoStudy", "run_sumo_study", "strongest_baseline", "sumo_tables"]
@@ -76,12 +77,6 @@ def _data(path: str, scale: float, horizon_s: float | None, study: SumoStudy) ->
     if study.iterations is not None:
         d["control"]["mpc"]["iterations"] = study.iterations
     return d
-
-
-def _spec(data: dict, source: str):
-    from mixflow.experiments.worker import compile_quietly
-
-    return compile_quietly(data, source)
 
 
 def _fp(*, plant: dict, model: dict, **inputs) -> str:
@@ -159,8 +154,8 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
     store = RunStore(out)
     plant_data = _data(study.scenario, study.demand_scale, study.horizon_s, study)
     model_data = _data(study.controller_model or study.scenario, study.demand_scale, study.horizon_s, study)
-    _spec(plant_data, study.scenario)
-    _spec(model_data, study.controller_model or study.scenario)
+    compile_quietly(plant_data, study.scenario)
+    compile_quietly(model_data, study.controller_model or study.scenario)
     variants = plant_variants(plant_data, study)
     sd = asdict(study)
     todo, summaries = [], {}
@@ -387,7 +382,7 @@ def _figure(out: Path, study: SumoStudy, plant_data: dict, rc: str) -> None:
     from mixflow.model.records import record_layout
     from mixflow.plotting import pyplot, save_figure
 
-    spec = _spec(plant_data, study.scenario)
+    spec = compile_quietly(plant_data, study.scenario)
     g = record_layout(spec)[0]
     names = list(spec.region_names) + list(spec.expressway_names)
     plt = pyplot()

@@ -22,13 +22,13 @@ from __future__ import annotations
 import numpy as np
 
 from mixflow.model import equations as eq
-from mixflow.model.flows import incidence, route_times, state_flows
+from mixflow.model.flows import incidence, state_flows
 from mixflow.model.records import record_layout
 from mixflow.model.spec import LEG_END_BOUNDARY, LEG_END_ONRAMP, NetworkSpec
 from mixflow.model.state import State
 from mixflow.model.travel_times import route_travel_times
 
-__all__ = ["step", "rollout", "route_travel_times", "route_times"]
+__all__ = ["step", "rollout"]
 
 
 def route_demand(spec: NetworkSpec, T, ctrl, dem_k, mu, eps):

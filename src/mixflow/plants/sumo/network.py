@@ -51,6 +51,7 @@ import math
 from collections import deque
 from pathlib import Path
 
+from mixflow.model.topology import region_neighbours
 from mixflow.plants.sumo.layout import (
     LANE_WIDTH_M,
     Carriageway,
@@ -88,8 +89,6 @@ def _fail(source: str, field_: str, problem: str):
 def _place(sc: Scenario, source: str):
     """Column of each region, its western neighbour (parent), eastern neighbours (children), and the
     regions in breadth-first order (part by part)."""
-    from mixflow.model.topology import region_neighbours
-
     names = [r.name for r in sc.regions]
     adj = region_neighbours(sc)
     column: dict[str, int] = {}
