@@ -4,7 +4,7 @@
 
 For every run of the sweep folder (its ``runs.csv``; with ``--policy``, that policy's only) prints one JSON
 line: the run's settings and TTS, each gate's and meter's mean rate over the run and the share of the control
-steps it spent below 0.9, from ``runs/FINGERPRINT.npz`` (the controls the run applied): nothing is run again.
+steps it spent below 0.9, from ``runs/FINGERPRINT/records.npz`` (the controls the run applied): nothing is run again.
 ``--scenario`` is the sweep's scenario (the plant's), which names the controls.
 """
 
@@ -43,7 +43,7 @@ def main() -> int:
     for r in rows:
         if (args.policy and r["policy"] != args.policy) or r.get("error"):
             continue
-        with np.load(folder / "runs" / f"{r['fingerprint']}.npz") as z:
+        with np.load(folder / "runs" / r["fingerprint"] / "records.npz") as z:
             controls = z["controls"]
         rates = controls[:, sl["perimeter"].start : sl["metering"].stop]
         settings = {k: v for k, v in r.items() if ("." in k or ":" in k) and k not in fixed}

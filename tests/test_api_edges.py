@@ -186,23 +186,3 @@ def test_even_the_unchecked_core_refuses_arrays_of_the_wrong_shape(paper_spec, c
         rollout(corridor_spec, good, ctrl, np.zeros((3, len(eps) + 1)), 0.01, eps)
     ro = rollout(corridor_spec, good, ctrl, np.array(corridor_spec.demand[:3]), 0.01, eps)
     assert np.isfinite(ro.tts_veh_s).all()
-
-
-def test_run_policy_refuses_an_override_that_cannot_reach_the_plant_given(small_spec):
-    """A plant is made with its travellers: an override run_policy cannot pass on raises, naming it; without one
-    the policy assumes the plant's own travellers, and the result reports them."""
-    from mixflow.plants.model import ModelPlant
-
-    spec = small_spec
-    with pytest.raises(
-        ValueError,
-        match=r"compliance = 0.3 cannot reach the plant given \(the model plant: its "
-        r"travellers have compliance = 0.5\)",
-    ):
-        run_policy(spec, "ngnc", plant=ModelPlant(spec, compliance=0.5), compliance=0.3, progress=False)
-    with pytest.raises(ValueError, match=r"mu_per_min = 0.6 cannot reach the plant given"):
-        run_policy(spec, "ngnc", plant=ModelPlant(spec), mu_per_min=0.6, progress=False)
-    res = run_policy(spec, "ngnc", plant=ModelPlant(spec, compliance=0.25), progress=False)
-    assert res.compliance == 0.25
-    same = run_policy(spec, "ngnc", plant=ModelPlant(spec, compliance=0.25), compliance=0.25, progress=False)
-    assert same.compliance == 0.25

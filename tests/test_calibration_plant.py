@@ -129,9 +129,8 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     for f in ("mfd_fit.png", "model_vs_sumo.png"):
         assert (out / f).stat().st_size > 0
     man = _manifest(out)  # every file, the runs' too, and the command
-    assert {"runs/fit-x0.45.json", "runs/holdout-x0.4.json", "calibration.json", "model_vs_sumo.json"} <= set(
-        man["files"]
-    )
+    runs = {f"runs/{n}/{f}" for n in ("fit-x0.45", "holdout-x0.4") for f in ("summary.json", "records.npz")}
+    assert runs | {"calibration.json", "model_vs_sumo.json"} <= set(man["files"])
     assert man["command"] == "mixflow " + " ".join(argv) and man["runs"] == ["fit-x0.45", "holdout-x0.4"]
     (line,) = [x for x in cap.out.splitlines() if x.startswith("wrote ")]  # wrote DIR/calibrated.toml and DIR/: ...
     named = line.split(f"{out}/: ", 1)[1].split(", ")
@@ -139,6 +138,13 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     assert {p.name for p in out.iterdir() if p.is_file()} - {"calibrated.toml"} <= set(named)
     assert "runs/ (2 runs)" in named
     (out / "runs" / "fit-x9.json").write_text("{}")  # a file the folder holds now: the rerun lists it
+    # the run store keeps every series the fit and the comparison read: the held-out run's accumulations are
+    # what model_vs_sumo.json's SUMO means were computed from
+    from mixflow.experiments.runs import RunStore
+
+    held = RunStore(out).arrays("holdout-x0.4")
+    assert held["region_acc"].shape == (held["records"].shape[0], 2) and held["leg_acc"].shape[0] > 0
+    assert cmp["mean_sumo"]["SR1"] == pytest.approx(float(held["region_acc"][:, 0].mean()))
     rc = main(argv)
     assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
     assert "runs/fit-x9.json" in _manifest(out)["files"]
@@ -151,7 +157,7 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     assert two["nrmse"] == two["held_out"][0]["nrmse"] == cmp["nrmse"] and two["holdout"]["seed"] == 1001
     assert two["held_out"][0]["mean_sumo"] != two["held_out"][1]["mean_sumo"]  # another SUMO seed, another run
     assert two["nrmse_worst"] == {n: max(h["nrmse"][n] for h in two["held_out"]) for n in cmp["nrmse"]}
-    assert (out / "runs" / "holdout-x0.4-s1002.json").exists()
+    assert (out / "runs" / "holdout-x0.4-s1002" / "summary.json").exists()
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:

@@ -74,14 +74,16 @@ def _check_manifest_and_line(out, stdout, argv):
     assert set(man["files"]) | {"manifest.json"} == _listing(out)
     assert all(man["files"][f] == (out / f).stat().st_size for f in man["files"])
     assert man["command"] == "mixflow " + " ".join(argv) and man["complete"] is True and "mixflow" in man
-    assert {f for f in man["files"] if f.startswith("runs/")} == {f"runs/{p.name}" for p in (out / "runs").iterdir()}
+    assert {f for f in man["files"] if f.startswith("runs/")} == {
+        p.relative_to(out).as_posix() for p in (out / "runs").rglob("*") if p.is_file()
+    }
     (line,) = [x for x in stdout.splitlines() if x.startswith("sweep: ") and " wrote " in x]
     named = line.split(f"wrote {out}/: ", 1)[1].split(", ")
     top = {p.name for p in out.iterdir() if p.is_file()}
     assert top <= set(named) and named[-1] == "manifest.json"
-    records = sorted((out / "runs").glob("*.json"))
+    records = sorted((out / "runs").glob("*/summary.json"))
     series = [p for p in records if not json.loads(p.read_text())["error"]]  # every run that ran keeps its series
-    assert sorted((out / "runs").glob("*.npz")) == [p.with_suffix(".npz") for p in series]
+    assert sorted((out / "runs").glob("*/records.npz")) == [p.with_name("records.npz") for p in series]
     assert f"runs/ ({len(records)} run records; {len(series)} with time series)" in named
     assert not (out / "INCOMPLETE").exists()
 
@@ -117,22 +119,22 @@ def test_sweep_runs_every_combination_resumes_and_records_failures(tmp_path, cap
     log = capsys.readouterr().out
     assert "4 finished before, 0 to do" in log
     _check_manifest_and_line(out, log, argv)
-    (out / "runs" / f"{rows[2]['fingerprint']}.json").unlink()
+    (out / "runs" / rows[2]["fingerprint"] / "summary.json").unlink()
     assert main(argv) == 0
     log = capsys.readouterr().out
     assert "3 finished before, 1 to do" in log
     _check_manifest_and_line(out, log, argv)
     again = _rows(out / "runs.csv")
     assert again[2]["tts_veh_h"] == rows[2]["tts_veh_h"]
-    assert json.loads((out / "runs" / f"{rows[2]['fingerprint']}.json").read_text())["error"] == ""
+    assert json.loads((out / "runs" / rows[2]["fingerprint"] / "summary.json").read_text())["error"] == ""
     # another sweep into the same folder: the earlier one's figures go (its run records stay, to resume it)
     one = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,0.9", "--out", str(out)]
     monkeypatch.setattr("sys.argv", ["mixflow", *one])
     assert main(one) == 0
     _check_manifest_and_line(out, capsys.readouterr().out, one)
     assert not (out / "sweep_behaviour_compliance.png").exists() and len(_rows(out / "runs.csv")) == 2
-    assert len(list((out / "runs").glob("*.json"))) == 6
-    with np.load(out / "runs" / f"{rows[0]['fingerprint']}.npz") as z:  # a row's run, to plot without rerunning
+    assert len(list((out / "runs").glob("*/summary.json"))) == 6
+    with np.load(out / "runs" / rows[0]["fingerprint"] / "records.npz") as z:  # a row's run, to plot without rerunning
         rec = z["records"]
     tts_col = record_layout(compile_spec(parse_scenario(d)))[1].index("tts_veh_s")
     assert rec[:, tts_col].sum() / 3600.0 == pytest.approx(direct["tts_veh_h"], rel=1e-9)
@@ -238,11 +240,11 @@ def test_a_killed_sweep_rerun_finishes_only_what_is_missing(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     t0 = time.time()
-    while time.time() - t0 < 120 and len(list((out / "runs").glob("*.json"))) < 2:
+    while time.time() - t0 < 120 and len(list((out / "runs").glob("*/summary.json"))) < 2:
         time.sleep(0.05)
     os.killpg(p.pid, signal.SIGKILL)
     p.wait(timeout=30)
-    done = len(list((out / "runs").glob("*.json")))
+    done = len(list((out / "runs").glob("*/summary.json")))
     assert 2 <= done < 6
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
@@ -412,7 +414,7 @@ def test_sweep_on_sumo_with_the_calibrated_controller_model(tmp_path, capsys):
         d["control"]["mpc"].update(particles=4, seed=0)
     for r in model["regions"]:
         r["critical_accumulation_veh"] *= 0.85
-    direct, _ = run_case(plant, model, "cgc", 0, "sumo", "meso")
+    direct = run_case(plant, model, "cgc", 0, "sumo", "meso").summary
     assert direct["error"] == "" and float(rows["cgc"]["tts_veh_h"]) == pytest.approx(direct["tts_veh_h"], rel=1e-12)
 
 
@@ -454,7 +456,7 @@ def test_a_dask_worker_killed_mid_sweep_loses_and_duplicates_nothing(tmp_path):
     assert killed, "no worker was killed"
     assert len(rows) == len(scales) and [r["error"] for r in rows] == [""] * len(scales)
     assert len({r["fingerprint"] for r in rows}) == len(scales)
-    assert len(list((tmp_path / "d" / "runs").glob("*.json"))) == len(scales)
+    assert len(list((tmp_path / "d" / "runs").glob("*/summary.json"))) == len(scales)
     csv_rows = _rows(tmp_path / "d" / "runs.csv")
     assert [float(r["demand.scale"]) for r in csv_rows] == list(scales)
     base = scenario_to_dict(load_scenario(PAPER))
@@ -633,7 +635,7 @@ def test_an_edited_row_is_a_run_to_do_again(tmp_path, capsys):
     argv = ["sweep", str(PAPER), "--policy", "ngnc", "--grid", "demand.scale=0.8,1.0", "--jobs", "1", "--out", str(out)]
     assert main(argv) == 0
     rows = {x["fingerprint"]: x for x in _rows(out / "runs.csv")}
-    f = sorted((out / "runs").glob("*.json"))[0]
+    f = sorted((out / "runs").glob("*/summary.json"))[0]
     row = json.loads(f.read_text())
     row["tts_veh_h"] *= 2
     f.write_text(json.dumps(row))

@@ -9,9 +9,10 @@ runs and ``--network``) all submit their runs through :func:`open_executor`, so 
 * ``dask``: a local ``dask.distributed`` cluster of ``jobs`` single-threaded worker processes, closed on the
   way out (the optional extra ``distributed``).
 * ``tcp://HOST:PORT``: the workers of an existing Dask scheduler (``dask scheduler`` / ``dask worker``); they
-  need mixflow installed, and for reproduce and calibrate, whose workers write their run folders, the output
-  folder at the same path (a shared disk). SUMO runs start a child process: start such workers with
-  ``DASK_DISTRIBUTED__WORKER__DAEMON=False``, as the local cluster does.
+  need mixflow installed, and for the grid calibration, whose workers write SUMO's outputs into their run
+  folders, the output folder at the same path (a shared disk; the other studies' workers send their runs
+  back). SUMO runs start a child process: start such workers with ``DASK_DISTRIBUTED__WORKER__DAEMON=False``,
+  as the local cluster does.
 
 On Dask a worker that dies has its runs recomputed on another (up to Dask's ``allowed-failures``); on the
 process pool a dying worker ends the study, and the same command run again finishes what is missing.

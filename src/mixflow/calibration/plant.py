@@ -33,15 +33,14 @@ as it was) against SUMO, as the NRMSE of each region's accumulation and each exp
 the run / SUMO's mean), in ``model_vs_sumo.json``: every held-out run under ``held_out``, the worst per region
 and expressway under ``nrmse_worst``, and the first held-out run's at the top (the one the figure draws).
 
-Every run is written to ``runs/NAME.json`` atomically with a fingerprint of its inputs; a rerun with the
-same ``out`` skips the finished ones. The folder ends with ``manifest.json``, written last: every file it
-holds (``runs/`` included) and the command.
+Every run is kept in the study's run store (:class:`mixflow.experiments.runs.RunStore`: ``runs/NAME/``, its
+summary and its series and measurements); a rerun with the same ``out`` skips the finished ones. The folder
+ends with ``manifest.json``, written last: every file it holds (``runs/`` included) and the command.
 """
 
 from __future__ import annotations
 
 import copy
-import json
 import time
 import warnings
 from collections.abc import Callable
@@ -57,7 +56,6 @@ __all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "nrmse"]
 DEFAULT_SCALES = (0.25, 0.35, 0.45)
 DEFAULT_HOLDOUT = 0.4
 MIN_LEGS = 50
-FORMAT = 2  # of the run files: a rerun redoes runs written in another format
 
 
 @dataclass(frozen=True)
@@ -88,97 +86,66 @@ def nrmse(model: np.ndarray, sumo: np.ndarray) -> float:
     return rmse / m if m > 0 else (0.0 if rmse == 0 else float("inf"))
 
 
-def _fingerprint(data: dict, **kw) -> str:
-    from mixflow.experiments.runs import fingerprint
-
-    return fingerprint(scenarios={"scenario": data}, **kw)
-
-
 def _series(spec, records: np.ndarray) -> dict:
     from mixflow.model.records import record_layout
 
     g = record_layout(spec)[0]
     return {
-        "region_acc": records[:, g["region_acc"]].tolist(),
-        "region_G": (records[:, g["region_M"]] + records[:, g["region_F"]]).tolist(),
-        "exp_acc": records[:, g["exp_acc"]].tolist(),
-        "tts_veh_s": records[:, g["tts"]].tolist(),
+        "region_acc": records[:, g["region_acc"]],
+        "region_G": records[:, g["region_M"]] + records[:, g["region_F"]],
+        "exp_acc": records[:, g["exp_acc"]],
+        "tts_veh_s": records[:, g["tts"]],
     }
 
 
-def _finished(path: Path, fp: str) -> dict | None:
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except ValueError:  # damaged: run it again
-            return None
-        if old.get("fingerprint") == fp:
-            return old
-    return None
+#: the measurements of a run kept as arrays (SumoPlant.measurements), beside its series
+_MEASURED = ("production_veh_m_s", "leg_acc", "leg_distance_m", "leg_completions")
 
 
-def _sumo_run(data: dict, name: str, seed: int, mode: str, folder: Path, fp: str) -> dict:
-    """Worker: one NGNC run of the SUMO plant with measurements, written to ``folder/NAME.json``."""
+def _sumo_run(data: dict, name: str, seed: int, mode: str):
+    """Worker: one NGNC run of the SUMO plant with measurements; its summary and arrays."""
+    from mixflow.experiments.runs import Outcome
     from mixflow.experiments.worker import RunRequest, execute
-    from mixflow.io import write_json
 
-    path = folder / f"{name}.json"
     t0 = time.perf_counter()
     run = execute(RunRequest(data, "ngnc", plant_kind="sumo", seed=seed, mode=mode, measure=True))
-    res, spec, m, st = run.result, run.spec, run.measurements, run.sumo
-    out = {
+    res, m, st = run.result, run.measurements, run.sumo
+    summary = {
         "name": name,
-        "fingerprint": fp,
         "seed": seed,
         "mode": mode,
-        **_series(spec, res.records),
-        "production_veh_m_s": m["production_veh_m_s"].tolist(),
-        "leg_acc": m["leg_acc"].tolist(),
-        "leg_distance_m": m["leg_distance_m"].tolist(),
-        "leg_completions": m["leg_completions"].tolist(),
         "leg_key": m["leg_key"],
         "leg_region": m["leg_region"],
         "sumo": {k: v for k, v in st.items() if k != "departures_by_route"},
         "conservation_error_veh": float(res.conservation_error_veh),
         "wall_s": time.perf_counter() - t0,
     }
-    write_json(path, out)
-    return out
+    arrays = {"records": res.records, "controls": res.controls, **{k: np.asarray(m[k]) for k in _MEASURED}}
+    return Outcome(summary, arrays | {k: np.asarray(v) for k, v in _series(run.spec, res.records).items()})
 
 
-def _run_all(jobs, mode: str, runs_dir: Path, n_jobs: int, log, executor: str = "processes") -> list[dict]:
-    """The runs ``jobs`` [(name, scenario data, seed)], the finished ones read back, the others in worker processes
-    that end with this one (and their SUMO children with them)."""
-    import multiprocessing
-    from concurrent.futures import as_completed
+def _run_all(jobs, mode: str, out: Path, n_jobs: int, log, executor: str = "processes") -> list[dict]:
+    """The runs ``jobs`` [(name, scenario data, seed)], the finished ones read back from the run store, the others
+    in worker processes that end with this one (and their SUMO children with them); each as its summary with
+    its series and measurements."""
+    from mixflow.experiments.runs import Job, RunStore, fingerprint, run_jobs
 
-    from mixflow import procs
+    store = RunStore(out)
+    summaries, todo = store.pending(
+        Job(name, fingerprint(scenarios={"scenario": d}, seed=seed, mode=mode, kind="sumo"), (d, name, seed, mode))
+        for name, d, seed in jobs
+    )
+    for name in summaries:
+        log(f"  {name}: done before, kept")
 
-    results: dict[str, dict] = {}
-    todo = []
-    for name, d, seed in jobs:
-        fp = _fingerprint(d, seed=seed, mode=mode, kind="sumo", format=FORMAT)
-        old = _finished(runs_dir / f"{name}.json", fp)
-        if old is not None:
-            log(f"  {name}: done before, kept")
-            results[name] = old
-        else:
-            todo.append((d, name, seed, mode, runs_dir, fp))
-    if todo:
-        from mixflow.executors import open_executor
+    def on_result(job, outcome) -> None:
+        summaries[job.name] = store.save(job.name, outcome.summary, job.fingerprint, outcome.arrays)
+        st = outcome.summary["sumo"]
+        log(f"  {job.name}: {st['vehicles_generated']} vehicles, {st['trips_completed']} trips completed, "
+            f"{st['teleports']} teleports, {outcome.summary['wall_s']:.0f} s")  # fmt: skip
 
-        ctx = multiprocessing.get_context("spawn")
-        with open_executor(executor, n_jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init) as submit:
-            futs = [submit(_sumo_run, *t) for t in todo]
-            for f in as_completed(futs):
-                r = f.result()
-                st = r["sumo"]
-                log(
-                    f"  {r['name']}: {st['vehicles_generated']} vehicles, {st['trips_completed']} trips completed, "
-                    f"{st['teleports']} teleports, {r['wall_s']:.0f} s"
-                )
-                results[r["name"]] = r
-    return [results[name] for name, _, _ in jobs]
+    run_jobs(todo, _sumo_run, on_result, executor=executor, n_jobs=n_jobs)
+    return [{**summaries[name], **store.arrays(name)} for name, _, _ in jobs]
 
 
 def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
@@ -305,8 +272,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     t0 = time.perf_counter()
     base = scenario_to_dict(load_scenario(opts.scenario))
     out = Path(opts.out)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
+    out.mkdir(parents=True, exist_ok=True)
     jobs = [
         (f"fit-x{s:g}", scale_demand_and_initial(base, s, opts.horizon_s), opts.seed + i)
         for i, s in enumerate(opts.scales)
@@ -324,7 +290,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     log(f"SUMO ({opts.mode}) runs of {opts.scenario}: demand x {', '.join(f'{s:g}' for s in opts.scales)} to fit, "
         f"x {', '.join(f'{s:g}' for s in opts.holdout_scales)} held out"
         f"{f' ({opts.holdout_seeds} seeds each)' if opts.holdout_seeds > 1 else ''}")  # fmt: skip
-    results = _run_all(jobs, opts.mode, runs_dir, max(1, opts.jobs), log, opts.executor)
+    results = _run_all(jobs, opts.mode, out, max(1, opts.jobs), log, opts.executor)
     n_fit = len(opts.scales)
     fit_runs, held_runs = results[:n_fit], results[n_fit:]
     fit = _fit(base, fit_runs, opts)
@@ -373,7 +339,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
     from mixflow.outdir import command_line, write_folder_manifest
 
-    # last: every file the folder holds (the outputs, calibrated.toml where --as leaves it there, runs/*.json)
+    # last: every file the folder holds (the outputs, calibrated.toml where --as leaves it there, runs/)
     write_folder_manifest(
         out, command=command_line(), extra={"runs": [r["name"] for r in results]}, leave_out=("INCOMPLETE",)
     )

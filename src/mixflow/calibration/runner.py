@@ -19,7 +19,6 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -202,7 +201,7 @@ def _work(args) -> dict:
     global _running
     try:
         _running = True
-        result = _run_or_report(*args)
+        result = _run_or_report(*args[1:])  # (args[0]: the run's index in the batch)
         if _terminating:  # terminated, but the SystemExit was lost on the way: end now, the result unsent
             os._exit(143)
         return result
@@ -265,34 +264,29 @@ def run_batch(
         else:
             todo.append(i)
     if todo:
+        from mixflow.experiments.runs import Job, run_jobs
+
         lengths, arterial, ramps = network_lengths(net_path)
+        common = (tools, net_path, lengths, arterial, ramps, keep_xml)
 
-        from mixflow.executors import open_executor
+        def on_result(job, res) -> None:
+            nonlocal done
+            results[job.args[0][0]] = res
+            done += 1
+            if report:
+                report(done, len(specs), res, False)
 
-        with open_executor(executor, jobs, tasks=len(todo), initializer=_worker_init) as submit:
-            common = (tools, net_path, lengths, arterial, ramps, keep_xml)
-            futs = {submit(_work, (specs[i], runs_dir / run_id(specs[i]), *common)): i for i in todo}
-            pending = set(futs)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    i = futs[f]
-                    try:
-                        res = f.result()
-                    except Exception as exc:  # noqa: BLE001 - e.g. a worker killed from outside
-                        res = {
-                            "run_id": run_id(specs[i]),
-                            "status": "failed",
-                            "scenario": specs[i].scenario.name,
-                            "share_etv": specs[i].share,
-                            "mode": specs[i].mode,
-                            "error": f"{type(exc).__name__}: {exc}",
-                            "log_tail": log_tail(runs_dir / run_id(specs[i]) / "sumo.log"),
-                        }
-                    results[i] = res
-                    done += 1
-                    if report:
-                        report(done, len(specs), res, False)
+        def on_error(job, exc) -> None:  # e.g. a worker killed from outside
+            s = specs[job.args[0][0]]
+            on_result(job, {
+                "run_id": run_id(s), "status": "failed", "scenario": s.scenario.name, "share_etv": s.share,
+                "mode": s.mode, "error": f"{type(exc).__name__}: {exc}",
+                "log_tail": log_tail(runs_dir / run_id(s) / "sumo.log"),
+            })  # fmt: skip
+
+        jobs_ = [Job(run_id(specs[i]), run_id(specs[i]), ((i, specs[i], runs_dir / run_id(specs[i]), *common),))
+                 for i in todo]  # fmt: skip
+        run_jobs(jobs_, _work, on_result, executor=executor, n_jobs=jobs, initializer=_worker_init, on_error=on_error)
     return [results[i] for i in range(len(specs))]
 
 

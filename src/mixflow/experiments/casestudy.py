@@ -116,10 +116,9 @@ def _worker_init(queue) -> None:
     _PROGRESS = queue
 
 
-def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> dict:
-    """Worker: simulate one run (:func:`mixflow.experiments.worker.execute`), write its files atomically under
-    OUT/runs/KEY, return its summary."""
-    from mixflow.experiments.runs import RunStore
+def _run_one(data: dict, run: RunSpec, key: str):
+    """Worker: simulate one run (:func:`mixflow.experiments.worker.execute`); its summary and arrays."""
+    from mixflow.experiments.runs import Outcome
     from mixflow.experiments.worker import RunRequest, execute
 
     d = json.loads(json.dumps(data))
@@ -132,8 +131,10 @@ def _run_one(data: dict, run: RunSpec, out: str, fingerprint: str, key: str) -> 
             _PROGRESS.put((key, k, n))
 
     res = execute(RunRequest(d, run.policy), on_step=on_step).result
-    summary = {**res.summary(), "run": run.name}
-    return RunStore(out).save(key, summary, fingerprint, records=res.records, controls=res.controls, guided=res.guided)
+    arrays = {"records": res.records, "controls": res.controls}
+    if res.guided is not None:
+        arrays["guided"] = res.guided
+    return Outcome({**res.summary(), "run": run.name}, arrays)
 
 
 def _load_result(spec, rdir: Path, summary: dict):
@@ -173,8 +174,8 @@ def reproduce(
     :func:`default_readings`), each run with :data:`READING_RUNS` and compared with the main
     one in ``readings.md`` / ``readings.json``. The folder is locked while this runs;
     ``INCOMPLETE`` marks it until the tables, figures and ``manifest.json`` (written last) are
-    all there. ``executor`` is where the runs run (:mod:`mixflow.executors`); on ``tcp://`` the workers
-    write their runs under ``out``, which must then be on a disk they share.
+    all there. ``executor`` is where the runs run (:mod:`mixflow.executors`); the workers send their runs back,
+    and this process writes them under ``out``.
     """
     from mixflow.experiments.runs import mark_incomplete
     from mixflow.outdir import locked, prepare_resumable
@@ -213,68 +214,46 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
     """Run every (key, scenario data, RunSpec) not finished yet; return the summaries by key."""
     import multiprocessing as mp
 
-    from mixflow.experiments.runs import RunStore
+    from mixflow.experiments.runs import Job, RunStore, run_jobs
+    from mixflow.model.compiled import needed
 
-    todo, summaries = [], {}
     store = RunStore(out_p)
-    for key, data, run in items:
-        fp = _fingerprint(data, run)
-        s = store.finished(key, fp)
-        if s is not None:
-            summaries[key] = s
-        else:
-            todo.append((key, data, run, fp))
+    summaries, todo = store.pending(Job(key, _fingerprint(data, run), (data, run, key)) for key, data, run in items)
     if progress and summaries:
         print(f"reproduce: {len(summaries)} run(s) already finished in {out_p / 'runs'}, skipped", flush=True)
     if not todo:
         return summaries
-    jobs = jobs or min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
-    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: no numba threads inherited
-    queue = ctx.Queue()
+    queue = mp.get_context("spawn").Queue()  # the workers' progress (on Dask none within a run: each run's end)
     state: dict[str, tuple[int, int]] = {}
-    last_line = 0.0
+    last_line = [0.0]
     tty = sys.stdout.isatty()
 
-    from mixflow.executors import open_executor
+    def on_result(job, outcome) -> None:
+        s = summaries[job.name] = store.save(job.name, outcome.summary, job.fingerprint, outcome.arrays)
+        state.pop(job.name, None)
+        if progress:
+            _line(f"{job.name}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
+                  f"conservation error {s['conservation_error_veh']:.1e} veh", end="\n")  # fmt: skip
 
+    def poll() -> None:
+        while True:
+            try:
+                name, k, n = queue.get_nowait()
+            except Exception:  # noqa: BLE001 - queue.Empty: nothing more for now
+                break
+            if name not in summaries:
+                state[name] = (k, n)
+        now = time.perf_counter()
+        if progress and state and (tty or now - last_line[0] >= 10.0):
+            last_line[0] = now
+            parts = " | ".join(f"{nm} {k}/{n}" for nm, (k, n) in state.items())
+            _line(f"[{len(summaries)}/{len(items)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
+
+    kernels = set().union(*(needed(j.args[1].policy, j.args[0]["control"]["mpc"]["particles"]) for j in todo))
     try:
-        from mixflow.model.compiled import needed
-
-        kernels = set().union(*(needed(run.policy, data["control"]["mpc"]["particles"]) for _, data, run, _ in todo))
-        pool = dict(tasks=len(todo), mp_context=ctx, initializer=_worker_init, initargs=(queue,), kernels=kernels)
-        # on Dask no progress within a run (the queue stays here): each run's end is reported
-        with open_executor(executor, jobs, **pool) as submit:
-            futs = {submit(_run_one, data, run, str(out_p), fp, key): key for key, data, run, fp in todo}
-            pending = set(futs)
-            while pending:
-                done = {f for f in pending if f.done()}
-                for f in done:
-                    key = futs[f]
-                    summaries[key] = f.result()
-                    state.pop(key, None)
-                    if progress:
-                        s = summaries[key]
-                        _line(
-                            f"{key}: done in {s['wall_s']:.1f} s, TTS {s['tts_veh_h']:.0f} veh h, "
-                            f"conservation error {s['conservation_error_veh']:.1e} veh",
-                            end="\n",
-                        )
-                pending -= done
-                while True:
-                    try:
-                        name, k, n = queue.get_nowait()
-                    except Exception:  # noqa: BLE001 - queue.Empty: nothing more for now
-                        break
-                    if any(futs[f] == name for f in pending):
-                        state[name] = (k, n)
-                now = time.perf_counter()
-                if progress and pending and (tty or now - last_line >= 10.0):
-                    last_line = now
-                    parts = " | ".join(f"{nm} {k}/{n}" for nm, (k, n) in state.items())
-                    _line(f"[{len(summaries)}/{len(items)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
-                if pending:
-                    time.sleep(0.2)
+        run_jobs(todo, _run_one, on_result, executor=executor, n_jobs=jobs or min(2, os.cpu_count() or 1),
+                 kernels=kernels, initializer=_worker_init, initargs=(queue,), poll=poll)  # fmt: skip
     finally:
         queue.close()
     return summaries

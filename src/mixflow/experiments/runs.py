@@ -8,18 +8,27 @@ inputs as given -- and the package version; 16 hex digits. Two runs with the sam
 applied, compressed, with any other arrays of the run) and ``summary.json`` (its figures, the fingerprint and
 a checksum of itself and of the records, :func:`mixflow.io.sealed`), written atomically, the summary last: its
 presence marks the run finished. A run is reused only while its fingerprint matches, its checksum holds and
-its records load whole and finite; anything else (missing, truncated, edited, foreign) is run again.
+its records load whole and finite; anything else (missing, truncated, edited, foreign) is run again. A run
+that failed keeps its summary alone (no arrays), saying why.
+
+**Executing** (:func:`run_jobs`): the runs still to do (:meth:`RunStore.pending`), each a :class:`Job`, go to
+the study's worker function on one executor path (:func:`mixflow.executors.open_executor`: a process pool of
+fresh interpreters that end with this process, or Dask); the worker returns an :class:`Outcome` (its summary
+and arrays) and writes nothing, so workers need no disk shared with the driver, which stores each run as it
+arrives.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunStore", "fingerprint", "scenario_key", "mark_incomplete"]
+__all__ = ["Job", "Outcome", "RunStore", "fingerprint", "mark_incomplete", "run_jobs", "scenario_key"]
 
 
 def scenario_key(data: dict | None):
@@ -74,6 +83,24 @@ def mark_incomplete(out: Path, command: str) -> None:
     )
 
 
+@dataclass(frozen=True)
+class Job:
+    """One run of a study: its name in the store, its fingerprint, and its worker's arguments."""
+
+    name: str
+    fingerprint: str
+    args: tuple = ()
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a worker returns: the run's summary (JSON-able) and its arrays (``records``, ``controls``, any
+    others; None where the run failed and its summary says why)."""
+
+    summary: dict
+    arrays: dict | None = None
+
+
 class RunStore:
     """The finished runs of a study under ``folder/runs/``."""
 
@@ -93,6 +120,8 @@ class RunStore:
             s = json.loads((rdir / "summary.json").read_text())
             if not isinstance(s, dict) or s.get("fingerprint") != fp or not seal_holds(s, rdir):
                 return None
+            if "records.npz" not in (s.get("files_sha256") or {}):
+                return s  # saved without arrays (a failed run), and sealed so
             with np.load(rdir / "records.npz") as z:
                 rec, ctl = z["records"], z["controls"]
             if rec.ndim != 2 or ctl.ndim != 2 or rec.shape[0] != ctl.shape[0] or not np.all(np.isfinite(rec)):
@@ -101,16 +130,34 @@ class RunStore:
         except Exception:  # noqa: BLE001 - missing, truncated or foreign files: the run is done again
             return None
 
-    def save(self, name: str, summary: dict, fp: str, *, records, controls, **arrays) -> dict:
-        """Write run ``name``: its arrays (``records``, ``controls`` and any others) compressed, then its summary
-        with the fingerprint and the checksum; return the summary as written."""
+    def pending(self, jobs: Iterable[Job]) -> tuple[dict[str, dict], list[Job]]:
+        """The summaries of the ``jobs`` finished already (by name), and the jobs still to run."""
+        done, todo = {}, []
+        for job in jobs:
+            s = self.finished(job.name, job.fingerprint)
+            if s is None:
+                todo.append(job)
+            else:
+                done[job.name] = s
+        return done, todo
+
+    def save(self, name: str, summary: dict, fp: str, arrays: dict | None) -> dict:
+        """Write run ``name``: its ``arrays`` (``records``, ``controls`` and any others) compressed, then its summary
+        with the fingerprint and the checksum; return the summary as written. ``arrays`` None: a failed run,
+        its summary alone (which says why)."""
         from mixflow.io import atomic_path, sealed, write_json
 
         rdir = self.path(name)
-        with atomic_path(rdir / "records.npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, records=records, controls=controls, **arrays)
-        out = sealed({**summary, "fingerprint": fp}, [rdir / "records.npz"])
+        rdir.mkdir(parents=True, exist_ok=True)
+        files = []
+        if arrays is None:
+            (rdir / "records.npz").unlink(missing_ok=True)
+        else:
+            with atomic_path(rdir / "records.npz") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez_compressed(fh, **arrays)
+            files = [rdir / "records.npz"]
+        out = sealed({**summary, "fingerprint": fp}, files)
         write_json(rdir / "summary.json", out)  # written last: its presence marks the run finished
         return out
 
@@ -118,3 +165,55 @@ class RunStore:
         """The arrays of finished run ``name`` (``records``, ``controls``, ...)."""
         with np.load(self.path(name) / "records.npz") as z:
             return {k: z[k] for k in z.files}
+
+
+def run_jobs(
+    jobs: list[Job],
+    work: Callable[..., Outcome],
+    on_result: Callable[[Job, Outcome], None],
+    *,
+    executor: str = "processes",
+    n_jobs: int = 1,
+    kernels=(),
+    initializer=None,
+    initargs: tuple = (),
+    poll: Callable[[], None] | None = None,
+    on_error: Callable[[Job, BaseException], None] | None = None,
+) -> None:
+    """Run every job as ``work(*job.args)`` on ``executor`` (:mod:`mixflow.executors`, ``n_jobs`` workers: fresh
+    interpreters, which end with this process and leave Ctrl-C to it), calling ``on_result(job, outcome)`` here
+    as each finishes and ``poll()`` every 0.2 s while they run (progress). ``kernels``
+    (:class:`mixflow.model.compiled.Kernel`) are loaded or compiled once before any worker starts. A worker's
+    exception (a worker killed from outside, say) is raised here, or given to ``on_error(job, exc)``."""
+    if not jobs:
+        return
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from mixflow import procs
+    from mixflow.executors import open_executor
+
+    with open_executor(
+        executor,
+        n_jobs,
+        tasks=len(jobs),
+        mp_context=multiprocessing.get_context("spawn"),  # a fresh interpreter: no numba threads inherited
+        initializer=initializer or procs.worker_init,
+        initargs=initargs,
+        kernels=kernels,
+    ) as submit:
+        futs = {submit(work, *job.args): job for job in jobs}
+        pending = set(futs)
+        while pending:
+            done, pending = wait(pending, timeout=0.2 if poll else None, return_when=FIRST_COMPLETED)
+            for f in done:
+                try:
+                    outcome = f.result()
+                except Exception as exc:
+                    if on_error is None:
+                        raise
+                    on_error(futs[f], exc)
+                else:
+                    on_result(futs[f], outcome)
+            if poll is not None:
+                poll()

@@ -27,13 +27,11 @@ from __future__ import annotations
 import json
 import time
 import warnings
-from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from mixflow import procs
 from mixflow.experiments.worker import compile_quietly
 from mixflow.plants.route_times import ROUTE_CHOICES  # [plant.sumo] route_choice
 
@@ -109,12 +107,10 @@ def run_name(policy: str, route_choice: str | None, seed: int | None) -> str:
     return f"model-{policy}" if seed is None else f"sumo-{policy}-{route_choice}-s{seed}"
 
 
-def _one(
-    plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, out: str, fp: str, name: str
-):
+def _one(plant_data: dict, model_data: dict, policy_name: str, seed: int | None, study: dict, name: str):
     """Worker: one closed-loop run (SUMO with ``seed``, or the model plant where ``seed`` is None), through
-    :func:`mixflow.experiments.worker.execute`."""
-    from mixflow.experiments.runs import RunStore
+    :func:`mixflow.experiments.worker.execute`; its summary and arrays."""
+    from mixflow.experiments.runs import Outcome
     from mixflow.experiments.worker import RunRequest, execute
 
     t0 = time.perf_counter()
@@ -130,7 +126,7 @@ def _one(
     summary["expressway_density_veh_km"] = _densities(spec, res.records)
     summary["run"] = name
     summary["wall_s"] = time.perf_counter() - t0
-    return name, RunStore(out).save(name, summary, fp, records=res.records, controls=res.controls)
+    return Outcome(summary, {"records": res.records, "controls": res.controls})
 
 
 def _densities(spec, records: np.ndarray) -> dict:
@@ -148,7 +144,7 @@ def _densities(spec, records: np.ndarray) -> dict:
 
 def run_sumo_study(study: SumoStudy, log=print) -> dict:
     """Run (or resume) every run of ``study``; write the tables and the figure; return the summaries."""
-    from mixflow.experiments.runs import RunStore
+    from mixflow.experiments.runs import Job, RunStore
 
     out = Path(study.out)
     store = RunStore(out)
@@ -158,58 +154,47 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
     compile_quietly(model_data, study.controller_model or study.scenario)
     variants = plant_variants(plant_data, study)
     sd = asdict(study)
-    todo, summaries = [], {}
+    jobs = []
     for pol in study.policies:
         runs = [(None, None, plant_data)] + [(rc, s, variants[rc]) for rc in variants for s in study.seeds]
         for rc, seed, data in runs:
             name = run_name(pol, rc, seed)
             fp = _fp(plant=data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
-            s = store.finished(name, fp)  # (edited or replaced: done again)
-            if s is not None:
-                summaries[name] = s
-                continue
-            todo.append((data, model_data, pol, seed, sd, str(out), fp, name))
+            jobs.append(Job(name, fp, (data, model_data, pol, seed, sd, name)))
+    summaries, todo = store.pending(jobs)  # (edited or replaced: done again)
     log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
     from mixflow.outdir import locked, prepare_resumable
 
     with locked(out):
         prepare_resumable(out)
-        _run(todo, summaries, study, out, log, plant_data)
+        _run(todo, summaries, study, store, log, plant_data)
     return summaries
 
 
 _OUTPUTS = ("sumo-tables.md", "sumo-tables.csv", "summaries.json", "sumo_accumulation.png")
 
 
-def _run(todo, summaries, study, out: Path, log, plant_data: dict) -> None:
-    import multiprocessing
-
-    from mixflow.experiments.runs import mark_incomplete
+def _run(todo, summaries, study, store, log, plant_data: dict) -> None:
+    from mixflow.experiments.runs import mark_incomplete, run_jobs
     from mixflow.io import write_json, write_text
+    from mixflow.model.compiled import needed
     from mixflow.outdir import command_line, write_folder_manifest
 
+    out = store.folder
     for name in (*_OUTPUTS, "manifest.json"):
         (out / name).unlink(missing_ok=True)
     mark_incomplete(out, "mixflow reproduce --plant sumo")
-    if todo:
-        ctx = multiprocessing.get_context("spawn")  # a fresh interpreter per worker (each starts its own SUMO)
 
-        from mixflow.executors import open_executor
+    def on_result(job, outcome) -> None:
+        s = summaries[job.name] = store.save(job.name, outcome.summary, job.fingerprint, outcome.arrays)
+        log(f"  {job.name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
 
-        # workers (and their SUMO children) end with this process, Ctrl-C included
-        from mixflow.model.compiled import needed
-
-        kernels = set().union(  # (seed None: the model plant)
-            *(needed(t[2], t[1]["control"]["mpc"]["particles"], "model" if t[3] is None else "sumo") for t in todo)
-        )
-        with open_executor(
-            study.executor, study.jobs, tasks=len(todo), mp_context=ctx, initializer=procs.worker_init, kernels=kernels
-        ) as submit:
-            futs = [submit(_one, *t) for t in todo]
-            for fut in as_completed(futs):
-                name, s = fut.result()
-                summaries[name] = s
-                log(f"  {name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
+    kernels = set().union(  # (seed None: the model plant)
+        *(needed(j.args[2], j.args[1]["control"]["mpc"]["particles"], "model" if j.args[3] is None else "sumo")
+          for j in todo)
+    )  # fmt: skip
+    # workers (and their SUMO children) end with this process, Ctrl-C included
+    run_jobs(todo, _one, on_result, executor=study.executor, n_jobs=study.jobs, kernels=kernels)
     write_json(out / "summaries.json", summaries)
     rcs = route_choices(plant_data, study)
     md, csv = sumo_tables(summaries, study, rcs)

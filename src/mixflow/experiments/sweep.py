@@ -21,9 +21,10 @@ and the sweep goes on.
 
 Each run has a fingerprint of its inputs (:func:`mixflow.experiments.runs.fingerprint`: the scenarios after
 the grid's values by their keys that differ from the defaults, the policy, the seed, the plant, mixflow's
-version). The driver writes each finished run to ``OUT/runs/FINGERPRINT.json`` atomically, with its time series
-and controls in ``OUT/runs/FINGERPRINT.npz`` (workers return results; they write nothing, so that workers on
-other machines need no shared disk), and a rerun skips the runs already there. Runs of a policy without a
+version). The driver keeps each finished run in the study's run store
+(:class:`mixflow.experiments.runs.RunStore`): ``OUT/runs/FINGERPRINT/summary.json``, its row, with its time series
+and controls in ``records.npz`` beside it (workers return results; they write nothing, so that workers on other
+machines need no shared disk), and a rerun skips the runs already there. Runs of a policy without a
 model of the network (NGNC, fixed) that differ only in ``controller:`` keys are computed once, and their row
 written under each one's fingerprint.
 At the end ``runs.csv`` (and ``runs.parquet`` where pyarrow is
@@ -47,8 +48,6 @@ import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 __all__ = [
     "SweepSpec",
@@ -156,8 +155,10 @@ def _work(c: Case, spec: SweepSpec) -> str:
 
 def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant: str, mode: str):
     """Worker: one closed-loop run of ``policy`` on the plant of scenario ``data``, the controller knowing the
-    network as ``model_data`` says (None: as the plant is); (its figures or its error, its records and controls
-    or None). Never raises for a bad scenario or run."""
+    network as ``model_data`` says (None: as the plant is): an :class:`mixflow.experiments.runs.Outcome`, its
+    figures or its error, its records and controls or None. Never raises for a bad scenario or run."""
+    from mixflow.experiments.runs import Outcome
+
     t0 = time.perf_counter()
     row = {"host": socket.gethostname(), "error": ""}
     arrays = None
@@ -180,7 +181,7 @@ def run_case(data: dict, model_data: dict | None, policy: str, seed: int, plant:
         row["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
         arrays = None
     row["wall_s"] = time.perf_counter() - t0
-    return row, arrays
+    return Outcome(row, arrays)
 
 
 def _kernels(groups, plant: str) -> set:
@@ -211,11 +212,8 @@ def base_scenario(path: str, scale: float, overrides=()) -> dict:
 
 def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
     """Run (or resume) the sweep; write the runs, ``runs.csv`` (``runs.parquet``) and the figures; return the rows."""
-    from concurrent.futures import as_completed
-
-    from mixflow.experiments.runs import mark_incomplete
+    from mixflow.experiments.runs import Job, RunStore, mark_incomplete, run_jobs
     from mixflow.experiments.sweep_outputs import remove_outputs, write_outputs
-    from mixflow.io import atomic_path, seal_holds, sealed, write_json
     from mixflow.outdir import locked, prepare_resumable
 
     base = base_scenario(spec.scenario, spec.demand_scale, spec.overrides)
@@ -224,75 +222,37 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
         model_base = base_scenario(spec.controller_model, spec.demand_scale, spec.overrides)
     out = Path(spec.out)
     all_cases = cases(spec, base, model_base)
-    rows: dict[str, dict] = {}
+    store = RunStore(out)
     with locked(out):
         prepare_resumable(out)
         remove_outputs(out)  # written anew at the end: none of an earlier sweep's (other keys, say) may stay
         mark_incomplete(out, "mixflow sweep")
-        runs = out / "runs"
-        runs.mkdir(exist_ok=True)
-        todo = []
-        for c in all_cases:
-            f = runs / f"{c.fingerprint}.json"
-            if f.exists():
-                try:
-                    row = json.loads(f.read_text())
-                except ValueError:
-                    row = {}
-                if seal_holds(row, runs):  # as written (its records too): an edited row is a run to do again
-                    rows[c.fingerprint] = row
-                    continue
-            todo.append(c)
+        # as written (its records too): an edited row is a run to do again
+        rows, todo = store.pending(Job(c.fingerprint, c.fingerprint, (c,)) for c in all_cases)
         groups: dict[str, list[Case]] = {}  # the runs to do, and the cases each one answers
-        for c in todo:
-            groups.setdefault(_work(c, spec), []).append(c)
+        for job in todo:
+            groups.setdefault(_work(job.args[0], spec), []).append(job.args[0])
         same = f", {len(todo) - len(groups)} of them the same run as another" if len(groups) < len(todo) else ""
         log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do{same} "
             f"({spec.executor}, {spec.jobs} workers)")  # fmt: skip
         t0 = time.perf_counter()
-        if todo:
-            import multiprocessing
+        n = [0]
 
-            from mixflow import procs
-            from mixflow.executors import open_executor
+        def on_result(job, outcome) -> None:
+            for c in groups[job.name]:
+                n[0] += 1
+                row = {"policy": c.policy, "seed": c.seed, "plant": spec.plant, **dict(c.params), **outcome.summary}
+                row = rows[c.fingerprint] = store.save(c.fingerprint, row, c.fingerprint, outcome.arrays)
+                what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
+                log(f"  [{n[0]}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, "
+                    f"{row['wall_s']:.1f} s")  # fmt: skip
 
-            with open_executor(
-                spec.executor,
-                spec.jobs,
-                tasks=len(groups),
-                initializer=procs.worker_init,
-                mp_context=multiprocessing.get_context("spawn"),
-                kernels=_kernels(groups.values(), spec.plant),
-            ) as submit:
-                futs = {
-                    submit(run_case, g[0].data, g[0].model_data, g[0].policy, g[0].seed, spec.plant, spec.sumo_mode): g
-                    for g in groups.values()
-                }
-                n = 0
-                for fut in as_completed(futs):
-                    result, arrays = fut.result()
-                    for c in futs[fut]:
-                        n += 1
-                        row = {
-                            "policy": c.policy,
-                            "seed": c.seed,
-                            "plant": spec.plant,
-                            **{k: v for k, v in c.params},
-                            **result,
-                            "fingerprint": c.fingerprint,
-                        }
-                        files = []
-                        if arrays is not None:  # each run's time series and controls, to plot or explain its row
-                            with atomic_path(runs / f"{c.fingerprint}.npz") as tmp:
-                                with open(tmp, "wb") as fh:
-                                    np.savez_compressed(fh, **arrays)
-                            files = [runs / f"{c.fingerprint}.npz"]
-                        row = sealed(row, files)
-                        write_json(runs / f"{c.fingerprint}.json", row)
-                        rows[c.fingerprint] = row
-                        what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
-                        log(f"  [{n}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, "
-                            f"{row['wall_s']:.1f} s")  # fmt: skip
+        work = [
+            Job(key, key, (g[0].data, g[0].model_data, g[0].policy, g[0].seed, spec.plant, spec.sumo_mode))
+            for key, g in groups.items()
+        ]
+        run_jobs(work, run_case, on_result, executor=spec.executor, n_jobs=spec.jobs,
+                 kernels=_kernels(groups.values(), spec.plant))  # fmt: skip
         wall = time.perf_counter() - t0
         ordered = [rows[c.fingerprint] for c in all_cases]
         wrote = write_outputs(out, spec, ordered)
@@ -305,8 +265,8 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
             leave_out=(INCOMPLETE,),
         )  # last: every file the folder holds, each run's record under runs/ included
         (out / INCOMPLETE).unlink()
-    n_records = sum(1 for f in files if f.startswith("runs/") and f.endswith(".json"))
-    n_series = sum(1 for f in files if f.startswith("runs/") and f.endswith(".npz"))
+    n_records = sum(1 for f in files if f.startswith("runs/") and f.endswith("/summary.json"))
+    n_series = sum(1 for f in files if f.startswith("runs/") and f.endswith("/records.npz"))
     runs_line = f"runs/ ({n_records} run record{'s' * (n_records != 1)}; {n_series} with time series)"
     shown = ", ".join([*wrote, runs_line, MANIFEST])
     log(f"sweep: {len(todo)} runs ({len(groups)} computed) in {wall:.1f} s; wrote {spec.out.rstrip('/')}/: {shown}")
