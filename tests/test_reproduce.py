@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import time
 
@@ -87,53 +86,8 @@ def test_reproduce_quick_interrupted_completed_and_resumed(tmp_path, capsys):
     # a run whose inputs changed is not reused: its fingerprint differs
     meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())
     assert len(meta["fingerprint"]) == 16
-    # reproduce's runs go through the sweep's executors: on a real two-worker Dask cluster, with a busy
-    # worker SIGKILLed once the first run is written, every run is there once, with the pool's numbers
-    if importlib.util.find_spec("distributed") is not None:
-        _reproduce_on_dask_with_a_worker_killed(tmp_path / "dask", s)
-
-
-def _reproduce_on_dask_with_a_worker_killed(out, pool):
-    import os
-    import signal
-    import threading
-
-    from distributed import Client, LocalCluster
-
-    from mixflow.experiments.casestudy import reproduce
-
-    names = ("ngnc", "cgc", "cgc_eps1")
-    runs = tuple(r for r in RUNS if r.name in names)
-    killed, stop = [], threading.Event()
-    with (
-        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
-        Client(cluster) as client,
-    ):
-
-        def killer():
-            while not stop.is_set() and not list(out.glob("runs/*/summary.json")):
-                time.sleep(0.05)
-            if stop.is_set():
-                return
-            pids = client.run(os.getpid)
-            busy = [w for w, keys in client.processing().items() if keys and w in pids]
-            if busy:  # a worker with a run in hand: that run is lost with it and must be run again
-                os.kill(pids[busy[0]], signal.SIGKILL)
-                killed.append(pids[busy[0]])
-
-        t = threading.Thread(target=killer, daemon=True)
-        t.start()
-        try:
-            d = reproduce(str(PAPER), str(out), quick=True, jobs=2, progress=False, runs=runs, readings=[],
-                          executor=cluster.scheduler_address)  # fmt: skip
-        finally:
-            stop.set()
-            t.join(10)
-    assert killed, "no busy worker was killed"
-    assert sorted(p.parent.name for p in out.glob("runs/*/summary.json")) == sorted(names)
-    assert {k: (v["tts_veh_h"], v["avg_accumulation"]) for k, v in d.items()} == {
-        k: (pool[k]["tts_veh_h"], pool[k]["avg_accumulation"]) for k in names
-    }
+    # (its runs go through experiments.runs.run_jobs, as every study's: a Dask worker SIGKILLed mid-study is
+    # tested with the sweep, test_sweep.py, and SUMO runs on Dask with calibrate --network)
 
 
 @pytest.mark.slow

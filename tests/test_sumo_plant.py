@@ -326,7 +326,8 @@ def _counts(spec, rec, prefix):
 def jammed():
     """The paper's full demand with every gate and meter red: the network locks up. Meso for 30 min with the
     actuators holding (the default: SUMO teleports nobody in meso) and without (SUMO's 300 s teleports); micro
-    for 5 min with them holding and teleports after 60 s elsewhere (some 170 of them, 3,800 vehicles held)."""
+    for 3 min with them holding and teleports after 30 s elsewhere (some 740 of them, 3,600 vehicles held: each
+    held six times as long as SUMO lets a stuck vehicle wait elsewhere)."""
     _sumo_or_skip()
     from mixflow.plants.sumo import SumoPlant
 
@@ -334,7 +335,7 @@ def jammed():
     for key, mode, horizon, sumo in (
         ("meso", "meso", 1800.0, {}),
         ("meso, leaking", "meso", 1800.0, {"actuators_hold": False}),
-        ("micro", "micro", 300.0, {"time_to_teleport_s": 60.0}),
+        ("micro", "micro", 180.0, {"time_to_teleport_s": 30.0}),
     ):
         spec = _variant(1.0, horizon, **sumo)
         c = np.ones(spec.n_controls)
