@@ -2,7 +2,7 @@
 
 * ``sh`` blocks run as bash scripts in a copy of the repository (only what git tracks, as a fresh
   clone has), with the repository's environment; ``reproduce`` and ``calibrate`` get ``--quick``
-  (the full ones are the slow tests). ``python3 tasks.py test`` is the command running this.
+  (the full ones are the slow tests), ``calibrate`` also its smallest set of runs (:data:`SMALLEST`). ``python3 tasks.py test`` is the command running this.
 * ``console`` blocks are transcripts: each ``$ command`` runs and its output must be what is shown.
 * ``python`` blocks run in that copy too.
 * the scenario table names every key of the schema.
@@ -69,12 +69,22 @@ def env_for(scratch: Path) -> dict:
     }
 
 
+#: what a long command gets besides --quick here: the smallest set of its runs (the last value of an option is the
+#: one that counts). Each command's whole quick run is tested in its own file: calibrate's in test_calibration.py,
+#: calibrate --network's in test_calibration_plant.py; here the command as the README types it must run.
+SMALLEST = (
+    (r"\bcalibrate --network\b", " --scales 0.45"),
+    (r"\b(mixflow|tasks\.py) calibrate\b(?!.*--network)", " --scenarios L1 --shares 0,0.5"),
+)
+
+
 def quick(script: str) -> str:
     out = []
     for line in script.replace("\\\n", " ").splitlines():
         if re.search(r"\b(mixflow reproduce|mixflow calibrate|tasks\.py case-study|tasks\.py calibrate)\b", line):
             cmd, _, comment = line.partition("#")
             line = cmd.rstrip() + " --quick"
+            line += "".join(extra for pattern, extra in SMALLEST if re.search(pattern, cmd))
         if re.search(r"tasks\.py test\b", line):
             continue  # that is this suite
         out.append(line)
