@@ -2,7 +2,8 @@
 
 * ``sh`` blocks run as bash scripts in a copy of the repository (only what git tracks, as a fresh
   clone has), with the repository's environment; ``reproduce`` and ``calibrate`` get ``--quick``
-  (the full ones are the slow tests), ``calibrate`` also its smallest set of runs (:data:`SMALLEST`). ``python3 tasks.py test`` is the command running this.
+  (the full ones are the slow tests), ``calibrate`` and the SUMO study also a small set of their runs
+  (:data:`SMALLEST`). ``python3 tasks.py test`` is the command running this.
 * ``console`` blocks are transcripts: each ``$ command`` runs and its output must be what is shown.
 * ``python`` blocks run in that copy too.
 * the scenario table names every key of the schema.
@@ -71,8 +72,10 @@ def env_for(scratch: Path) -> dict:
 
 #: what a long command gets besides --quick here: the smallest set of its runs (the last value of an option is the
 #: one that counts). Each command's whole quick run is tested in its own file: calibrate's in test_calibration.py,
-#: calibrate --network's in test_calibration_plant.py; here the command as the README types it must run.
+#: calibrate --network's in test_calibration_plant.py, the SUMO study's in test_sumo_plant.py; here the command as
+#: the README types it must run.
 SMALLEST = (
+    (r"\breproduce --plant sumo\b", " --route-choices experienced,sumo --policies ngnc,cgc"),
     (r"\bcalibrate --network\b", " --scales 0.45"),
     (r"\b(mixflow|tasks\.py) calibrate\b(?!.*--network)", " --scenarios L1 --shares 0,0.5"),
 )
