@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from mixflow.calibration.plant import PlantCalibrationOptions, _fit, nrmse
+from mixflow.calibration.plant import PlantCalibrationOptions, _fit, _peaks, measured_peak, nrmse
 from mixflow.calibration.stats import mfd_speed
 from mixflow.cli import main
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
@@ -53,6 +53,34 @@ def _synthetic_run(vf, xi, gamma, ncr, rng):
         "leg_distance_m": [2000.0 * 300, 1500.0 * 100, 1800.0 * 10, 2100.0 * 80],
         "leg_completions": [300, 100, 10, 80],
     }
+
+
+def test_the_measured_peak_is_the_bin_of_the_largest_mean_production():
+    """Hand-made points: bins of 100 veh; a bin needs 5 points; its production is the mean of n v_G over its points
+    (not the best point), its accumulation their mean."""
+    n = np.array([150.0] * 5 + [250.0] * 4 + [260.0] + [990.0] * 2)
+    v = np.array([10.0] * 5 + [10.0] * 4 + [5.0] + [100.0] * 2)  # the 900s bin has the best points but only 2
+    prod, acc, k = measured_peak(n, v)
+    assert k == 5 and acc == pytest.approx((4 * 250 + 260) / 5)
+    assert prod == pytest.approx((4 * 2500 + 1300) / 5)  # 2260 > the 100s bin's 1500
+    assert measured_peak(n[:4], v[:4]) is None and measured_peak(np.array([]), np.array([])) is None
+
+
+def test_the_scenarios_peak_is_eq13s_maximum():
+    """The paper's regions: n* = n_cr / xi (gamma = 1) = 4650 / 1.286 = 3615.9 veh, P(n*) = n* v_f e^(-1) =
+    11,972 veh m/s (the paper's 12,000); the measured peak is compared with it."""
+    data = scenario_to_dict(load_scenario(PAPER))
+    fit = {"mfd": {r["name"]: {"production_peak_veh_m_s": 1.0, "production_peak_accumulation_veh": 2.0}
+                   for r in data["regions"]}}  # fmt: skip
+    pts = {"SR1": (np.full(5, 2000.0), np.full(5, 3.0)), "SR2": (np.array([1.0]), np.array([1.0]))}
+    pk = _peaks(data, fit, pts)
+    sc = pk["SR1"]["scenario"]
+    assert sc["accumulation_veh"] == pytest.approx(4650 / 1.286) and sc["production_veh_m_s"] == pytest.approx(
+        4650 / 1.286 * 9.0 * np.exp(-1.0)
+    )
+    assert pk["SR1"]["measured"] == {"production_veh_m_s": 6000.0, "accumulation_veh": 2000.0, "points": 5}
+    assert pk["SR1"]["measured_over_scenario"]["production"] == pytest.approx(6000.0 / sc["production_veh_m_s"])
+    assert "measured" not in pk["SR2"] and pk["SR2"]["fitted"]["production_veh_m_s"] == 1.0
 
 
 def test_fit_recovers_eq13_and_averages_trip_lengths():
@@ -114,6 +142,15 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     cal = json.loads((out / "calibration.json").read_text())
     cmp = json.loads((out / "model_vs_sumo.json").read_text())
     assert set(cmp["nrmse"]) == {"SR1", "SR2", "E12", "E21"}
+    for name, pk in cal["mfd_peak"].items():  # SUMO's production peak beside the scenario's, printed too
+        sc = pk["scenario"]
+        tail = f"({sc['production_veh_m_s']:.0f} veh m/s at {sc['accumulation_veh']:.0f} veh)"
+        if "measured" in pk:  # (a 15-minute run may leave no 100-vehicle bin with 5 control steps)
+            m = pk["measured"]
+            assert 0 < m["production_veh_m_s"] and m["points"] >= 5, pk
+            assert f"  {name}: {m['production_veh_m_s']:.0f} veh m/s at {m['accumulation_veh']:.0f} veh" in cap.out
+        else:
+            assert f"  {name}: too few points {tail}" in cap.out
     assert all(np.isfinite(v) and v >= 0 for v in cmp["nrmse"].values())
     assert all(r["conservation_error_veh"] == 0 for r in cal["runs"])
     sc = load_scenario(out / "calibrated.toml")  # valid, and carries the fit

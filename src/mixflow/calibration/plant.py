@@ -208,6 +208,58 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
     return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}
 
 
+#: the accumulation bins of the measured production peak (veh), and the fewest control steps a bin needs
+PEAK_BIN_VEH = 100.0
+PEAK_MIN_POINTS = 5
+
+
+def measured_peak(n: np.ndarray, v_g: np.ndarray, bin_veh: float = PEAK_BIN_VEH, min_points: int = PEAK_MIN_POINTS):
+    """The production peak SUMO shows: the control steps' points (accumulation n, v_G) in bins of ``bin_veh``
+    vehicles, each bin with at least ``min_points`` of them as its mean n v_G; the bin of the largest mean, as
+    (production veh m/s, mean accumulation veh, points in it), or None where no bin has enough points."""
+    n, v_g = np.asarray(n, float), np.asarray(v_g, float)
+    if n.size == 0:
+        return None
+    bins = np.floor(n / bin_veh).astype(int)
+    best = None
+    for b in np.unique(bins):
+        sel = bins == b
+        if sel.sum() < min_points:
+            continue
+        prod = float(np.mean(n[sel] * v_g[sel]))
+        if best is None or prod > best[0]:
+            best = (prod, float(np.mean(n[sel])), int(sel.sum()))
+    return best
+
+
+def _peaks(data: dict, fit: dict, points: dict) -> dict:
+    """Per region: the production peak measured in SUMO (:func:`measured_peak`), the fitted eq. (13)'s and the
+    scenario's (its own eq. (13): n* = n_cr (xi gamma)^(-1/gamma), P(n*) = n* v(n*)), and measured / scenario."""
+    from mixflow.calibration.stats import production_peak
+
+    out = {}
+    for r in data["regions"]:
+        name = r["name"]
+        n_star, p_star = production_peak(float(r["free_flow_speed_m_s"]), float(r.get("xi", 1.0)),
+                                         float(r.get("gamma", 1.0)), float(r["critical_accumulation_veh"]))  # fmt: skip
+        scen = {"production_veh_m_s": p_star, "accumulation_veh": n_star}
+        f = fit["mfd"][name]
+        row = {
+            "scenario": scen,
+            "fitted": {"production_veh_m_s": f["production_peak_veh_m_s"],
+                       "accumulation_veh": f["production_peak_accumulation_veh"]},
+        }  # fmt: skip
+        m = measured_peak(*points[name])
+        if m is not None:
+            row["measured"] = {"production_veh_m_s": m[0], "accumulation_veh": m[1], "points": m[2]}
+            row["measured_over_scenario"] = {
+                "production": m[0] / scen["production_veh_m_s"],
+                "accumulation": m[1] / scen["accumulation_veh"],
+            }
+        out[name] = row
+    return out
+
+
 def _calibrated(data: dict, fit: dict) -> dict:
     d = copy.deepcopy(data)
     for r in d["regions"]:
@@ -295,6 +347,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     fit_runs, held_runs = results[:n_fit], results[n_fit:]
     fit = _fit(base, fit_runs, opts)
     points = fit.pop("points")
+    fit["mfd_peak"] = _peaks(base, fit, points)
     cal_data = _calibrated(base, fit)
     meta = cal_data.setdefault("meta", {})
     meta["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
@@ -370,7 +423,8 @@ def _check_scenario(data: dict) -> list[str]:
 
 def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) -> None:
     """``mfd_fit.png`` (each region's production n v_G in SUMO, the eq. (13) fit with its parameters and n_cr, the
-    scenario's MFD) and ``model_vs_sumo.png`` (accumulations in SUMO and in the model, calibrated or not)."""
+    scenario's MFD, SUMO's measured production peak and the scenario's) and ``model_vs_sumo.png`` (accumulations
+    in SUMO and in the model, calibrated or not)."""
     from mixflow.calibration.plots import fit_label, mark_accumulations
     from mixflow.calibration.stats import mfd_speed
     from mixflow.plotting import legend_below, pyplot, save_figure
@@ -389,6 +443,13 @@ def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) 
         rb = next(r for r in base["regions"] if r["name"] == name)
         ax.plot(x, x * mfd_speed(x, rb["free_flow_speed_m_s"], rb.get("xi", 1.0), rb.get("gamma", 1.0),
                                  rb["critical_accumulation_veh"]), "C0:", label="scenario")  # fmt: skip
+        pk = fit["mfd_peak"][name]
+        ax.plot(pk["scenario"]["accumulation_veh"], pk["scenario"]["production_veh_m_s"], "o", color="C0", mfc="none",
+                label=f"scenario's peak, {pk['scenario']['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
+        if "measured" in pk:
+            m = pk["measured"]
+            ax.plot(m["accumulation_veh"], m["production_veh_m_s"], "*", color="C3", ms=10,
+                    label=f"SUMO's peak, {m['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
         ax.set(title=name, xlabel="accumulation n (veh)", ylabel="n v_G (veh m/s)")
         legend_below(ax, ncol=1, fontsize=7)
     save_figure(fig, out / "mfd_fit.png")

@@ -76,7 +76,8 @@ class MFDFit:
         return d
 
 
-def _peak(v_f: float, xi: float, gamma: float, n_cr: float) -> tuple[float, float]:
+def production_peak(v_f: float, xi: float, gamma: float, n_cr: float) -> tuple[float, float]:
+    """(n*, P(n*)): where eq. (13)'s production n v(n) peaks, n* = n_cr (xi gamma)^(-1/gamma), and its value."""
     n_star = n_cr * (xi * gamma) ** (-1.0 / gamma)
     return n_star, float(n_star * mfd_speed(n_star, v_f, xi, gamma, n_cr))
 
@@ -169,7 +170,7 @@ def fit_mfd(
     pred = mfd_speed(n, vf, xi, gamma, ncr)
     rss = float(np.sum((pred - v) ** 2))
     tss = float(np.sum((v - v.mean()) ** 2))
-    n_star, p_star = _peak(vf, xi, gamma, ncr)
+    n_star, p_star = production_peak(vf, xi, gamma, ncr)
     extrap = n_star > n_max
     note = (
         f"the production peak ({n_star:.0f} veh) lies beyond the largest observed accumulation ({n_max:.0f} veh): "

@@ -388,6 +388,13 @@ def _calibrate_network(args) -> int:
             f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
             f"{f['production_peak_accumulation_veh']:.0f} veh), R2 {f['r2']:.2f}"
         )
+    print("production peak per region: measured in SUMO (the scenario's eq. (13))")
+    for name, pk in cal["mfd_peak"].items():
+        sc, m = pk["scenario"], pk.get("measured")
+        got = "too few points" if m is None else (
+            f"{m['production_veh_m_s']:.0f} veh m/s at {m['accumulation_veh']:.0f} veh "
+            f"({100 * pk['measured_over_scenario']['production']:.0f}% of the scenario's)")  # fmt: skip
+        print(f"  {name}: {got} ({sc['production_veh_m_s']:.0f} veh m/s at {sc['accumulation_veh']:.0f} veh)")
     for h in cmp["held_out"]:
         print(f"held-out NGNC run (demand x {h['scale']:g}, SUMO seed {h['seed']}): NRMSE of the model against SUMO, "
               "calibrated (as the scenario was)")  # fmt: skip
