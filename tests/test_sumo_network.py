@@ -62,6 +62,35 @@ def test_paper_layout_is_section_iii_c():
     assert sorted(lay.meter_tls) == ["SR1:E12", "SR1:E21", "SR2:E12", "SR2:E21"]
 
 
+def test_nearby_streets_lie_within_the_trip_radius_of_their_region():
+    """[plant.sumo] trip_radius_m: each street's candidates are its region's other streets whose middles lie within
+    the radius (Manhattan), checked against the grid by hand: on the 500 m grid a street's middle is 250 m from a
+    node, so within 600 m lie its near neighbours; below the nearest distance the
+    nearest ones; None: no list (any street of the region)."""
+    from mixflow.plants.sumo.places import nearby_streets
+
+    lay = sn.layout(load_scenario(SCENARIOS["paper"]))
+    streets = {r: list(g.edges) for r, g in lay.regions.items()}
+    assert nearby_streets(lay, streets, None) == {}
+    ends = {e["id"]: (e["from"], e["to"]) for e in lay.edges}
+
+    def mid(e):
+        a, b = (lay.nodes[n] for n in ends[e])
+        return ((a["x"] + b["x"]) / 2, (a["y"] + b["y"]) / 2)
+
+    near = nearby_streets(lay, streets, 600.0)
+    for es in streets.values():
+        for e in es:
+            want = {f for f in es if f != e and abs(mid(f)[0] - mid(e)[0]) + abs(mid(f)[1] - mid(e)[1]) <= 600.0}
+            assert set(near[e]) == want and want, (e, want)
+            assert all(f in es for f in near[e])  # never a street of another region
+    tight = nearby_streets(lay, streets, 100.0)  # below any street's distance: the nearest (the opposite way, 0 m)
+    e = streets["SR1"][0]
+    others = [f for f in streets["SR1"] if f != e]
+    dmin = min(abs(mid(f)[0] - mid(e)[0]) + abs(mid(f)[1] - mid(e)[1]) for f in others)
+    assert tight[e] and all(abs(mid(f)[0] - mid(e)[0]) + abs(mid(f)[1] - mid(e)[1]) == dmin for f in tight[e])
+
+
 def _corridor_dict() -> dict:
     return tomllib.loads(SCENARIOS["corridor3"].read_text())
 
@@ -127,6 +156,7 @@ def _cli(*args):
         ('spacing_m = "500 m"', "plant.sumo.spacing_m", "valid number"),
         ("gird = 5", "plant.sumo.gird", "did you mean 'grid'"),
         ("arterial_lanes = 0", "plant.sumo.arterial_lanes", "greater than or equal to 1"),
+        ("trip_radius_m = 50", "plant.sumo.trip_radius_m", "greater than or equal to 100"),
         ('regions = [{name = "SR2", grid = 2}]', "plant.sumo.regions[0].grid", "'SR2' (regions[1]) has 4 ramps"),
         ('regions = [{name = "SR3", grid = 6}]', "plant.sumo.regions[0].name", "unknown region 'SR3'"),
         (
@@ -320,3 +350,30 @@ def test_regions_without_boundaries_are_placed_apart():
     w, c, e = (lay.regions[n] for n in ("West", "Centre", "East"))
     assert (w.column, e.column, c.column) == (0, 1, 0) and w.y0 == e.y0 and c.y0 > w.y0 + 4 * w.spacing_m
     assert len(lay.gates[("West", "East")].links) == 5
+
+
+def test_a_trip_radius_shortens_the_trips_within_a_region():
+    """The paper's network, 20 minutes of NGNC in meso: with ``trip_radius_m = 600`` every trip that starts and
+    ends in a region ends within 600 m (Manhattan, street middle to street middle) of its start (the choice is
+    tested above), so the measured interior trips are shorter than without it, where they average about 2 km on
+    the 2 km x 2 km grid. Not 600 m: a route drives, with no U-turns, around a block to reach a street near its
+    start heading the other way (measured 1.56 km against 2.06 km), and no vehicle is lost either way."""
+    sumo_or_skip()
+    pytest.importorskip("libsumo")
+    from mixflow.experiments.worker import RunRequest, execute
+    from mixflow.scenario import scenario_to_dict
+    from mixflow.scenario.edit import scale_demand_and_initial
+
+    base = scale_demand_and_initial(scenario_to_dict(load_scenario(SCENARIOS["paper"])), 0.3, 1200.0)
+    lengths = {}
+    for radius in (None, 600.0):
+        d = copy.deepcopy(base)
+        if radius is not None:
+            d.setdefault("plant", {}).setdefault("sumo", {})["trip_radius_m"] = radius
+        run = execute(RunRequest(d, "ngnc", plant_kind="sumo", seed=0, measure=True))
+        m = run.measurements
+        legs = [i for i, k in enumerate(m["leg_key"]) if k == "interior_interior"]
+        done = sum(m["leg_completions"][i] for i in legs)
+        assert done > 100 and run.result.conservation_error_veh == 0
+        lengths[radius] = sum(m["leg_distance_m"][i] for i in legs) / done
+    assert 1800.0 < lengths[None] < 2400.0 and lengths[600.0] < 0.85 * lengths[None], lengths

@@ -316,6 +316,9 @@ class SumoConfig(_Model):
     meter_cycle_s: Annotated[float, Field(ge=2, le=600)] = 60.0  # the ramp meters' cycle
     metered_length_m: Annotated[float, Field(ge=10, le=10_000)] = 100.0  # on-ramp stretch after the meter
     lane_capacity_veh_h: Annotated[float, Field(ge=500, le=4000)] = 2000.0  # lanes = round(capacity / this)
+    # a trip that starts and ends in the same region ends on a street whose middle lies within this Manhattan
+    # distance of its start's middle (None: on any street of the region): a design lever for the trip lengths
+    trip_radius_m: Annotated[float, Field(ge=100, le=100_000)] | None = None
     regions: list[SumoRegionConfig] = []
     # the travellers' route times (mixflow.plants.route_times): "instantaneous" (edges' times now), "experienced"
     # (recent trips' door-to-door times) or "sumo" (SUMO's rerouting device); the window and sample of the second,

@@ -12,7 +12,7 @@ import numpy as np
 
 from mixflow.model.spec import NetworkSpec
 
-__all__ = ["Places"]
+__all__ = ["Places", "nearby_streets"]
 
 
 class Places:
@@ -115,3 +115,23 @@ class Places:
         if self.cell0 <= bucket < self.on0:
             return self.spec.expressway_names[int(self.spec.arrays.g_exp[bucket - self.cell0])]
         return None
+
+
+def nearby_streets(lay, street_edges: dict[str, list[str]], radius_m: float | None) -> dict[str, list[str]]:
+    """Each street's other streets of its region whose middles lie within ``radius_m`` (Manhattan) of its
+    middle, at least the nearest ones (none: ``radius_m`` None)."""
+    if radius_m is None:
+        return {}
+    ends = {e["id"]: (e["from"], e["to"]) for e in lay.edges}
+    out = {}
+    for edges in street_edges.values():
+        mid = np.array([[(lay.nodes[a]["x"] + lay.nodes[b]["x"]) / 2.0, (lay.nodes[a]["y"] + lay.nodes[b]["y"]) / 2.0]
+                        for a, b in (ends[e] for e in edges)])  # fmt: skip
+        for i, e in enumerate(edges):
+            d = np.abs(mid - mid[i]).sum(1)
+            d[i] = np.inf
+            near = np.flatnonzero(d <= radius_m)
+            if near.size == 0:
+                near = np.flatnonzero(d == d.min())
+            out[e] = [edges[j] for j in near]
+    return out

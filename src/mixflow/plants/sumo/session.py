@@ -18,7 +18,7 @@ from mixflow.plants.sumo.actuators import GUIDED_TYPE, HELD_TYPES_XML, Actuators
 from mixflow.plants.sumo.detectors import Detectors
 from mixflow.plants.sumo.initial import MESO_SEGMENT_M, insert_initial
 from mixflow.plants.sumo.measure import Measurement
-from mixflow.plants.sumo.places import Places
+from mixflow.plants.sumo.places import Places, nearby_streets
 from mixflow.plants.sumo.routes import Routes, leg_index
 from mixflow.plants.sumo.teleports import Teleports
 
@@ -77,6 +77,8 @@ class SumoSession:
         self.groups, self.columns, _ = record_layout(spec)
         A = spec.arrays
         self.street_edges = {r: list(self.lay.regions[r].edges) for r in spec.region_names}
+        self.street_region = {e: r for r, es in self.street_edges.items() for e in es}
+        self.nearby = nearby_streets(self.lay, self.street_edges, self.cfg.trip_radius_m)
         self.origin_of_route = [spec.origin_nodes.index(rt.origin) for rt in spec.routes]
         self.leg_of = {(int(A.leg_route[lg]), int(A.leg_region[lg])): lg for lg in range(len(A.leg_region))}
         self.leg_key = [
@@ -231,6 +233,11 @@ class SumoSession:
             self._rerouting[vid] = rid  # (equipped or not: a route SUMO changed shows in its id)
 
     def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
+        """A street of ``region`` drawn at random, not ``avoid`` where there is another; with ``[plant.sumo]
+        trip_radius_m`` and ``avoid`` a street of ``region`` (a trip's start), one near it."""
+        near = self.nearby.get(avoid) if avoid is not None else None
+        if near is not None and self.street_region[avoid] == region:
+            return near[int(rng.integers(len(near)))]
         edges = self.street_edges[region]
         e = edges[int(rng.integers(len(edges)))]
         if e == avoid and len(edges) > 1:
