@@ -566,16 +566,23 @@ def test_plant_calibration_mfd_fit_names_its_parameters(monkeypatch, tmp_path):
     from mixflow.calibration import plant
 
     n, v, _, fit = _mfd_fit_inputs()
+    n, v = np.repeat(n, 5), np.repeat(v, 5)  # five control steps at each point: bins with enough for a peak
     saved = {}
     monkeypatch.setattr(plotting, "save_figure", lambda fig, path: saved.setdefault(path.name, fig))
     base = {"regions": [{"name": "R", "free_flow_speed_m_s": 9.0, "critical_accumulation_veh": 1500.0}],
             "simulation": {"time_step_s": 60}}  # fmt: skip
     acc = {"region_acc": np.ones((5, 1)), "exp_acc": np.ones((5, 1))}
-    plant._figures(tmp_path, base, {"R": (n, v)}, {"mfd": {"R": fit}}, acc, acc, acc, ["R"], ["E"])
+    fits = {"mfd": {"R": fit}}
+    fits["mfd_peak"] = plant._peaks(base, fits, {"R": (n, v)})
+    plant._figures(tmp_path, base, {"R": (n, v)}, fits, acc, acc, acc, ["R"], ["E"])
     assert set(saved) == {"mfd_fit.png", "model_vs_sumo.png"}
     fig = _drawn(saved["mfd_fit.png"])
     (ax,) = fig.axes
     _assert_parameters_in_greek(_legend_texts(ax), fit)
+    pk = fits["mfd_peak"]["R"]  # the scenario's peak and SUMO's, each named with its production
+    texts = _legend_texts(ax)
+    assert f"scenario's peak, {pk['scenario']['production_veh_m_s']:.0f} veh m/s" in texts
+    assert f"SUMO's peak, {pk['measured']['production_veh_m_s']:.0f} veh m/s" in texts
     _assert_accumulations_marked(ax, fit)
     assert_distinct_styles(fig)
     assert_inside_figure(fig)
