@@ -121,7 +121,7 @@ def _sumo_run(data: dict, name: str, seed: int, mode: str):
         "wall_s": time.perf_counter() - t0,
     }
     arrays = {"records": res.records, "controls": res.controls, **{k: np.asarray(m[k]) for k in _MEASURED}}
-    return Outcome(summary, arrays | {k: np.asarray(v) for k, v in _series(run.spec, res.records).items()})
+    return Outcome(summary, arrays | _series(run.spec, res.records))
 
 
 def _run_all(jobs, mode: str, out: Path, n_jobs: int, log, executor: str = "processes") -> list[dict]:

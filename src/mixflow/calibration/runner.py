@@ -201,7 +201,7 @@ def _work(args) -> dict:
     global _running
     try:
         _running = True
-        result = _run_or_report(*args[1:])  # (args[0]: the run's index in the batch)
+        result = _run_or_report(*args)
         if _terminating:  # terminated, but the SystemExit was lost on the way: end now, the result unsent
             os._exit(143)
         return result
@@ -269,24 +269,25 @@ def run_batch(
         lengths, arterial, ramps = network_lengths(net_path)
         common = (tools, net_path, lengths, arterial, ramps, keep_xml)
 
+        index = {run_id(specs[i]): i for i in todo}  # a job's name: its run's id
+
         def on_result(job, res) -> None:
             nonlocal done
-            results[job.args[0][0]] = res
+            results[index[job.name]] = res
             done += 1
             if report:
                 report(done, len(specs), res, False)
 
         def on_error(job, exc) -> None:  # e.g. a worker killed from outside
-            s = specs[job.args[0][0]]
+            s = specs[index[job.name]]
             on_result(job, {
-                "run_id": run_id(s), "status": "failed", "scenario": s.scenario.name, "share_etv": s.share,
+                "run_id": job.name, "status": "failed", "scenario": s.scenario.name, "share_etv": s.share,
                 "mode": s.mode, "error": f"{type(exc).__name__}: {exc}",
-                "log_tail": log_tail(runs_dir / run_id(s) / "sumo.log"),
+                "log_tail": log_tail(runs_dir / job.name / "sumo.log"),
             })  # fmt: skip
 
-        jobs_ = [Job(run_id(specs[i]), run_id(specs[i]), ((i, specs[i], runs_dir / run_id(specs[i]), *common),))
-                 for i in todo]  # fmt: skip
-        run_jobs(jobs_, _work, on_result, executor=executor, n_jobs=jobs, initializer=_worker_init, on_error=on_error)
+        work = [Job(name, name, ((specs[i], runs_dir / name, *common),)) for name, i in index.items()]
+        run_jobs(work, _work, on_result, executor=executor, n_jobs=jobs, initializer=_worker_init, on_error=on_error)
     return [results[i] for i in range(len(specs))]
 
 

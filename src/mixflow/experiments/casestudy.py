@@ -226,7 +226,7 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
     t0 = time.perf_counter()
     queue = mp.get_context("spawn").Queue()  # the workers' progress (on Dask none within a run: each run's end)
     state: dict[str, tuple[int, int]] = {}
-    last_line = [0.0]
+    last_line = 0.0
     tty = sys.stdout.isatty()
 
     def on_result(job, outcome) -> None:
@@ -237,6 +237,7 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
                   f"conservation error {s['conservation_error_veh']:.1e} veh", end="\n")  # fmt: skip
 
     def poll() -> None:
+        nonlocal last_line
         while True:
             try:
                 name, k, n = queue.get_nowait()
@@ -245,8 +246,8 @@ def _run_all(items, out_p: Path, jobs, progress, executor: str = "processes") ->
             if name not in summaries:
                 state[name] = (k, n)
         now = time.perf_counter()
-        if progress and state and (tty or now - last_line[0] >= 10.0):
-            last_line[0] = now
+        if progress and state and (tty or now - last_line >= 10.0):
+            last_line = now
             parts = " | ".join(f"{nm} {k}/{n}" for nm, (k, n) in state.items())
             _line(f"[{len(summaries)}/{len(items)} done, {now - t0:.0f} s] {parts}", end="" if tty else "\n")
 

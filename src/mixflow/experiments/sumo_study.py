@@ -154,30 +154,33 @@ def run_sumo_study(study: SumoStudy, log=print) -> dict:
     compile_quietly(model_data, study.controller_model or study.scenario)
     variants = plant_variants(plant_data, study)
     sd = asdict(study)
-    jobs = []
+    from mixflow.model.compiled import needed
+
+    jobs, kernels = [], {}
+    particles = model_data["control"]["mpc"]["particles"]
     for pol in study.policies:
         runs = [(None, None, plant_data)] + [(rc, s, variants[rc]) for rc in variants for s in study.seeds]
         for rc, seed, data in runs:
             name = run_name(pol, rc, seed)
             fp = _fp(plant=data, model=model_data, policy=pol, seed=seed, mode=study.mode, est=study.estimator)
             jobs.append(Job(name, fp, (data, model_data, pol, seed, sd, name)))
+            kernels[name] = needed(pol, particles, "model" if seed is None else "sumo")  # (None: the model plant)
     summaries, todo = store.pending(jobs)  # (edited or replaced: done again)
     log(f"reproduce --plant sumo: {len(todo)} runs to do, {len(summaries)} finished before")
     from mixflow.outdir import locked, prepare_resumable
 
     with locked(out):
         prepare_resumable(out)
-        _run(todo, summaries, study, store, log, plant_data)
+        _run(todo, summaries, study, store, log, plant_data, set().union(*(kernels[j.name] for j in todo)))
     return summaries
 
 
 _OUTPUTS = ("sumo-tables.md", "sumo-tables.csv", "summaries.json", "sumo_accumulation.png")
 
 
-def _run(todo, summaries, study, store, log, plant_data: dict) -> None:
+def _run(todo, summaries, study, store, log, plant_data: dict, kernels: set) -> None:
     from mixflow.experiments.runs import mark_incomplete, run_jobs
     from mixflow.io import write_json, write_text
-    from mixflow.model.compiled import needed
     from mixflow.outdir import command_line, write_folder_manifest
 
     out = store.folder
@@ -189,10 +192,6 @@ def _run(todo, summaries, study, store, log, plant_data: dict) -> None:
         s = summaries[job.name] = store.save(job.name, outcome.summary, job.fingerprint, outcome.arrays)
         log(f"  {job.name}: TTS {s['tts_veh_h']:.0f} veh h, {s['wall_s']:.0f} s")
 
-    kernels = set().union(  # (seed None: the model plant)
-        *(needed(j.args[2], j.args[1]["control"]["mpc"]["particles"], "model" if j.args[3] is None else "sumo")
-          for j in todo)
-    )  # fmt: skip
     # workers (and their SUMO children) end with this process, Ctrl-C included
     run_jobs(todo, _one, on_result, executor=study.executor, n_jobs=study.jobs, kernels=kernels)
     write_json(out / "summaries.json", summaries)

@@ -236,15 +236,16 @@ def run_sweep(spec: SweepSpec, log=print) -> list[dict]:
         log(f"sweep: {len(all_cases)} runs, {len(all_cases) - len(todo)} finished before, {len(todo)} to do{same} "
             f"({spec.executor}, {spec.jobs} workers)")  # fmt: skip
         t0 = time.perf_counter()
-        n = [0]
+        n = 0
 
         def on_result(job, outcome) -> None:
+            nonlocal n
             for c in groups[job.name]:
-                n[0] += 1
+                n += 1
                 row = {"policy": c.policy, "seed": c.seed, "plant": spec.plant, **dict(c.params), **outcome.summary}
                 row = rows[c.fingerprint] = store.save(c.fingerprint, row, c.fingerprint, outcome.arrays)
                 what = f"error {row['error']}" if row["error"] else f"TTS {row['tts_veh_h']:.0f} veh h"
-                log(f"  [{n[0]}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, "
+                log(f"  [{n}/{len(todo)}] {c.policy} seed {c.seed} {dict(c.params)}: {what}, "
                     f"{row['wall_s']:.1f} s")  # fmt: skip
 
         work = [
