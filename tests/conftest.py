@@ -152,6 +152,35 @@ def pytest_sessionstart(session):
     ensure(None, [Kernel(parallel, lanes) for parallel in (False, True) for lanes in LANES], jobs=2, announce=False)
 
 
+# ---------------------------------------------------------------- the long runs, once per session (tests/shared.py)
+@pytest.fixture(scope="session")
+def case_study_quick(tmp_path_factory):
+    from . import shared
+
+    return shared.once(tmp_path_factory, "case-study", shared.case_study)
+
+
+@pytest.fixture(scope="session")
+def calibration_quick(tmp_path_factory):
+    from . import shared
+
+    return shared.once(tmp_path_factory, "calibration", shared.calibration)
+
+
+@pytest.fixture(scope="session")
+def network_calibration_quick(tmp_path_factory):
+    from . import shared
+
+    return shared.once(tmp_path_factory, "network-calibration", shared.network_calibration)
+
+
+@pytest.fixture(scope="session")
+def sumo_study_quick(tmp_path_factory):
+    from . import shared
+
+    return shared.once(tmp_path_factory, "sumo-study", shared.sumo_study)
+
+
 @pytest.fixture(scope="session")
 def paper_spec():
     return compile_spec(load_scenario(PAPER))

@@ -9,6 +9,7 @@ import shlex
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -415,45 +416,15 @@ def test_run_with_limit_kills_the_child(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
-    """``calibrate --quick`` as typed in a shell (relative --out and --as: SUMO runs in each run's folder, not in
-    this cwd), interrupted first by Ctrl-C while SUMO runs, then run again to the end: what the interrupted one
-    left (``interrupted``) and the process of the one that finished (``proc``)."""
-    import signal
-
-    from .test_processes import _end, _wait_for_sumo, _wait_gone, _wait_or_stacks
-
-    sumo_or_skip()
-    cwd = tmp_path_factory.mktemp("calibrate")
-    out = cwd / "out" / "cal"
-    typed = ["calibrate", "--quick", "--out", "out/cal", "--write-scenario", str(PAPER), "--as", "calibrated.toml"]
-    with open(cwd / "stdout.txt", "w") as so, open(cwd / "stderr.txt", "w") as se:
-        first = subprocess.Popen(
-            [sys.executable, "-m", "mixflow.cli", *typed, "--jobs", "2"],
-            cwd=cwd, env=SUBPROCESS_ENV, stdout=so, stderr=se, start_new_session=True,
-        )  # fmt: skip
-    seen: dict[int, int] = {}
-    try:
-        seen = _wait_for_sumo(first, cwd)
-        started = {p.name for p in (out / "runs").iterdir()}
-        os.killpg(first.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        rc = _wait_or_stacks(first, 120, cwd)
-        left = _wait_gone(seen, 10.0)
-    finally:
-        _end(first, seen)
-    interrupted = {
-        "rc": rc,
-        "stderr": (cwd / "stderr.txt").read_text(),
-        "left": left,
-        "started": started,
-        "finished": {p.parent.name for p in out.glob("runs/*/result.json")},
-        "tmp": list(out.rglob(".*.tmp")),
-    }
-    proc = subprocess.run(
-        [sys.executable, "-m", "mixflow.cli", *typed],
-        capture_output=True, text=True, timeout=600, cwd=cwd, env=SUBPROCESS_ENV,
-    )  # fmt: skip
-    return {"cwd": cwd, "out": out, "proc": proc, "target": cwd / "calibrated.toml", "interrupted": interrupted}
+def quick(calibration_quick):
+    """``calibrate --quick`` into the README's out/cal, interrupted first by Ctrl-C while SUMO runs, then run
+    again to the end (the session's shared run, tests/shared.py): what the interrupted one left
+    (``interrupted``) and the process of the one that finished (``proc``)."""
+    q = calibration_quick
+    i = dict(q["interrupted"], started=set(q["interrupted"]["started"]), finished=set(q["interrupted"]["finished"]))
+    proc = subprocess.CompletedProcess(q["argv"], q["returncode"], q["stdout"], q["stderr"])
+    cwd = Path(q["folder"])
+    return {"cwd": cwd, "out": Path(q["out"]), "proc": proc, "target": cwd / "calibrated.toml", "interrupted": i}
 
 
 def test_ctrl_c_while_sumo_runs_exits_130_quietly_and_the_rerun_completes(quick):
@@ -534,16 +505,19 @@ def test_quick_calibrated_scenario_runs(quick, tmp_path):
     assert (tmp_path / "run" / "summary.json").exists()
 
 
-def test_quick_rerun_skips_finished_runs(quick):
+def test_quick_rerun_skips_finished_runs(quick, tmp_path):
+    from .shared import copy_of
+
     assert quick["proc"].returncode == 0
-    out = quick["out"]
+    cwd = copy_of(quick["cwd"], tmp_path / "copy")
+    out = cwd / quick["out"].relative_to(quick["cwd"])
     before = json.loads((out / "calibration.json").read_text())
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/result.json")}
     gone = sorted((out / "runs").glob("*/sumo.log"))[0]
     gone.unlink()  # not needed to resume: the rerun's manifest must not list it
     proc = subprocess.run(
         [sys.executable, "-m", "mixflow.cli", "calibrate", "--quick", "--out", "out/cal"],
-        capture_output=True, text=True, timeout=300, cwd=quick["cwd"], env=SUBPROCESS_ENV,
+        capture_output=True, text=True, timeout=300, cwd=cwd, env=SUBPROCESS_ENV,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert sum("skipped, finished before" in x for x in proc.stdout.splitlines()) == 15

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from mixflow.cli import main
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 from mixflow.scenario.edit import scale_demand_and_initial
 
-from .conftest import PAPER, sumo_or_skip
+from .conftest import PAPER
 
 
 def test_nrmse_by_hand():
@@ -127,18 +128,17 @@ def _manifest(folder) -> dict:
     return man
 
 
-def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
-    """Short SUMO runs of the paper's network: a valid calibrated scenario, the fit per region, the NRMSE file,
-    and a rerun that reuses the finished runs."""
-    sumo_or_skip()
-    pytest.importorskip("libsumo")
-    out = tmp_path / "cal"
-    argv = ["calibrate", "--network", str(PAPER), "--scales", "0.45", "--holdout-scale", "0.4", "--quick"]
-    argv += ["--seed", "1", "--out", str(out)]
-    monkeypatch.setattr("sys.argv", ["mixflow", *argv])  # the command line the manifest records
-    rc = main(argv)
-    cap = capsys.readouterr()
-    assert rc == 0, cap.err
+def test_calibrate_network_end_to_end(network_calibration_quick, tmp_path, capsys):
+    """The README's ``calibrate --network ... --quick`` (tests/shared.py; short SUMO runs of the paper's network,
+    one fitting scale): a valid calibrated scenario, the fit per region, the NRMSE file, and a rerun that reuses
+    the finished runs."""
+    from .shared import copy_of
+
+    q = network_calibration_quick
+    assert q["returncode"] == 0, q["stderr"][-3000:]
+    argv, folder, printed = q["argv"], Path(q["folder"]), q["stdout"]
+    out = Path(q["out"])
+    target = folder / argv[argv.index("--as") + 1]  # inside out/
     cal = json.loads((out / "calibration.json").read_text())
     cmp = json.loads((out / "model_vs_sumo.json").read_text())
     assert set(cmp["nrmse"]) == {"SR1", "SR2", "E12", "E21"}
@@ -148,32 +148,34 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
         if "measured" in pk:  # (a 15-minute run may leave no 100-vehicle bin with 5 control steps)
             m = pk["measured"]
             assert 0 < m["production_veh_m_s"] and m["points"] >= 5, pk
-            assert f"  {name}: {m['production_veh_m_s']:.0f} veh m/s at {m['accumulation_veh']:.0f} veh" in cap.out
+            assert f"  {name}: {m['production_veh_m_s']:.0f} veh m/s at {m['accumulation_veh']:.0f} veh" in printed
         else:
-            assert f"  {name}: too few points {tail}" in cap.out
+            assert f"  {name}: too few points {tail}" in printed
     assert all(np.isfinite(v) and v >= 0 for v in cmp["nrmse"].values())
     assert all(r["conservation_error_veh"] == 0 for r in cal["runs"])
-    sc = load_scenario(out / "calibrated.toml")  # valid, and carries the fit
+    sc = load_scenario(target)  # valid, and carries the fit
     for r in sc.regions:
         assert r.critical_accumulation_veh == pytest.approx(cal["mfd"][r.name]["critical_accumulation_veh"], abs=0.1)
         tl = cal["trip_lengths_m"][r.name]["interior_interior"]
         assert r.trip_lengths_m.interior_interior == pytest.approx(tl["measured_m"], abs=0.1)
         assert 1000 < tl["measured_m"] < 4000  # a trip across a 2 km x 2 km grid
-    assert (
-        not (out / "INCOMPLETE").exists()
-        and "calibrated.toml" in json.loads((out / "manifest.json").read_text())["files"]
-    )
+    assert not (out / "INCOMPLETE").exists() and target.name in json.loads((out / "manifest.json").read_text())["files"]
     for f in ("mfd_fit.png", "model_vs_sumo.png"):
         assert (out / f).stat().st_size > 0
     man = _manifest(out)  # every file, the runs' too, and the command
     runs = {f"runs/{n}/{f}" for n in ("fit-x0.45", "holdout-x0.4") for f in ("summary.json", "records.npz")}
     assert runs | {"calibration.json", "model_vs_sumo.json"} <= set(man["files"])
     assert man["command"] == "mixflow " + " ".join(argv) and man["runs"] == ["fit-x0.45", "holdout-x0.4"]
-    (line,) = [x for x in cap.out.splitlines() if x.startswith("wrote ")]  # wrote DIR/calibrated.toml and DIR/: ...
-    named = line.split(f"{out}/: ", 1)[1].split(", ")
-    assert f"wrote {out / 'calibrated.toml'} and " in line and named[-1] == "manifest.json"
-    assert {p.name for p in out.iterdir() if p.is_file()} - {"calibrated.toml"} <= set(named)
+    (line,) = [x for x in printed.splitlines() if x.startswith("wrote ")]  # wrote DIR/NAME.toml and DIR/: ...
+    rel = argv[argv.index("--out") + 1]
+    named = line.split(f"{rel}/: ", 1)[1].split(", ")
+    assert line.startswith(f"wrote {argv[argv.index('--as') + 1]} and ") and named[-1] == "manifest.json"
+    assert {p.name for p in out.iterdir() if p.is_file()} - {target.name} <= set(named)
     assert "runs/ (2 runs)" in named
+    # the reruns change the folder: on a copy, the paths made absolute
+    out = copy_of(folder, tmp_path / "copy") / rel
+    argv = [str(folder / a) if a == "scenarios/paper.toml" else a for a in argv]
+    argv[argv.index("--out") + 1], argv[argv.index("--as") + 1] = str(out), str(out / target.name)
     (out / "runs" / "fit-x9.json").write_text("{}")  # a file the folder holds now: the rerun lists it
     # the run store keeps every series the fit and the comparison read: the held-out run's accumulations are
     # what model_vs_sumo.json's SUMO means were computed from
@@ -183,22 +185,24 @@ def test_calibrate_network_end_to_end(tmp_path, capsys, monkeypatch):
     assert held["region_acc"].shape == (held["records"].shape[0], 2) and held["leg_acc"].shape[0] > 0
     assert cmp["mean_sumo"]["SR1"] == pytest.approx(float(held["region_acc"][:, 0].mean()))
     rc = main(argv)
-    assert rc == 0 and cap.out.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
+    assert rc == 0 and printed.count("done before") == 0 and capsys.readouterr().out.count("done before, kept") == 2
     assert "runs/fit-x9.json" in _manifest(out)["files"]
     # two SUMO seeds per held-out scale: one run more (the first kept), each held-out run compared, the worst
     # per region and expressway, and the first one's comparison at the top as before
     assert main([*argv, "--holdout-seeds", "2"]) == 0
     assert capsys.readouterr().out.count("done before, kept") == 2
     two = json.loads((out / "model_vs_sumo.json").read_text())
-    assert [(h["scale"], h["seed"]) for h in two["held_out"]] == [(0.4, 1001), (0.4, 1002)]
-    assert two["nrmse"] == two["held_out"][0]["nrmse"] == cmp["nrmse"] and two["holdout"]["seed"] == 1001
+    assert [(h["scale"], h["seed"]) for h in two["held_out"]] == [(0.4, 1000), (0.4, 1001)]  # (--seed 0)
+    assert two["nrmse"] == two["held_out"][0]["nrmse"] == cmp["nrmse"] and two["holdout"]["seed"] == 1000
     assert two["held_out"][0]["mean_sumo"] != two["held_out"][1]["mean_sumo"]  # another SUMO seed, another run
     assert two["nrmse_worst"] == {n: max(h["nrmse"][n] for h in two["held_out"]) for n in cmp["nrmse"]}
-    assert (out / "runs" / "holdout-x0.4-s1002" / "summary.json").exists()
+    assert (out / "runs" / "holdout-x0.4-s1001" / "summary.json").exists()
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:
-        argv_d = [*argv[:-1], str(tmp_path / "dask"), "--executor", "dask"]
+        argv_d = [*argv, "--executor", "dask"]
+        argv_d[argv_d.index("--out") + 1] = str(tmp_path / "dask")
+        del argv_d[argv_d.index("--as") : argv_d.index("--as") + 2]
         assert main(argv_d) == 0, capsys.readouterr().err
         dask = json.loads((tmp_path / "dask" / "calibration.json").read_text())
 

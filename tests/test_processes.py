@@ -263,13 +263,17 @@ def _reproduce(out: Path, cwd: Path) -> subprocess.Popen:
     )
 
 
-def _wait_for_workers(proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: float = 300.0) -> dict[int, int]:
-    """The workers, once started (a hang guard: a cold numba cache compiles the kernels before they start)."""
+def _wait_for_workers(
+    proc: subprocess.Popen, cwd: Path, n: int = 2, timeout_s: float = 300.0, out: Path | None = None
+) -> dict[int, int]:
+    """The workers, once started and the output folder (default ``cwd/rep``) made (a hang guard: a cold numba
+    cache compiles the kernels before they start)."""
+    out = cwd / "rep" if out is None else out
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         assert proc.poll() is None, (cwd / "stderr.txt").read_text()[-2000:]
         found = _descendants([proc.pid])
-        if sum(1 for p in found if _stat(p) and _stat(p)[0] == proc.pid) >= n and (cwd / "rep").exists():
+        if sum(1 for p in found if _stat(p) and _stat(p)[0] == proc.pid) >= n and out.exists():
             return found
         time.sleep(0.05)
     pytest.fail(f"no workers within {timeout_s:g} s")

@@ -2,8 +2,9 @@
 
 * ``sh`` blocks run as bash scripts in a copy of the repository (only what git tracks, as a fresh
   clone has), with the repository's environment; ``reproduce`` and ``calibrate`` get ``--quick``
-  (the full ones are the slow tests), ``calibrate`` and the SUMO study also a small set of their runs
-  (:data:`SMALLEST`). ``python3 tasks.py test`` is the command running this.
+  (the full ones are the slow tests), ``calibrate --network`` and the SUMO study also a small set of their
+  runs (``tests/readme.py``); their runs are made once for the session (``tests/shared.py``) and resumed
+  here. ``python3 tasks.py test`` is the command running this.
 * ``console`` blocks are transcripts: each ``$ command`` runs and its output must be what is shown.
 * ``python`` blocks run in that copy too.
 * the scenario table names every key of the schema.
@@ -24,13 +25,7 @@ import pytest
 from mixflow.scenario import Scenario
 from mixflow.scenario.load import keys_at
 
-ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
-BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
-
-
-def blocks(lang: str) -> list[str]:
-    return [body for kind, body in BLOCK.findall(README) if kind == lang]
+from .readme import README, ROOT, blocks, quick
 
 
 @pytest.fixture(scope="module")
@@ -70,37 +65,18 @@ def env_for(scratch: Path) -> dict:
     }
 
 
-#: what a long command gets besides --quick here: the smallest set of its runs (the last value of an option is the
-#: one that counts). Each command's whole quick run is tested in its own file: calibrate's in test_calibration.py,
-#: calibrate --network's in test_calibration_plant.py, the SUMO study's in test_sumo_plant.py; here the command as
-#: the README types it must run.
-SMALLEST = (
-    (r"\breproduce --plant sumo\b", " --route-choices experienced,sumo --policies ngnc,cgc"),
-    (r"\bcalibrate --network\b", " --scales 0.45"),
-    (r"\b(mixflow|tasks\.py) calibrate\b(?!.*--network)", " --scenarios L1 --shares 0,0.5"),
-)
-
-
-def quick(script: str) -> str:
-    out = []
-    for line in script.replace("\\\n", " ").splitlines():
-        if re.search(r"\b(mixflow reproduce|mixflow calibrate|tasks\.py case-study|tasks\.py calibrate)\b", line):
-            cmd, _, comment = line.partition("#")
-            line = cmd.rstrip() + " --quick"
-            line += "".join(extra for pattern, extra in SMALLEST if re.search(pattern, cmd))
-        if re.search(r"tasks\.py test\b", line):
-            continue  # that is this suite
-        out.append(line)
-    return "\n".join(out)
-
-
 def test_the_readme_has_what_this_file_runs():
     assert len(blocks("sh")) >= 2 and blocks("console") and blocks("python")
     first = blocks("sh")[0]
     assert "python3 tasks.py case-study" in first and "python3 tasks.py test" in first
 
 
-def test_sh_blocks_run_as_written(scratch):
+def test_sh_blocks_run_as_written(
+    scratch, case_study_quick, calibration_quick, network_calibration_quick, sumo_study_quick
+):
+    """Every sh block as typed. The long commands' runs were made once for the session by the same commands
+    (tests/shared.py), which their own test files check in depth; their output folders are copied in here, so
+    these commands resume them: each finds every run finished and writes its tables, fits and figures."""
     import importlib.util
     import json
 
@@ -114,6 +90,9 @@ def test_sh_blocks_run_as_written(scratch):
     key = tasks.hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
     if tasks.plan(stamp, key, tasks.EXTRAS["test"]) is not None:
         pytest.skip("this environment was not installed by python3 tasks.py for this pyproject.toml")
+    for made in (case_study_quick, calibration_quick, network_calibration_quick, sumo_study_quick):
+        rel = Path(made["out"]).relative_to(made["folder"])
+        shutil.copytree(made["out"], scratch / rel)
     for i, body in enumerate(blocks("sh")):
         script = "set -euo pipefail\n" + quick(body)
         r = subprocess.run(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import time
+from pathlib import Path
 
 import pytest
 
@@ -52,36 +52,33 @@ def _check_outputs(out):
     return s
 
 
-def test_reproduce_quick_interrupted_completed_and_resumed(tmp_path, capsys):
-    """Ctrl-C while the workers run: status 130, one line, every worker gone, the folder marked INCOMPLETE;
-    the rerun completes it (every output, no temporary file left); a third run reruns nothing."""
-    import os
-    import signal
+def test_reproduce_quick_interrupted_completed_and_resumed(case_study_quick, tmp_path):
+    """The README's ``mixflow reproduce --out out/reproduce --quick`` (tests/shared.py): Ctrl-C while the
+    workers run gives status 130, one line, every worker gone, the folder marked INCOMPLETE; the same command
+    completes it (every output, no temporary file left); a third run reruns nothing."""
+    import subprocess
+    import sys
 
-    from .test_processes import _end, _reproduce, _wait_for_workers, _wait_gone, _wait_or_stacks
+    from .conftest import SUBPROCESS_ENV
+    from .shared import copy_of
 
-    out = tmp_path / "rep"
-    proc = _reproduce(out, tmp_path)  # reproduce --quick --jobs 2, in a session of its own
-    seen: dict[int, int] = {}
-    try:
-        seen = _wait_for_workers(proc, tmp_path)
-        time.sleep(1.0)  # the workers are at work
-        os.killpg(proc.pid, signal.SIGINT)
-        assert _wait_or_stacks(proc, 300, tmp_path) == 130
-        assert (tmp_path / "stderr.txt").read_text() == "mixflow: interrupted\n"
-        assert _wait_gone(seen, 10.0) == {}
-    finally:
-        _end(proc, seen)
-    assert (out / "INCOMPLETE").exists() and not (out / "manifest.json").exists()
-    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--scenario", str(PAPER)]) == 0
+    i = case_study_quick["interrupted"]
+    assert (i["rc"], i["stderr"], i["left"]) == (130, "mixflow: interrupted\n", {})
+    assert i["incomplete"] and not i["manifest"]
+    assert case_study_quick["returncode"] == 0, case_study_quick["stderr"][-3000:]
+    out = Path(case_study_quick["out"])
     assert not (out / "INCOMPLETE").exists() and not list(out.rglob(".*.tmp"))
     s = _check_outputs(out)
     assert s["cgc"]["mpc"]["decisions"] == 180
     assert s["cgc"]["avg_accumulation"]["total"] < s["ngnc"]["avg_accumulation"]["total"]
-    capsys.readouterr()
-    stamps = {p: p.stat().st_mtime_ns for p in out.glob("runs/**/summary.json")}
-    assert main(["reproduce", "--quick", "--out", str(out), "--scenario", str(PAPER)]) == 0
-    assert "27 run(s) already finished" in capsys.readouterr().out  # 9 + 3 other readings x 6
+    folder = copy_of(case_study_quick["folder"], tmp_path / "copy")
+    stamps = {p: p.stat().st_mtime_ns for p in folder.glob("out/reproduce/runs/**/summary.json")}
+    again = subprocess.run(
+        [sys.executable, "-m", "mixflow.cli", *case_study_quick["argv"]],
+        cwd=folder, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "27 run(s) already finished" in again.stdout  # 9 + 3 other readings x 6
     assert len(stamps) == 27 and {p: p.stat().st_mtime_ns for p in stamps} == stamps  # none run again
     # a run whose inputs changed is not reused: its fingerprint differs
     meta = json.loads((out / "runs" / "ngnc" / "summary.json").read_text())

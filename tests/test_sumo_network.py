@@ -353,18 +353,19 @@ def test_regions_without_boundaries_are_placed_apart():
 
 
 def test_a_trip_radius_shortens_the_trips_within_a_region():
-    """The paper's network, 20 minutes of NGNC in meso: with ``trip_radius_m = 600`` every trip that starts and
+    """The paper's network, 10 minutes of NGNC in meso: with ``trip_radius_m = 600`` every trip that starts and
     ends in a region ends within 600 m (Manhattan, street middle to street middle) of its start (the choice is
     tested above), so the measured interior trips are shorter than without it, where they average about 2 km on
-    the 2 km x 2 km grid. Not 600 m: a route drives, with no U-turns, around a block to reach a street near its
-    start heading the other way (measured 1.56 km against 2.06 km), and no vehicle is lost either way."""
+    the 2 km x 2 km grid (the trips done within 10 minutes a little less). Not 600 m: a route drives, with no
+    U-turns, around a block to reach a street near its start heading the other way (measured 1.44 km against
+    1.90 km in 10 minutes, 1.56 km against 2.06 km in 20), and no vehicle is lost either way."""
     sumo_or_skip()
     pytest.importorskip("libsumo")
     from mixflow.experiments.worker import RunRequest, execute
     from mixflow.scenario import scenario_to_dict
     from mixflow.scenario.edit import scale_demand_and_initial
 
-    base = scale_demand_and_initial(scenario_to_dict(load_scenario(SCENARIOS["paper"])), 0.3, 1200.0)
+    base = scale_demand_and_initial(scenario_to_dict(load_scenario(SCENARIOS["paper"])), 0.3, 600.0)
     lengths = {}
     for radius in (None, 600.0):
         d = copy.deepcopy(base)

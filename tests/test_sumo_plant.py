@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +22,7 @@ from mixflow.model.spec import compile_spec
 from mixflow.plants.base import Observation, Plant
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 
-from .conftest import PAPER
+from .conftest import PAPER, SUBPROCESS_ENV
 
 SCALE = 0.2
 
@@ -275,14 +278,17 @@ def test_cli_refuses_what_the_sumo_plant_cannot_do(tmp_path, capsys, argv, words
         assert w in err
 
 
-def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
-    """`mixflow reproduce --plant sumo --quick`: each policy in SUMO beside the model plant (CGC, with the MPC's
-    state measured in SUMO, and PI perimeter control); a rerun redoes nothing."""
-    _sumo_or_skip()
-    out = tmp_path / "rs"
-    argv = ["reproduce", "--plant", "sumo", "--quick", "--policies", "perimeter,cgc", "--out", str(out)]
-    argv += ["--route-choices", "instantaneous,experienced"]
-    assert main(argv) == 0, capsys.readouterr().err
+def test_reproduce_on_sumo_quick_and_resumed(sumo_study_quick, tmp_path):
+    """The README's `mixflow reproduce --plant sumo ... --quick` (tests/shared.py), with perimeter and CGC
+    drivers of instantaneous and experienced route times: each policy in SUMO beside the model plant (CGC with
+    the calibrated controller's model and the MPC's state measured in SUMO, and PI perimeter control); a rerun
+    redoes nothing."""
+    from .shared import copy_of
+
+    q = sumo_study_quick
+    assert q["returncode"] == 0, q["stderr"][-3000:]
+    argv, out = q["argv"], Path(q["out"])
+    assert argv[argv.index("--controller-model") + 1] == "scenarios/paper-sumo-meso.toml"
     s = json.loads((out / "summaries.json").read_text())
     on_sumo = {f"sumo-{p}-{rc}-s0" for p in ("perimeter", "cgc") for rc in ("instantaneous", "experienced")}
     assert set(s) == {"model-perimeter", "model-cgc"} | on_sumo  # --quick: one seed
@@ -300,12 +306,19 @@ def test_reproduce_on_sumo_quick_and_resumed(tmp_path, capsys):
         not (out / "INCOMPLETE").exists()
         and "sumo-tables.md" in json.loads((out / "manifest.json").read_text())["files"]
     )
-    capsys.readouterr()
-    assert main(argv) == 0
-    assert "0 runs to do, 6 finished before" in capsys.readouterr().out
-    bad = main([*argv[:-1], "experienced,ideal"])
-    err = capsys.readouterr().err
-    assert bad == 2 and err.count("\n") == 1 and "--route-choices: unknown route choice 'ideal'" in err
+    folder = copy_of(q["folder"], tmp_path / "copy")
+
+    def again(*extra):
+        return subprocess.run(
+            [sys.executable, "-m", "mixflow.cli", *argv, *extra],
+            cwd=folder, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+
+    rerun = again()
+    assert rerun.returncode == 0 and "0 runs to do, 6 finished before" in rerun.stdout, rerun.stderr[-3000:]
+    bad = again("--route-choices", "experienced,ideal")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
+    assert "--route-choices: unknown route choice 'ideal'" in bad.stderr
 
 
 # --------------------------------------------------------------------------- route choice, actuators that hold
@@ -326,7 +339,7 @@ def _counts(spec, rec, prefix):
 def jammed():
     """The paper's full demand with every gate and meter red: the network locks up. Meso for 30 min with the
     actuators holding (the default: SUMO teleports nobody in meso) and without (SUMO's 300 s teleports); micro
-    for 3 min with them holding and teleports after 30 s elsewhere (some 740 of them, 3,600 vehicles held: each
+    for 2 min with them holding and teleports after 20 s elsewhere (some 630 of them, 3,460 vehicles held: each
     held six times as long as SUMO lets a stuck vehicle wait elsewhere)."""
     _sumo_or_skip()
     from mixflow.plants.sumo import SumoPlant
@@ -335,7 +348,7 @@ def jammed():
     for key, mode, horizon, sumo in (
         ("meso", "meso", 1800.0, {}),
         ("meso, leaking", "meso", 1800.0, {"actuators_hold": False}),
-        ("micro", "micro", 180.0, {"time_to_teleport_s": 30.0}),
+        ("micro", "micro", 120.0, {"time_to_teleport_s": 20.0}),
     ):
         spec = _variant(1.0, horizon, **sumo)
         c = np.ones(spec.n_controls)
