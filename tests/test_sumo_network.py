@@ -157,6 +157,8 @@ def _cli(*args):
         ("gird = 5", "plant.sumo.gird", "did you mean 'grid'"),
         ("arterial_lanes = 0", "plant.sumo.arterial_lanes", "greater than or equal to 1"),
         ("trip_radius_m = 50", "plant.sumo.trip_radius_m", "greater than or equal to 100"),
+        ('signals = "smart"', "plant.sumo.signals", "should match pattern"),
+        ('signal_offsets = "green_wave"', "plant.sumo.signal_offsets", "should match pattern"),
         ('regions = [{name = "SR2", grid = 2}]', "plant.sumo.regions[0].grid", "'SR2' (regions[1]) has 4 ramps"),
         ('regions = [{name = "SR3", grid = 6}]', "plant.sumo.regions[0].name", "unknown region 'SR3'"),
         (
@@ -378,3 +380,52 @@ def test_a_trip_radius_shortens_the_trips_within_a_region():
         assert done > 100 and run.result.conservation_error_veh == 0
         lengths[radius] = sum(m["leg_distance_m"][i] for i in legs) / done
     assert 1800.0 < lengths[None] < 2400.0 and lengths[600.0] < 0.85 * lengths[None], lengths
+
+
+def test_signal_options_change_the_intersections_plans_as_stated(tmp_path):
+    """signals, signal_phases and signal_offsets, read back from netconvert's .net.xml: the default is a
+    fixed-time plan of opposing approaches together (a left turn yields, 'g') at offset 0 everywhere;
+    "actuated" gives every intersection netconvert's actuated plan (phases with minDur and maxDur), "incoming"
+    one green phase per approach with nothing yielding, "alternate" half a cycle's offset at every
+    intersection (i + j odd) and none at the others; gates and meters stay the all-green static programs the
+    actuators set."""
+    import xml.etree.ElementTree as ET
+
+    sumo_or_skip()
+    from mixflow.scenario import scenario_to_dict
+
+    base = scenario_to_dict(load_scenario(SCENARIOS["paper"]))
+    plans = {}
+    for key, sumo in (("default", {}), ("all", dict(signals="actuated", signal_phases="incoming",
+                                                     signal_offsets="alternate", signal_cycle_s=80.0))):  # fmt: skip
+        d = copy.deepcopy(base)
+        d.setdefault("plant", {}).setdefault("sumo", {}).update(sumo)
+        sc = parse_scenario(d)
+        root = ET.parse(sn.build_network(sc, tmp_path / key, name="n")).getroot()
+        plans[key] = (sn.layout(sc), {tl.get("id"): tl for tl in root.iter("tlLogic")})
+    for key, (lay, tls) in plans.items():
+        arterial = [tls[t] for t in lay.arterial_tls if len(tls[t].findall("phase")) > 1]  # (a bend: one phase)
+        assert len(arterial) >= 2 * 21
+        others = [t for t in tls if t.startswith(("gate/", "meter/"))]
+        assert len(others) == 6 and all(tls[t].get("type") == "static" for t in others)
+        rg = lay.regions["SR1"]
+        for i in range(1, rg.grid - 1):  # the four-way intersections
+            for j in range(1, rg.grid - 1):
+                greens = [p.get("state") for p in tls[rg.node(i, j)].findall("phase") if "G" in p.get("state")]
+                if key == "default":  # two green phases, opposing approaches together: their lefts yield
+                    assert len(greens) == 2 and all("g" in st for st in greens), greens
+                    continue
+                served = [k for st in greens for k, c in enumerate(st) if c == "G"]  # each link in one phase
+                assert len(greens) == 4 and len(served) == len(set(served)) == len(greens[0]), greens
+        states = [p.get("state") for tl in arterial for p in tl.findall("phase")]
+        if key == "default":
+            assert {tl.get("type") for tl in arterial} == {"static"} and {tl.get("offset") for tl in arterial} == {"0"}
+            continue
+        assert {tl.get("type") for tl in arterial} == {"actuated"}
+        green = [p for tl in arterial for p in tl.findall("phase") if "G" in p.get("state")]
+        assert all(p.get("minDur") and p.get("maxDur") for p in green)
+        assert not any("g" in s for s in states)  # each approach alone: nothing yields anywhere
+        for i in range(rg.grid):
+            for j in range(rg.grid):
+                tl = tls[rg.node(i, j)]
+                assert float(tl.get("offset")) == (40.0 if (i + j) % 2 else 0.0), rg.node(i, j)

@@ -311,6 +311,13 @@ class SumoConfig(_Model):
     arterial_lanes: Annotated[int, Field(ge=1, le=6)] = 3  # each way (paper, III-C)
     arterial_speed_kmh: Annotated[float, Field(gt=0, le=130)] = 50.0
     signal_cycle_s: Annotated[float, Field(ge=10, le=600)] = 90.0  # the arterial intersections' fixed-time cycle
+    # the intersections' signals: "fixed" (netconvert's fixed-time plan) or "actuated" (its gap-out control, the
+    # cycle a maximum); phases "opposites" (opposing approaches together, lefts yielding) or "incoming" (each
+    # approach alone: no left yields to oncoming traffic); offsets "none" or "alternate" (half a cycle at every
+    # other intersection, a green wave at 2 x spacing / cycle)
+    signals: Annotated[str, Field(pattern=r"^(fixed|actuated)$")] = "fixed"
+    signal_phases: Annotated[str, Field(pattern=r"^(opposites|incoming)$")] = "opposites"
+    signal_offsets: Annotated[str, Field(pattern=r"^(none|alternate)$")] = "none"
     boundary_length_m: Annotated[float, Field(ge=50, le=10_000)] | None = None  # default: spacing_m
     gate_cycle_s: Annotated[float, Field(ge=10, le=600)] = 60.0  # the perimeter gates' cycle
     meter_cycle_s: Annotated[float, Field(ge=2, le=600)] = 60.0  # the ramp meters' cycle

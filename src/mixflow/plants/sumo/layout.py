@@ -142,6 +142,7 @@ class SumoLayout:
     connections: list[dict] = field(default_factory=list)
     programs: dict[str, tuple[float, int]] = field(default_factory=dict)  # gate/meter tls -> (cycle s, links)
     signal_cycle_s: float = 90.0
+    half_offset: list[str] = field(default_factory=list)  # intersections whose plan starts half a cycle later
     regions: dict[str, RegionGrid] = field(default_factory=dict)
     gates: dict[tuple[str, str], Gate] = field(default_factory=dict)  # (from, to) -> gate
     carriageways: dict[str, Carriageway] = field(default_factory=dict)

@@ -5,8 +5,10 @@ Section III-C network: 5x5 intersections 500 m apart, three lanes each way, ever
 signalised):
 
 * **regions**: each an ``n x n`` arterial grid (``grid``, ``spacing_m``, per region where
-  ``[[plant.sumo.regions]]`` says so), fixed-time signals of cycle ``signal_cycle_s`` at every
-  intersection.  Its streets (edges named ``REGION/...``) are where region trips start and end.
+  ``[[plant.sumo.regions]]`` says so), signals of cycle ``signal_cycle_s`` at every intersection:
+  netconvert's fixed-time plan or its actuated one (``signals``), opposing approaches together or each
+  approach alone (``signal_phases``), and the same offset everywhere or half a cycle at every other
+  intersection (``signal_offsets = "alternate"``).  Its streets (edges named ``REGION/...``) are where region trips start and end.
 * **placement**: regions are placed in columns by breadth-first search over the boundary graph
   (from the first region of each connected part, in file order): a region's neighbours further from
   the start go in the next column, to its east.  Supported: boundary graphs without cycles (a chain,
@@ -131,6 +133,11 @@ def layout(sc: Scenario, *, source: str = "<scenario>") -> SumoLayout:  # noqa: 
     cfg = sumo_config(sc)
     over = {rc.name: rc for rc in cfg.regions}
     lay = SumoLayout(signal_cycle_s=cfg.signal_cycle_s)
+    signal = {"type": "traffic_light"}
+    if cfg.signals == "actuated":
+        signal["tlType"] = "actuated"
+    if cfg.signal_phases == "incoming":
+        signal["tlLayout"] = "incoming"
     lanes_a = cfg.arterial_lanes
     speed_a = cfg.arterial_speed_kmh / 3.6
     blen = cfg.boundary_length_m if cfg.boundary_length_m is not None else cfg.spacing_m
@@ -191,7 +198,9 @@ def layout(sc: Scenario, *, source: str = "<scenario>") -> SumoLayout:  # noqa: 
         n, s = rg.grid, rg.spacing_m
         for i in range(n):
             for j in range(n):
-                lay.nodes[rg.node(i, j)] = {"x": rg.x0 + i * s, "y": rg.y0 + j * s, "type": "traffic_light"}
+                lay.nodes[rg.node(i, j)] = {"x": rg.x0 + i * s, "y": rg.y0 + j * s, **signal}
+                if cfg.signal_offsets == "alternate" and (i + j) % 2:
+                    lay.half_offset.append(rg.node(i, j))
         landings = {ij for (kind, reg, _e), ij in ramp_slot.items() if reg == rg.name}
         for i, j in sorted(landings):
             lay.nodes[f"{rg.name}/m{i}_{j}"] = {"x": rg.x0 + (i + 0.5) * s, "y": rg.y0 + j * s, "type": "priority"}
@@ -393,7 +402,7 @@ def plain_xml(lay: SumoLayout) -> dict[str, str]:
     nodes = []
     for nid, a in lay.nodes.items():
         row = {"id": nid, "x": f"{a['x']:.2f}", "y": f"{a['y']:.2f}", "type": a["type"]}
-        nodes.append(row | {key: a[key] for key in ("tl", "rightOfWay") if key in a})
+        nodes.append(row | {key: a[key] for key in ("tl", "rightOfWay", "tlType", "tlLayout") if key in a})
     tll = ["<tlLogics>"]
     tll = ["<tlLogics>"]
     for tls, (cycle, n_links) in lay.programs.items():  # gates and meters: all green until a controller acts
@@ -430,4 +439,6 @@ def build_network(
     tools = find_sumo()
     lay = layout(scenario, source=source)
     options = ("--default.lanewidth", str(LANE_WIDTH_M), "--tls.cycle.time", f"{lay.signal_cycle_s:g}")
+    if lay.half_offset:  # netconvert shifts these intersections' plans by half a cycle
+        options += ("--tls.half-offset", ",".join(lay.half_offset))
     return netconvert(tools, Path(folder), name or scenario.meta.name, plain_xml(lay), options, timeout_s)
