@@ -8,7 +8,8 @@ signalised):
   ``[[plant.sumo.regions]]`` says so), signals of cycle ``signal_cycle_s`` at every intersection:
   netconvert's fixed-time plan or its actuated one (``signals``), opposing approaches together or each
   approach alone (``signal_phases``), and the same offset everywhere or half a cycle at every other
-  intersection (``signal_offsets = "alternate"``).  Its streets (edges named ``REGION/...``) are where region trips start and end.
+  intersection (``signal_offsets = "alternate"``).  Its streets (edges named ``REGION/...``) are where
+  region trips start and end.
 * **placement**: regions are placed in columns by breadth-first search over the boundary graph
   (from the first region of each connected part, in file order): a region's neighbours further from
   the start go in the next column, to its east.  Supported: boundary graphs without cycles (a chain,
