@@ -67,3 +67,33 @@ def test_the_sumo_tables_pair_every_gain_and_find_the_strongest_baseline():
     assert "## Drivers with experienced route times" in md
     assert csv.splitlines()[0].startswith("policy,plant,route_choice,seed,tts_veh_h,")
     assert "cgc,sumo,experienced,2,86," in csv
+
+
+def test_the_sumo_tables_show_how_long_the_gates_and_meters_held_traffic_back():
+    """gates_below_1 / meters_below_1: per run the mean over its gates (meters) of the share of the time each was
+    below 1; the policy's row their mean over the seeds. By hand: two gates at 0.5 and 0.1 of the time, two
+    meters at 0 and 1 (seed 0) and 0.3 and 0.1 (seed 1); a run without the record shows none."""
+    from mixflow.experiments.sumo_study import SumoStudy, run_name, sumo_tables
+
+    def run(tts, gates, meters):
+        share = {
+            "perimeter": dict(zip(("A:B", "B:A"), gates, strict=True)),
+            "metering": dict(zip(("A:E", "B:E"), meters, strict=True)),
+        }
+        return {"tts_veh_h": tts, "avg_accumulation": {"A": 1.0, "total": 1.0}, "sumo": {}, "share_below_1": share}
+
+    summaries = {
+        run_name("cgc", "experienced", 0): run(100, (0.5, 0.1), (0.0, 1.0)),
+        run_name("cgc", "experienced", 1): run(110, (0.5, 0.1), (0.3, 0.1)),
+    }
+    study = SumoStudy(scenario="s.toml", out="o", seeds=(0, 1), policies=("cgc",))
+    md, csv = sumo_tables(summaries, study, ("experienced",))
+    header = [c.strip() for c in next(x for x in md.splitlines() if x.startswith("| policy | plant |")).split("|")]
+    mean = [c.strip() for c in next(x for x in md.splitlines() if x.startswith("| cgc | SUMO (mean) |")).split("|")]
+    row = dict(zip(header, mean, strict=True))
+    assert (row["gates_below_1"], row["meters_below_1"]) == ("0.30", "0.35")  # (0.3 + 0.3) / 2, (0.5 + 0.2) / 2
+    assert "cgc,sumo,experienced,1,110," in csv and ",0.3,0.2," in csv
+    del summaries[run_name("cgc", "experienced", 1)]["share_below_1"]
+    summaries.pop(run_name("cgc", "experienced", 0))
+    md, _ = sumo_tables(summaries, study, ("experienced",))
+    assert md.count("| – |") >= 1

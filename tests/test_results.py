@@ -80,3 +80,33 @@ def test_the_time_series_written_reads_back_as_the_table(result, tmp_path, max_c
         narrow = pd.read_csv(tmp_path / "timeseries.csv")
         assert "tts_veh_s" in narrow.columns and not any(c.startswith("density") for c in narrow.columns)
         assert not any(c in narrow.columns for c in result.spec.control_labels)
+
+
+def test_the_share_below_1_counts_the_time_each_gate_and_meter_held_traffic_back(result):
+    """share_below_1, by hand: gates held at 0.3 all run long are below 1 all the time and the meters, open, never;
+    a policy that closes the first meter to 0.5 in control steps 0, 1 and 2 of 20 and opens it to exactly 1
+    afterwards has it below 1 for 3/20 of the run (a window of the first 3 steps: all of it), and nothing else."""
+    from mixflow.control.policy import BasePolicy
+
+    s = result.summary()["share_below_1"]
+    assert s["perimeter"] == {b: 1.0 for b in result.spec.boundary_labels}
+    assert s["metering"] == {o: 0.0 for o in result.spec.onramp_labels}
+
+    spec = result.spec
+    first = spec.control_slices()["metering"].start
+
+    class FirstThree(BasePolicy):
+        name, open_loop = "first-three", True
+
+        def decide(self, spec, obs, k_ctrl):
+            c = np.ones(spec.n_controls)
+            c[first] = 0.5 if k_ctrl < 3 else 1.0
+            return c
+
+    run = run_policy(spec, FirstThree(), progress=False)
+    assert spec.n_control_steps == 20
+    s = run.summary()["share_below_1"]
+    meter = spec.onramp_labels[0]
+    assert s["metering"] == {o: (3 / 20 if o == meter else 0.0) for o in spec.onramp_labels}
+    assert set(s["perimeter"].values()) == {0.0}
+    assert run.summary(window_s=(0.0, 180.0))["share_below_1"]["metering"][meter] == 1.0

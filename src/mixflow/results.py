@@ -135,7 +135,10 @@ class RunResult:
         (veh/s), and their ``total`` (Section VI-B); ``avg_internal_completion_flow``:
         the other reading of Table II, a region's M alone (the expressways' as before);
         ``avg_held_back_veh``: per region exit (on-ramp ``R:E``, boundary ``A:B``), the
-        vehicles its admission holds back inside the region, n (1 - phi) on the legs to it.
+        vehicles its admission holds back inside the region, n (1 - phi) on the legs to it;
+        ``share_below_1``: per gate (``perimeter``, boundary direction ``A:B``) and meter
+        (``metering``, on-ramp ``R:E``), the share of the run's time steps its rate was below 1
+        (flow control at work; 0 where it stayed open).
         """
         b = self.spec.scenario.behaviour
         t = self.time_s
@@ -163,6 +166,12 @@ class RunResult:
         held_cols = cols[record_layout(self.spec)[0]["held"]]
         held = {c[len("held_") :]: float(v) for c, v in zip(held_cols, self.group("held")[sel].mean(0), strict=True)}
         queue = self.group("queue")[sel]
+        sl, labels = self.spec.control_slices(), self.spec.control_labels
+        below = {  # the share of the run's time each gate and meter held back traffic (its rate below 1)
+            kind: {labels[i].split("[", 1)[1][:-1]: float(np.mean(self.controls[sel, i] < 1.0 - 1e-9)) if sel.any()
+                   else 0.0 for i in range(sl[kind].start, sl[kind].stop)}
+            for kind in ("perimeter", "metering")
+        }  # fmt: skip
         out = {
             "scenario": self.spec.scenario.meta.name,
             "policy": self.policy,
@@ -182,6 +191,7 @@ class RunResult:
             "avg_ramp_accumulation": {k: float(v) for k, v in zip(E, self.group("ramp_acc")[sel].mean(0), strict=True)},
             "avg_origin_queue": {k: float(v) for k, v in zip(self.spec.origin_nodes, queue.mean(0), strict=True)},
             "max_origin_queue_veh": float(queue.sum(1).max()) if len(queue) else 0.0,
+            "share_below_1": below,
             "final_accumulation": {
                 **{k: float(v) for k, v in zip(R, self.group("region_acc")[-1], strict=True)},
                 **{k: float(v) for k, v in zip(E, self.group("exp_acc")[-1], strict=True)},

@@ -216,8 +216,15 @@ def _row(s: dict) -> dict:
         "teleports": su.get("teleports"),
         "never_inserted": su.get("never_inserted"),
         "in_network_at_end": su.get("in_network_at_end"),
+        # flow control at work: the share of the time a gate / a meter was below 1, the mean over them
+        **{f"{name}_below_1": _mean_share(s, kind) for name, kind in (("gates", "perimeter"), ("meters", "metering"))},
         "wall_s": s.get("wall_s"),
     }
+
+
+def _mean_share(s: dict, kind: str) -> float | None:
+    shares = s.get("share_below_1", {}).get(kind)
+    return float(np.mean(list(shares.values()))) if shares else None
 
 
 def strongest_baseline(summaries: dict, study: SumoStudy, rcs) -> str | None:
