@@ -117,6 +117,9 @@ def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):
     rc = main(["calibrate", "--scales", "0.5", "--out", str(tmp_path / "c")])
     err = capsys.readouterr().err
     assert rc == 2 and "--scales: only with --network" in err, err
+    rc = main(["calibrate", "--speeds", "fit", "--out", str(tmp_path / "c")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--speeds: only with --network" in err, err
 
 
 def _manifest(folder) -> dict:
@@ -197,6 +200,22 @@ def test_calibrate_network_end_to_end(network_calibration_quick, tmp_path, capsy
     assert two["held_out"][0]["mean_sumo"] != two["held_out"][1]["mean_sumo"]  # another SUMO seed, another run
     assert two["nrmse_worst"] == {n: max(h["nrmse"][n] for h in two["held_out"]) for n in cmp["nrmse"]}
     assert (out / "runs" / "holdout-x0.4-s1001" / "summary.json").exists()
+    for h in two["held_out"]:  # SUMO's own fluctuation, against its 5-minute mean: what no model removes
+        assert set(h["nrmse_noise_floor"]) == set(cmp["nrmse"]) and all(
+            0 < v < 0.5 for v in h["nrmse_noise_floor"].values()
+        )
+    # --speeds fit: the same runs, the expressways' speeds fitted as well (recovering known ones: the test below)
+    assert main([*argv, "--speeds", "fit"]) == 0
+    printed_fit = capsys.readouterr().out
+    sp = json.loads((out / "calibration.json").read_text())["expressway_speeds"]
+    for name in ("E12", "E21"):
+        m = sp[name]["mainline_kmh"]
+        assert m["scenario"] == 80.0 and 40.0 <= m["fitted"] <= 160.0 and sp[name]["free_flow_share"] > 0
+        assert f"  {name}: mainline {m['fitted']:.1f} km/h (80), ramps" in printed_fit
+    fitted = load_scenario(out / target.name)
+    assert [e.mainline.free_flow_speed_kmh for e in fitted.expressways] == [
+        sp[n]["mainline_kmh"]["fitted"] for n in ("E12", "E21")
+    ]
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:
@@ -210,3 +229,34 @@ def test_calibrate_network_end_to_end(network_calibration_quick, tmp_path, capsy
             return [(r["name"], r["sumo"]["trips_completed"], r["sumo"]["vehicles_generated"]) for r in c["runs"]]
 
         assert counts(dask) == counts(cal) and len(counts(cal)) == 2
+
+
+def test_the_expressway_speed_fit_recovers_known_speeds_from_synthetic_runs():
+    """calibration.speeds on synthetic "SUMO" runs (the model itself with the mainlines at 65 and 70 km/h and the
+    ramps at 34 and 36 km/h): from the scenario's 80 / 40 km/h the fit recovers them within 1%, the merge
+    bottleneck's K_cb follows as C_b / V_f, and the capacities stay; on runs at the scenario's own speeds it
+    changes nothing."""
+    import copy as _copy
+
+    from mixflow.calibration.speeds import _model_records, fit_speeds
+
+    base = scale_demand_and_initial(scenario_to_dict(load_scenario(PAPER)), 1.0, 3600.0)
+    true = _copy.deepcopy(base)
+    for e, (vm, vr) in zip(true["expressways"], ((65.0, 34.0), (70.0, 36.0)), strict=True):
+        e["merge_bottleneck"]["critical_density_veh_km"] = e["merge_bottleneck"]["capacity_veh_h"] / vm
+        e["mainline"]["free_flow_speed_kmh"], e["ramps"]["free_flow_speed_kmh"] = vm, vr
+    scales = (0.25, 0.35)
+    runs = [{"records": _model_records(scale_demand_and_initial(true, s, None))} for s in scales]
+    fitted, report = fit_speeds(base, runs, scales, None)
+    for e, (vm, vr) in zip(fitted["expressways"], ((65.0, 34.0), (70.0, 36.0)), strict=True):
+        assert e["mainline"]["free_flow_speed_kmh"] == pytest.approx(vm, rel=0.01), report
+        assert e["ramps"]["free_flow_speed_kmh"] == pytest.approx(vr, rel=0.01), report
+        mb = e["merge_bottleneck"]
+        assert mb["critical_density_veh_km"] == pytest.approx(
+            mb["capacity_veh_h"] / e["mainline"]["free_flow_speed_kmh"], rel=1e-3
+        )
+        assert e["mainline"]["capacity_veh_h"] == 6000 and e["ramps"]["capacity_veh_h"] == 3000
+        assert report[e["name"]]["mainline_kmh"]["scenario"] == 80.0 and report[e["name"]]["free_flow_share"] > 0.5
+    same = [{"records": _model_records(scale_demand_and_initial(base, s, None))} for s in scales]
+    kept, report = fit_speeds(base, same, scales, None, rounds=1)
+    assert [e["mainline"]["free_flow_speed_kmh"] for e in kept["expressways"]] == [80.0, 80.0], report

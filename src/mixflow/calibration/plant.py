@@ -48,7 +48,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
+from mixflow.calibration.speeds import fit_speeds
 from mixflow.scenario.edit import scale_demand_and_initial
 
 __all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "nrmse"]
@@ -74,6 +76,7 @@ class PlantCalibrationOptions:
     horizon_s: float | None = None  # None: the scenario's
     n_cr: float | None = None
     free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
+    fit_speeds: bool = False  # True: the expressways' free-flow speeds fitted to SUMO (mixflow.calibration.speeds)
     min_legs: int = MIN_LEGS
     write_as: Path | None = None  # default: out / "calibrated.toml"
 
@@ -295,10 +298,18 @@ def _compare(sumo: dict, model: dict, regions: list[str], exps: list[str]) -> di
     return out
 
 
+#: the moving mean (steps: 5 minutes of 10-s records) SUMO's fluctuations are measured against
+NOISE_WINDOW = 30
+
+
 def _held_out(held: dict, model_cal: dict, model_raw: dict, regions: list[str], exps: list[str]) -> dict:
     """One held-out run against the model, calibrated and as it was: NRMSE, SUMO's means and the TTS."""
+    smooth = {k: uniform_filter1d(np.asarray(held[k], float), NOISE_WINDOW, axis=0, mode="nearest")
+              for k in ("region_acc", "exp_acc")}  # fmt: skip
     return {
         "nrmse": _compare(held, model_cal, regions, exps),
+        # what no deterministic model removes: SUMO's run against its own moving mean (NOISE_WINDOW steps)
+        "nrmse_noise_floor": _compare(held, smooth, regions, exps),
         "nrmse_uncalibrated": _compare(held, model_raw, regions, exps),
         "mean_sumo": {
             **{n: float(np.mean(np.asarray(held["region_acc"])[:, i])) for i, n in enumerate(regions)},
@@ -349,15 +360,20 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     points = fit.pop("points")
     fit["mfd_peak"] = _peaks(base, fit, points)
     cal_data = _calibrated(base, fit)
+    if opts.fit_speeds:
+        cal_data, fit["expressway_speeds"] = fit_speeds(cal_data, fit_runs, opts.scales, opts.horizon_s)
+    what = (
+        "eq. (13), the trip lengths and the expressways' speeds" if opts.fit_speeds else "eq. (13) and the trip lengths"
+    )
     meta = cal_data.setdefault("meta", {})
     meta["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
     meta["description"] = (
-        f"{meta.get('description', base['meta']['name'])}; eq. (13) and the trip lengths calibrated to its SUMO "
-        f"network ({opts.mode}) by mixflow calibrate --network"
+        f"{meta.get('description', base['meta']['name'])}; {what} calibrated to its SUMO network ({opts.mode}) by "
+        "mixflow calibrate --network"
     )
     target = Path(opts.write_as) if opts.write_as is not None else out / "calibrated.toml"
     header = (
-        f"# {base['meta']['name']} with eq. (13) and the trip lengths calibrated to its SUMO network ({opts.mode}),\n"
+        f"# {base['meta']['name']} with {what} calibrated to its SUMO network ({opts.mode}),\n"
         f"# by `mixflow calibrate --network` (demand x {', '.join(f'{s:g}' for s in opts.scales)}, seed {opts.seed})\n"
     )
     load_check = _check_scenario(cal_data)

@@ -80,6 +80,13 @@ def add_calibrate_parser(sub) -> None:
         "and fit v_f and n_cr",
     )
     p.add_argument(
+        "--speeds",
+        choices=("fit", "keep"),
+        default=None,
+        help="with --network: keep the scenario's expressway speeds (keep, the default) or fit each expressway's "
+        "mainline and ramp free-flow speeds to SUMO's accumulations in free flow (fit)",
+    )
+    p.add_argument(
         "--sumo-mode",
         choices=("meso", "micro"),
         default=None,
@@ -249,6 +256,7 @@ def cmd_calibrate(args) -> int:
         ("--horizon", args.horizon),
         ("--sumo-mode", args.sumo_mode),
         ("--free-shape", args.free_shape or None),
+        ("--speeds", args.speeds),
     ):
         if val is not None:
             raise UsageError(f"{flag}: only with --network")
@@ -368,6 +376,7 @@ def _calibrate_network(args) -> int:
         horizon_s=horizon,
         n_cr=args.n_cr,
         free_shape=args.free_shape,
+        fit_speeds=args.speeds == "fit",
         write_as=None if args.write_as is None else Path(args.write_as),
     )
     try:
@@ -388,6 +397,12 @@ def _calibrate_network(args) -> int:
             f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
             f"{f['production_peak_accumulation_veh']:.0f} veh), R2 {f['r2']:.2f}"
         )
+    if "expressway_speeds" in cal:
+        print("free-flow speeds per expressway (fitted to SUMO's accumulations; the scenario's):")
+    for name, sp in cal.get("expressway_speeds", {}).items():
+        m, r = sp["mainline_kmh"], sp["ramps_kmh"]
+        print(f"  {name}: mainline {m['fitted']:.1f} km/h ({m['scenario']:g}), "
+              f"ramps {r['fitted']:.1f} km/h ({r['scenario']:g})")  # fmt: skip
     print("production peak per region: measured in SUMO (the scenario's eq. (13))")
     for name, pk in cal["mfd_peak"].items():
         sc, m = pk["scenario"], pk.get("measured")
@@ -397,9 +412,10 @@ def _calibrate_network(args) -> int:
         print(f"  {name}: {got} ({sc['production_veh_m_s']:.0f} veh m/s at {sc['accumulation_veh']:.0f} veh)")
     for h in cmp["held_out"]:
         print(f"held-out NGNC run (demand x {h['scale']:g}, SUMO seed {h['seed']}): NRMSE of the model against SUMO, "
-              "calibrated (as the scenario was)")  # fmt: skip
+              "calibrated (as the scenario was; noise: SUMO's run against its 5-minute mean)")  # fmt: skip
         for k, v in h["nrmse"].items():
-            print(f"  {k}: {100 * v:.1f}% ({100 * h['nrmse_uncalibrated'][k]:.1f}%)")
+            floor = f"; noise {100 * h['nrmse_noise_floor'][k]:.1f}%" if "nrmse_noise_floor" in h else ""
+            print(f"  {k}: {100 * v:.1f}% ({100 * h['nrmse_uncalibrated'][k]:.1f}%{floor})")
     if len(cmp["held_out"]) > 1:
         worst = ", ".join(f"{k} {100 * v:.1f}%" for k, v in cmp["nrmse_worst"].items())
         print(f"worst over the {len(cmp['held_out'])} held-out runs: {worst}")
