@@ -58,7 +58,8 @@ def main() -> int:
             for name, (s, rec) in sumo.items():
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    spec = compile_spec(parse_scenario(scale_demand_and_initial(d, s, None)))
+                    horizon_s = len(rec) * float(d["simulation"]["time_step_s"])  # (the runs' own: --quick's)
+                    spec = compile_spec(parse_scenario(scale_demand_and_initial(d, s, horizon_s)))
                 g = record_layout(spec)[0]
                 model = run_policy(spec, "ngnc", progress=False).records
                 err = float(np.sqrt(np.mean((_windows(model[:, g["share"]]) - _windows(rec[:, g["share"]])) ** 2)))

@@ -216,6 +216,24 @@ def test_calibrate_network_end_to_end(network_calibration_quick, tmp_path, capsy
     assert [e.mainline.free_flow_speed_kmh for e in fitted.expressways] == [
         sp[n]["mainline_kmh"]["fitted"] for n in ("E12", "E21")
     ]
+    # scripts/route_split_fit.py reads the folder's runs: one line per (reading, mu), then the best
+    import subprocess
+    import sys
+
+    from .conftest import ROOT, SUBPROCESS_ENV
+
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "route_split_fit.py"), str(out), "--mu", "0.5,2"],
+        capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert len(rows) == 5  # 2 readings x 2 mu, and the best
+    best = min(rows[:-1], key=lambda x: x["fit_share_rmse"])
+    assert rows[-1]["best"] == {k: best[k] for k in ("travel_time", "mu", "fit_share_rmse")}
+    for row in rows[:-1]:
+        assert 0 <= row["fit_share_rmse"] <= 1 and "holdout-x0.4" in row  # (the last run: one held out)
+        assert set(row["holdout-x0.4"]["nrmse"]) == {"SR1", "SR2", "E12", "E21"}
     # the same runs in Dask workers (each starts its SUMO child: the local cluster's workers are not
     # daemonic) give the process pool's runs, count for count
     if importlib.util.find_spec("distributed") is not None:
