@@ -153,32 +153,22 @@ def pytest_sessionstart(session):
 
 
 # ---------------------------------------------------------------- the long runs, once per session (tests/shared.py)
-@pytest.fixture(scope="session")
-def case_study_quick(tmp_path_factory):
-    from . import shared
+def _shared_run(fixture: str, name: str, make: str):
+    """A session fixture ``fixture``: what ``tests.shared.MAKE`` made, once per session (:func:`tests.shared.once`)."""
 
-    return shared.once(tmp_path_factory, "case-study", shared.case_study)
+    @pytest.fixture(scope="session", name=fixture)
+    def made(tmp_path_factory):
+        from . import shared
 
+        return shared.once(tmp_path_factory, name, getattr(shared, make))
 
-@pytest.fixture(scope="session")
-def calibration_quick(tmp_path_factory):
-    from . import shared
-
-    return shared.once(tmp_path_factory, "calibration", shared.calibration)
+    return made
 
 
-@pytest.fixture(scope="session")
-def network_calibration_quick(tmp_path_factory):
-    from . import shared
-
-    return shared.once(tmp_path_factory, "network-calibration", shared.network_calibration)
-
-
-@pytest.fixture(scope="session")
-def sumo_study_quick(tmp_path_factory):
-    from . import shared
-
-    return shared.once(tmp_path_factory, "sumo-study", shared.sumo_study)
+case_study_quick = _shared_run("case_study_quick", "case-study", "case_study")
+calibration_quick = _shared_run("calibration_quick", "calibration", "calibration")
+network_calibration_quick = _shared_run("network_calibration_quick", "network-calibration", "network_calibration")
+sumo_study_quick = _shared_run("sumo_study_quick", "sumo-study", "sumo_study")
 
 
 @pytest.fixture(scope="session")
