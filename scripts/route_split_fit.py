@@ -34,7 +34,7 @@ def main() -> int:
     ap.add_argument("folder", help="a folder `mixflow calibrate --network` wrote")
     ap.add_argument("--mu", default="0.05,0.1,0.2,0.5,1,2", help="the mu values to try (the scenario's unit)")
     args = ap.parse_args()
-    from mixflow.calibration.plant import nrmse
+    from mixflow.calibration.plant import holdout_run_name, nrmse
     from mixflow.loop import run_policy
     from mixflow.model.records import record_layout
     from mixflow.model.spec import compile_spec
@@ -46,8 +46,8 @@ def main() -> int:
     cmp = json.loads((folder / "model_vs_sumo.json").read_text())
     base = scenario_to_dict(load_scenario(cal["calibrated_scenario"]))
     runs = [(f"fit-x{s:g}", s) for s in cal["scales"]]
-    runs += [(f"holdout-x{h['scale']:g}" + ("" if i == 0 or h["seed"] == cmp["held_out"][0]["seed"] else
-              f"-s{h['seed']}"), h["scale"]) for i, h in enumerate(cmp["held_out"])]  # fmt: skip
+    first = cmp["held_out"][0]["seed"]
+    runs += [(holdout_run_name(h["scale"], h["seed"], first), h["scale"]) for h in cmp["held_out"]]
     sumo = {name: (s, np.load(folder / "runs" / name / "records.npz")["records"]) for name, s in runs}
     best = None
     for reading in ("instantaneous", "queue_aware"):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import copy
 import os
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,14 @@ SUBPROCESS_ENV = {
     **os.environ,
     "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT / "src"), os.environ.get("PYTHONPATH")])),
 }
+
+
+def run_script(name: str, *args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess:
+    """``python scripts/NAME ARGS`` with this tree's package, its output captured."""
+    return subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / name), *args],
+        capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=timeout_s,
+    )  # fmt: skip
 
 
 def fd(vf_kmh=72.0, cap_veh_h=3600.0, kj_veh_km=200.0):

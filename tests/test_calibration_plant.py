@@ -217,15 +217,9 @@ def test_calibrate_network_end_to_end(network_calibration_quick, tmp_path, capsy
         sp[n]["mainline_kmh"]["fitted"] for n in ("E12", "E21")
     ]
     # scripts/route_split_fit.py reads the folder's runs: one line per (reading, mu), then the best
-    import subprocess
-    import sys
+    from .conftest import run_script
 
-    from .conftest import ROOT, SUBPROCESS_ENV
-
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "route_split_fit.py"), str(out), "--mu", "0.5,2"],
-        capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=300,
-    )  # fmt: skip
+    r = run_script("route_split_fit.py", str(out), "--mu", "0.5,2")
     assert r.returncode == 0, r.stderr[-2000:]
     rows = [json.loads(x) for x in r.stdout.splitlines()]
     assert len(rows) == 5  # 2 readings x 2 mu, and the best
@@ -256,7 +250,7 @@ def test_the_expressway_speed_fit_recovers_known_speeds_from_synthetic_runs():
     changes nothing."""
     import copy as _copy
 
-    from mixflow.calibration.speeds import _model_records, fit_speeds
+    from mixflow.calibration.speeds import fit_speeds, ngnc_run
 
     base = scale_demand_and_initial(scenario_to_dict(load_scenario(PAPER)), 1.0, 3600.0)
     true = _copy.deepcopy(base)
@@ -264,7 +258,7 @@ def test_the_expressway_speed_fit_recovers_known_speeds_from_synthetic_runs():
         e["merge_bottleneck"]["critical_density_veh_km"] = e["merge_bottleneck"]["capacity_veh_h"] / vm
         e["mainline"]["free_flow_speed_kmh"], e["ramps"]["free_flow_speed_kmh"] = vm, vr
     scales = (0.25, 0.35)
-    runs = [{"records": _model_records(scale_demand_and_initial(true, s, None))} for s in scales]
+    runs = [{"records": ngnc_run(scale_demand_and_initial(true, s, None))[1]} for s in scales]
     fitted, report = fit_speeds(base, runs, scales, None)
     for e, (vm, vr) in zip(fitted["expressways"], ((65.0, 34.0), (70.0, 36.0)), strict=True):
         assert e["mainline"]["free_flow_speed_kmh"] == pytest.approx(vm, rel=0.01), report
@@ -275,6 +269,6 @@ def test_the_expressway_speed_fit_recovers_known_speeds_from_synthetic_runs():
         )
         assert e["mainline"]["capacity_veh_h"] == 6000 and e["ramps"]["capacity_veh_h"] == 3000
         assert report[e["name"]]["mainline_kmh"]["scenario"] == 80.0 and report[e["name"]]["free_flow_share"] > 0.5
-    same = [{"records": _model_records(scale_demand_and_initial(base, s, None))} for s in scales]
+    same = [{"records": ngnc_run(scale_demand_and_initial(base, s, None))[1]} for s in scales]
     kept, report = fit_speeds(base, same, scales, None, rounds=1)
     assert [e["mainline"]["free_flow_speed_kmh"] for e in kept["expressways"]] == [80.0, 80.0], report

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import tomli_w
 
-from .conftest import ROOT, SUBPROCESS_ENV, two_regions
+from .conftest import run_script, two_regions
 
 
 def test_constant_actuators_finds_the_best_single_gate_or_meter(tmp_path):
@@ -20,10 +18,7 @@ def test_constant_actuators_finds_the_best_single_gate_or_meter(tmp_path):
     d["regions"][0]["initial_accumulation_veh"] = 3000.0
     path = tmp_path / "s.toml"
     path.write_text(tomli_w.dumps(d))
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "constant_actuators.py"), str(path), "--scales", "0.5,1"],
-        capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=300,
-    )  # fmt: skip
+    r = run_script("constant_actuators.py", str(path), "--scales", "0.5,1")
     assert r.returncode == 0, r.stderr[-2000:]
     rows = [json.loads(x) for x in r.stdout.splitlines()]
     assert [x["scale"] for x in rows] == [0.5, 1.0]

@@ -166,12 +166,14 @@ class RunResult:
         held_cols = cols[record_layout(self.spec)[0]["held"]]
         held = {c[len("held_") :]: float(v) for c, v in zip(held_cols, self.group("held")[sel].mean(0), strict=True)}
         queue = self.group("queue")[sel]
-        sl, labels = self.spec.control_slices(), self.spec.control_labels
+        sl = self.spec.control_slices()
         below = {  # the share of the run's time each gate and meter held back traffic (its rate below 1)
-            kind: {labels[i].split("[", 1)[1][:-1]: float(np.mean(self.controls[sel, i] < 1.0 - 1e-9)) if sel.any()
-                   else 0.0 for i in range(sl[kind].start, sl[kind].stop)}
-            for kind in ("perimeter", "metering")
-        }  # fmt: skip
+            kind: {
+                name: float(np.mean(col < 1.0 - 1e-9)) if sel.any() else 0.0
+                for name, col in zip(names, self.controls[sel, sl[kind]].T, strict=True)
+            }
+            for kind, names in (("perimeter", self.spec.boundary_labels), ("metering", self.spec.onramp_labels))
+        }
         out = {
             "scenario": self.spec.scenario.meta.name,
             "policy": self.policy,

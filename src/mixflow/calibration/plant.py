@@ -50,10 +50,10 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
-from mixflow.calibration.speeds import fit_speeds
+from mixflow.calibration.speeds import fit_speeds, ngnc_run
 from mixflow.scenario.edit import scale_demand_and_initial
 
-__all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "nrmse"]
+__all__ = ["PlantCalibrationOptions", "calibrate_to_plant", "holdout_run_name", "nrmse"]
 
 DEFAULT_SCALES = (0.25, 0.35, 0.45)
 DEFAULT_HOLDOUT = 0.4
@@ -279,15 +279,8 @@ def _calibrated(data: dict, fit: dict) -> dict:
 
 
 def _model_series(data: dict) -> tuple[dict, list[str], list[str]]:
-    from mixflow.loop import run_policy
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import parse_scenario
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        spec = compile_spec(parse_scenario(data))
-    res = run_policy(spec, "ngnc", progress=False)
-    return _series(spec, res.records), list(spec.region_names), list(spec.expressway_names)
+    spec, records = ngnc_run(data)
+    return _series(spec, records), list(spec.region_names), list(spec.expressway_names)
 
 
 def _compare(sumo: dict, model: dict, regions: list[str], exps: list[str]) -> dict:
@@ -296,6 +289,11 @@ def _compare(sumo: dict, model: dict, regions: list[str], exps: list[str]) -> di
     out = {name: nrmse(m_r[:, i], s_r[:, i]) for i, name in enumerate(regions)}
     out.update({name: nrmse(m_e[:, i], s_e[:, i]) for i, name in enumerate(exps)})
     return out
+
+
+def holdout_run_name(scale: float, seed: int, first_seed: int) -> str:
+    """The run store's name of a held-out run: the first SUMO seed's without it (as before there were more)."""
+    return f"holdout-x{scale:g}" + (f"-s{seed}" if seed != first_seed else "")
 
 
 #: the moving mean (steps: 5 minutes of 10-s records) SUMO's fluctuations are measured against
@@ -341,7 +339,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
         for i, s in enumerate(opts.scales)
     ]
     held_jobs = [  # (name, scenario, SUMO seed, scale); the first seed's name as before: its run is reused
-        (f"holdout-x{s:g}" + (f"-s{opts.seed + 1000 + j}" if j else ""),
+        (holdout_run_name(s, opts.seed + 1000 + j, opts.seed + 1000),
          scale_demand_and_initial(base, s, opts.horizon_s), opts.seed + 1000 + j, s)
         for s in opts.holdout_scales
         for j in range(opts.holdout_seeds)

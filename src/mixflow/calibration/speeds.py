@@ -22,39 +22,41 @@ import numpy as np
 
 from mixflow.scenario.edit import scale_demand_and_initial
 
-__all__ = ["fit_speeds", "accumulations"]
+__all__ = ["fit_speeds", "accumulations", "ngnc_run"]
 
 ROUNDS = 3
 FREE = 0.8  # a step counts where SUMO's densest cell and its ramps lie below this share of the critical density
 
 
-def accumulations(data: dict, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(mainline vehicles, ramp vehicles, the densest cell's veh/km) per step and expressway [steps, E] of a run
-    of ``data``'s network."""
-    from mixflow.model.records import record_layout
+def compiled(data: dict):
+    """``data`` compiled quietly (its warnings were given when it was loaded)."""
     from mixflow.model.spec import compile_spec
     from mixflow.scenario import parse_scenario
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        spec = compile_spec(parse_scenario(copy.deepcopy(data)))
+        return compile_spec(parse_scenario(copy.deepcopy(data)))
+
+
+def ngnc_run(data: dict):
+    """(spec, records) of the model's NGNC run of ``data``."""
+    from mixflow.loop import run_policy
+
+    spec = compiled(data)
+    return spec, run_policy(spec, "ngnc", progress=False).records
+
+
+def accumulations(spec, records: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mainline vehicles, ramp vehicles, the densest cell's veh/km) per step and expressway [steps, E] of a run
+    on ``spec``'s network."""
+    from mixflow.model.records import record_layout
+
     g, cols, _ = record_layout(spec)
     records = np.asarray(records, float)
     dens, names = records[:, g["density"]], list(cols[g["density"]])
     densest = [dens[:, [k for k, c in enumerate(names) if c.startswith(f"density_{e}.")]].max(1)
                for e in spec.expressway_names]  # fmt: skip
     return records[:, g["exp_acc"]], records[:, g["ramp_acc"]], np.stack(densest, axis=1)
-
-
-def _model_records(data: dict) -> np.ndarray:
-    from mixflow.loop import run_policy
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import parse_scenario
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        spec = compile_spec(parse_scenario(copy.deepcopy(data)))
-    return run_policy(spec, "ngnc", progress=False).records
 
 
 def _free_flow(data: dict, acc: tuple) -> np.ndarray:
@@ -76,8 +78,8 @@ def fit_speeds(data: dict, runs: list[dict], scales, horizon_s: float | None, ro
     round's ratio (1 where the fit has converged) and the share of SUMO's steps in free flow it used."""
     out = copy.deepcopy(data)
     ts = float(out["simulation"]["time_step_s"])
-    scaled = [scale_demand_and_initial(out, s, horizon_s) for s in scales]
-    sumo = [accumulations(d, r["records"]) for d, r in zip(scaled, runs, strict=True)]
+    spec = compiled(out)  # (the record layout: the same at every demand scale)
+    sumo = [accumulations(spec, r["records"]) for r in runs]
     free = [_free_flow(out, a) for a in sumo]
     report = {
         e["name"]: {
@@ -88,10 +90,7 @@ def fit_speeds(data: dict, runs: list[dict], scales, horizon_s: float | None, ro
         for i, e in enumerate(out["expressways"])
     }
     for _ in range(rounds):
-        model = []
-        for s in scales:
-            d = scale_demand_and_initial(out, s, horizon_s)
-            model.append(accumulations(d, _model_records(d)))
+        model = [accumulations(*ngnc_run(scale_demand_and_initial(out, s, horizon_s))) for s in scales]
         for i, e in enumerate(out["expressways"]):
             for part, k, length in (("mainline", 0, e["cell_length_m"]), ("ramps", 1, e["ramps"]["length_m"])):
                 n_sumo = sum(float(np.sum(a[k][f[:, i], i])) for a, f in zip(sumo, free, strict=True))

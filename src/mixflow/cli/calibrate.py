@@ -397,9 +397,10 @@ def _calibrate_network(args) -> int:
             f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
             f"{f['production_peak_accumulation_veh']:.0f} veh), R2 {f['r2']:.2f}"
         )
-    if "expressway_speeds" in cal:
+    speeds = cal.get("expressway_speeds", {})
+    if speeds:
         print("free-flow speeds per expressway (fitted to SUMO's accumulations; the scenario's):")
-    for name, sp in cal.get("expressway_speeds", {}).items():
+    for name, sp in speeds.items():
         m, r = sp["mainline_kmh"], sp["ramps_kmh"]
         print(f"  {name}: mainline {m['fitted']:.1f} km/h ({m['scenario']:g}), "
               f"ramps {r['fitted']:.1f} km/h ({r['scenario']:g})")  # fmt: skip

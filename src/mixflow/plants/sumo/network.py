@@ -405,7 +405,6 @@ def plain_xml(lay: SumoLayout) -> dict[str, str]:
         row = {"id": nid, "x": f"{a['x']:.2f}", "y": f"{a['y']:.2f}", "type": a["type"]}
         nodes.append(row | {key: a[key] for key in ("tl", "rightOfWay", "tlType", "tlLayout") if key in a})
     tll = ["<tlLogics>"]
-    tll = ["<tlLogics>"]
     for tls, (cycle, n_links) in lay.programs.items():  # gates and meters: all green until a controller acts
         tll.append(f'    <tlLogic id="{tls}" type="static" programID="0" offset="0">')
         tll.append(f'        <phase duration="{cycle:g}" state="{"G" * n_links}"/>')
