@@ -5,8 +5,8 @@ cache of its own (``NUMBA_CACHE_DIR``, a temporary folder: what a new install ha
 warm from what the first compiled, and prints the medians of the whole command's wall time (the
 process measured from outside) and of the parts its ``summary.json`` reports (``timing``: start,
 scenario, compiled model, simulation, writing). ``--kernels`` times instead the compilation of each
-kernel alone (``mixflow.model.compiled.ensure``, one fresh process and cache each): the estimates
-``mixflow.model.compiled.COMPILE_S`` says before compiling.
+lane count's step loop and the serial and parallel rollouts around it (one fresh process and cache
+each): the estimates ``mixflow.model.compiled.STEP_S`` and ``ROLLOUT_S`` say before compiling.
 
     python benchmarks/bench_cold_start.py [--repeats 3] [--policy ngnc] [--scenario paper] [--override K=V] [--json]
     python benchmarks/bench_cold_start.py --against ../other-checkout/src   # an older mixflow, in turn
@@ -56,12 +56,17 @@ def run(cache: Path, out: Path, scenario: str, policy: str, extra: list[str], en
     return {"wall_s": wall, **{k: s.get("timing", {}).get(k, nan) for k in PARTS}}
 
 
-def compile_kernel(cache: Path, parallel: bool, lanes: int) -> float:
-    """Seconds to compile one kernel into the empty cache ``cache``, in a fresh process (its imports not counted)."""
+def compile_kernels(cache: Path, lanes: int) -> list[float]:
+    """Seconds to compile, into the empty cache ``cache`` in a fresh process (its imports not counted), the step
+    loop of ``lanes`` lanes, then the serial rollout around it, then the parallel one."""
     code = (
-        "import time, mixflow.scenarios; from mixflow.model import compiled as C; "
+        "import time, mixflow.scenarios; from mixflow.model import compiled as C, kernel; "
         "from mixflow.model.spec import compile_spec; spec = compile_spec(mixflow.scenarios.paper()); "
-        f"t = time.perf_counter(); C._compile(spec, C.Kernel({parallel}, {lanes})); print(time.perf_counter() - t)"
+        f"a = C._arguments(spec, C.Kernel(False, {lanes})); t = [time.perf_counter()]; "
+        "kernel.steps_address(*a[:4], *a[5:8], a[9], a[11], a[13], a[15]); t.append(time.perf_counter()); "
+        f"C._compile(spec, C.Kernel(False, {lanes})); t.append(time.perf_counter()); "
+        f"C._compile(spec, C.Kernel(True, {lanes})); t.append(time.perf_counter()); "
+        "print(*(b - a for a, b in zip(t, t[1:])))"
     )
     proc = subprocess.run(
         [sys.executable, "-W", "ignore", "-c", code],
@@ -71,7 +76,7 @@ def compile_kernel(cache: Path, parallel: bool, lanes: int) -> float:
     )
     if proc.returncode:
         sys.exit(f"bench_cold_start: compiling failed:\n{proc.stderr[-2000:]}")
-    return float(proc.stdout.split()[-1])
+    return [float(x) for x in proc.stdout.split()[-3:]]
 
 
 def main() -> None:
@@ -90,21 +95,22 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.kernels:
-        from mixflow.model.compiled import COMPILE_S
+        from mixflow.model.simulate import LANES
 
         rows = {}
-        for k in COMPILE_S:
+        for w in LANES:
             times = []
             for _ in range(args.repeats):
                 with tempfile.TemporaryDirectory() as tmp:
-                    times.append(compile_kernel(Path(tmp), k.parallel, k.lanes))
-            rows[f"{'parallel' if k.parallel else 'serial'}, {k.lanes} lanes"] = statistics.median(times)
+                    times.append(compile_kernels(Path(tmp), w))
+            for i, part in enumerate(("step loop", "serial rollout", "parallel rollout")):
+                rows[f"{part}, {w} lane{'s' * (w > 1)}"] = statistics.median(t[i] for t in times)
         if args.json:
             print(json.dumps(rows))
             return
-        print(f"compiling each kernel alone, one fresh process and cache each, median of {args.repeats}:")
+        print(f"compiling each lane count's pieces, one fresh process and cache each, median of {args.repeats}:")
         for name, t in rows.items():
-            print(f"  {name:<22}{t:8.1f} s")
+            print(f"  {name:<28}{t:8.1f} s")
         return
     extra = (["--no-plots"] if args.no_plots else []) + [x for o in args.override for x in ("--override", o)]
     trees = {"cold": ENV} if args.against is None else {"cold": ENV, "cold, --against": env_for(Path(args.against))}

@@ -54,7 +54,7 @@ def main() -> None:
     warm = rng.uniform(0, 1, (P, -(-300 // spc), spec.n_controls))
     st0 = simulate(spec, initial_state(spec, P), controls=warm, n_steps=300, record=False).state
     ctrl = rng.uniform(0, 1, (P, -(-n // spc), spec.n_controls))
-    dem = np.ascontiguousarray(spec.demand[300 : 300 + n])
+    dem = np.array(spec.demand[300 : 300 + n])  # writable, as simulate passes it: the same compiled kernel
     eps = np.full(len(spec.od_pairs), spec.compliance)
     ro = record_offsets(spec)
 

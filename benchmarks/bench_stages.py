@@ -86,7 +86,7 @@ def main() -> None:
     ctrl = np.random.default_rng(0).uniform(0, 1, (P, -(-n // spc), spec.n_controls))
     st0 = initial_state(spec, P)
     T, ro = (compact_model(spec).arguments if args.compact else kernel_arguments(spec)), record_offsets(spec)
-    dem = np.ascontiguousarray(spec.demand[:n])
+    dem = np.array(spec.demand[:n])  # writable, as simulate passes it: the same compiled kernel
     eps = np.full(len(spec.od_pairs), spec.compliance)
 
     def run(mod) -> float:

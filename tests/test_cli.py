@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import subprocess
 import sys
@@ -236,17 +235,24 @@ def test_compiling_is_counted_apart_from_the_run_and_its_decisions(monkeypatch, 
         real_compile(spec, k)  # (from the cache: the suite compiled it)
         clock.sleep(100.0)  # as a cold cache would
 
+    class Done:  # a job finished as it started: its thread's or child's compiling, here and now
+        def __init__(self, here, k, spec=None):
+            compile_(spec or compiled._any_spec(), k)  # (a thread would not see the clock move)
+            self.here = here
+
+        def poll(self):
+            return 0
+
+        def check(self):
+            pass
+
+        def kill(self):
+            pass
+
     monkeypatch.setattr(compiled, "_load", load)
     monkeypatch.setattr(compiled, "_compile", compile_)
-    monkeypatch.setattr(compiled, "_compile_in_thread", compile_)  # (a thread would not see the clock move)
-
-    @contextlib.contextmanager
-    def children(ks):  # the children's compiling, here
-        yield
-        for k in ks:
-            compile_(compiled._any_spec(), k)
-
-    monkeypatch.setattr(compiled, "_children", children)
+    monkeypatch.setattr(compiled, "_start_here", lambda spec, k: Done(True, k, spec))
+    monkeypatch.setattr(compiled, "_start_child", lambda k: Done(False, k))
     s = run_policy(small_spec, "ncgc", progress=False).summary()
     kernels = sorted({compiled.Kernel(False, 1), compiled.kernel_for(small_spec.scenario.control.mpc.particles)})
     assert seen == kernels  # the plant's and the swarm's, each looked for once

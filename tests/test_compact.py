@@ -137,7 +137,7 @@ def test_a_compact_rollout_is_the_per_route_rollout(name, seed, start):
     c = compact_state(spec, s)
     ro = record_offsets(spec)
     rec, tts, err = np.zeros((P, steps, ro.width)), np.zeros(P), np.zeros(P)
-    dem = np.ascontiguousarray(spec.demand[start : start + steps])
+    dem = np.array(spec.demand[start : start + steps])  # writable, as simulate passes it: the same compiled kernel
     eps = np.array(np.broadcast_to(spec.compliance, (len(spec.od_pairs),)), dtype=float)
     kernel.rollout_serial(
         cm.arguments, (0,) * lanes_for(P, 1), ro, *c.arrays(), np.ascontiguousarray(ctrl), spec.steps_per_control, dem,
@@ -158,7 +158,7 @@ def test_the_mpc_objective_runs_compact_and_scores_the_per_route_model(paper_spe
     spec = paper_spec
     s = _warm_state(spec, 1, rng)
     n = 30 * spec.steps_per_control
-    dem = np.ascontiguousarray(spec.demand[200 : 200 + n])
+    dem = np.array(spec.demand[200 : 200 + n])
     eps = np.full(len(spec.od_pairs), 0.5)
     prob = MPCProblem(
         spec, s, dem, spec.mu_per_s, eps, np.arange(spec.n_controls), np.ones(spec.n_controls), parallel=False

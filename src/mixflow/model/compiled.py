@@ -4,12 +4,14 @@ numba compiles :mod:`mixflow.model.kernel` for this machine's CPU on first use a
 in its cache (beside the source, or in the user's cache folder where that is read-only; ``NUMBA_CACHE_DIR``
 moves it): the first run on a new install waits for the compiler, every later run loads the code in a
 second or two. A run uses one kernel per (serial or parallel, lane count) pair, a :class:`Kernel`: the
-model plant advances one particle (serial, 1 lane), the MPC a swarm (:func:`kernel_for`).
+model plant advances one particle (serial, 1 lane), the MPC a swarm (:func:`kernel_for`). A kernel is two
+compiled pieces: the step loop of its lane count (most of the compiling, shared by the serial and the
+parallel kernel of that count) and the rollout around it (a few seconds).
 
 * :func:`ensure` loads the kernels a run needs and compiles those this machine does not have yet, saying
-  so on stderr first ("compiling the model for this machine, once: ..."), side by side, one per core (the
-  first in this process, the others in child processes): a CGC run's two kernels take the time of the
-  slower one, not of both, and Ctrl-C ends the compilation at once.
+  so on stderr first ("compiling the model for this machine, once: ..."), side by side, one lane count per
+  core (the first in this process, the others in child processes): a CGC run's two kernels take the time
+  of the slower one, not of both, and Ctrl-C ends the compilation at once.
 * :class:`CompileClock` counts the seconds spent compiling the kernels while it is open, and says so as
   each begins: a run keeps compilation apart from simulation even where a kernel was not foreseen.
 
@@ -26,14 +28,15 @@ from contextlib import contextmanager
 
 from mixflow.model.simulate import Kernel, kernel_for
 
-__all__ = ["Kernel", "kernel_for", "needed", "ensure", "CompileClock", "describe", "COMPILE_S"]
+__all__ = ["Kernel", "kernel_for", "needed", "ensure", "CompileClock", "describe", "STEP_S", "ROLLOUT_S"]
 
 MPC_POLICIES = ("cgc", "ncgc")  # the policies that predict with the model (mixflow.control.mpc)
 
 
-#: seconds to compile each kernel on an idle 2-core machine (``python benchmarks/bench_cold_start.py``,
-#: medians), for the estimate said before compiling; other kernels are estimated from the nearest
-COMPILE_S = {Kernel(False, 1): 21.0, Kernel(False, 5): 24.0, Kernel(True, 10): 46.0}
+#: seconds to compile each lane count's step loop, and each rollout around it, on an idle 2-core machine
+#: (``python benchmarks/bench_cold_start.py --kernels``, medians), for the estimate said before compiling
+STEP_S = {1: 13.0, 5: 14.0, 10: 15.0}
+ROLLOUT_S = {False: 2.0, True: 6.0}
 
 
 def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
@@ -46,21 +49,25 @@ def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
 
 
 def describe(kernels) -> str:
-    """ "the serial kernel (1 lane) and the parallel kernel (10 lanes)"."""
-    parts = [
-        f"the {'parallel' if k.parallel else 'serial'} kernel ({k.lanes} lane{'s' * (k.lanes > 1)})" for k in kernels
-    ]
+    """ "the serial kernel (1 lane) and the parallel kernel (10 lanes)"; a step loop alone (``parallel`` None, in
+    :class:`CompileClock`'s announcements) is "the model's step (10 lanes)"."""
+
+    def one(k: Kernel) -> str:
+        what = "model's step" if k.parallel is None else f"{'parallel' if k.parallel else 'serial'} kernel"
+        return f"the {what} ({k.lanes} lane{'s' * (k.lanes > 1)})"
+
+    parts = [one(k) for k in kernels]
     return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
-def _estimate(kernels) -> float:
-    def one(k: Kernel) -> float:
-        if k in COMPILE_S:
-            return COMPILE_S[k]
-        same = [v for kk, v in COMPILE_S.items() if kk.parallel == k.parallel] or list(COMPILE_S.values())
-        return max(same)
-
-    return max((one(k) for k in kernels), default=0.0)
+def _estimate(kernels, steps: bool = True) -> float:
+    """The seconds to compile ``kernels`` one after the other, each lane count's step loop once (unless ``steps``
+    is False: compiled already)."""
+    kernels = list(kernels)
+    lanes = {k.lanes for k in kernels} if steps else set()
+    return sum(STEP_S.get(w, max(STEP_S.values())) for w in lanes) + sum(
+        ROLLOUT_S[bool(k.parallel)] for k in kernels if k.parallel is not None
+    )
 
 
 def _about(seconds: float) -> str:
@@ -96,8 +103,24 @@ def _arguments(spec, k: Kernel) -> tuple:
 _LOADED: set[Kernel] = set()  # in this process (a kernel's signature does not depend on the network)
 
 
+def _signatures(spec, k: Kernel) -> list:
+    """[(dispatcher, argument types)] of kernel ``k``: its lane count's step loop and its rollout (whose first
+    argument is the step loop's address)."""
+    from numba import types
+
+    from mixflow.model import kernel
+
+    args = _arguments(spec, k)
+    T, lanes, ro, n, _, Kon, Koff, queue, _, ctrl, _, dem, _, eps, _, rec = args[:16]
+    disp = _dispatcher(k)
+    return [
+        (kernel._steps, kernel.steps_types(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec)),
+        (disp, (types.int64, *(disp.typeof_pyval(a) for a in args))),
+    ]
+
+
 def _load(spec, k: Kernel) -> bool | None:
-    """Load kernel ``k`` into its dispatcher from numba's cache: True if it is there (or already loaded), False
+    """Load kernel ``k`` into its dispatchers from numba's cache: True if it is there (or already loaded), False
     if it must be compiled, None where this numba's internals are not the ones this was written for."""
     if k in _LOADED:
         return True
@@ -106,12 +129,12 @@ def _load(spec, k: Kernel) -> bool | None:
 
         from mixflow import procs
 
-        disp = _dispatcher(k)
-        sig = tuple(disp.typeof_pyval(a) for a in _arguments(spec, k))
         # loading runs LLVM's callbacks, where a KeyboardInterrupt would be printed and lost: Ctrl-C waits for
         # the second or so it takes (procs.interrupts_deferred), then interrupts
         with procs.interrupts_deferred(), global_compiler_lock:
-            if sig not in disp.overloads:
+            for disp, sig in _signatures(spec, k):
+                if sig in disp.overloads:
+                    continue
                 cres = disp._cache.load_overload(sig, disp.targetctx)  # as Dispatcher.compile does, compiling nothing
                 if cres is None:
                     return False
@@ -155,7 +178,7 @@ def _any_spec():
 
 
 def _compile_in_child(k: tuple) -> None:
-    """In a child process: compile kernel ``k`` into numba's cache."""
+    """In a child process: compile kernel ``k`` (a tuple of :class:`Kernel`'s fields) into numba's cache."""
     _compile(_any_spec(), Kernel(*k))
 
 
@@ -173,18 +196,15 @@ def ensure(spec, kernels, *, jobs: int | None = None, announce: bool = True) -> 
     missing = [k for k in kernels if _load(spec, k) is False]
     if not missing:
         return time.perf_counter() - t0
+    order = _order(missing)
     jobs = max(1, min(len(missing), jobs or os.cpu_count() or 1))
     if announce:
         how = f" on {jobs} processes" if jobs > 1 else ""
-        eta = max(sum(_estimate([k]) for k in missing[i::jobs]) for i in range(jobs))
         _say(
-            f"compiling the model for this machine, once: {describe(missing)}{how}, {_about(eta)} "
+            f"compiling the model for this machine, once: {describe(missing)}{how}, {_about(_eta(order, jobs))} "
             "(later runs load it in a second or two)"
         )
-    for i in range(0, len(missing), jobs):
-        here, *there = missing[i : i + jobs]
-        with _children(there):
-            _compile_in_thread(spec, here)
+    _compile_side_by_side(spec, order, jobs)
     for k in missing:  # compiled by a child into the cache: load it (or compile it here if its types differ)
         if not _load(spec, k):
             with _announced():
@@ -192,27 +212,120 @@ def ensure(spec, kernels, *, jobs: int | None = None, announce: bool = True) -> 
     return time.perf_counter() - t0
 
 
-def _compile_in_thread(spec, k: Kernel) -> None:
-    """Compile kernel ``k`` in this process, in a thread of its own, and wait for it.
+def _order(missing) -> list[tuple[Kernel, int | None]]:
+    """(kernel, the lane count whose step loop it waits for, or None) in the order they start: first one kernel
+    of each lane count, the longest first, which compiles that count's step loop (most of the work); then the
+    others, each once its count's step loop is in the cache, where it loads it from."""
+    first, then = [], []
+    for w in sorted({k.lanes for k in missing}, key=lambda w: -STEP_S.get(w, max(STEP_S.values()))):
+        ks = sorted(k for k in missing if k.lanes == w)
+        first.append((ks[0], None))
+        then += [(k, w) for k in ks[1:]]
+    return first + then
+
+
+def _eta(order, jobs: int) -> float:
+    """The estimated seconds :func:`_compile_side_by_side` takes for ``order``."""
+    free, done = [0.0] * jobs, {}
+    for k, after in order:
+        i = min(range(jobs), key=free.__getitem__)
+        free[i] = max(free[i], done.get(after, 0.0)) + _estimate([k], steps=after is None)
+        if after is None:
+            done[k.lanes] = free[i]
+    return max(free)
+
+
+def _compile_side_by_side(spec, order, jobs: int) -> None:
+    """Compile the kernels of ``order`` (:func:`_order`) ``jobs`` at a time: one in this process, in a thread
+    (:func:`_start_here`), the others in child processes (:func:`_start_child`), each as soon as there is a
+    free place and the step loop it waits for is done. Ctrl-C stops them all at once."""
+    pending, running, steps_done = list(order), {}, set()
+    try:
+        while pending or running:
+            for item in list(pending):
+                k, after = item
+                if len(running) >= jobs:
+                    break
+                if after is None or after in steps_done:
+                    here = not any(j.here for j in running.values())
+                    running[k] = _start_here(spec, k) if here else _start_child(k)
+                    pending.remove(item)
+            finished = [k for k, job in running.items() if job.poll() is not None]
+            for k in finished:
+                running.pop(k).check()
+                steps_done.add(k.lanes)  # done, or failed (then the next of its lane count compiles it)
+            if running and not finished:
+                time.sleep(0.05)
+    finally:
+        for job in running.values():
+            job.kill()
+
+
+class _Job:
+    """A kernel compiling in this process's thread (``here``) or in a child process: ``poll()`` is None while it
+    runs; ``check()`` raises what the thread raised; ``kill()`` ends a child (a thread, a daemon, ends with the
+    process)."""
+
+    def __init__(self, here: bool, thread=None, child=None):
+        self.here, self.thread, self.child, self.failed = here, thread, child, []
+
+    def poll(self):
+        if self.child is not None:
+            return self.child.poll()
+        return None if self.thread.is_alive() else 0
+
+    def check(self) -> None:
+        if self.failed:
+            raise self.failed[0]
+
+    def kill(self) -> None:
+        if self.child is not None and self.child.poll() is None:
+            self.child.kill()
+            self.child.wait()
+
+
+def _start_here(spec, k: Kernel) -> _Job:
+    """Compile kernel ``k`` in this process, in a thread of its own.
 
     The thread keeps the waiting (main) thread interruptible: numba compiles through callbacks from LLVM, where a
     KeyboardInterrupt would be printed and lost; signals reach only the main thread, which on Ctrl-C leaves the
     thread (a daemon: it ends with the process) and unwinds."""
-    failed: list[BaseException] = []
+    job = _Job(True)
 
     def work():
         try:
             with _announced():
                 _compile(spec, k)
         except BaseException as exc:  # noqa: BLE001 - raised again in the waiting thread
-            failed.append(exc)
+            job.failed.append(exc)
 
-    t = threading.Thread(target=work, name=f"mixflow-compile-{k.lanes}", daemon=True)
-    t.start()
-    while t.is_alive():
-        t.join(0.2)
-    if failed:
-        raise failed[0]
+    job.thread = threading.Thread(target=work, name=f"mixflow-compile-{k.lanes}", daemon=True)
+    job.thread.start()
+    return job
+
+
+def _start_child(k: Kernel) -> _Job:
+    """Compile kernel ``k`` in a child process: a fresh interpreter (``python -c``, importing this very package),
+    in a session of its own so that Ctrl-C reaches only this process, which then ends the child (and the kernel
+    ends it if this process is killed: :func:`mixflow.procs.popen_kwargs`). A child that fails leaves its kernel
+    to be compiled here."""
+    import subprocess
+    from pathlib import Path
+
+    from mixflow import procs
+
+    root = str(Path(__file__).resolve().parents[2])  # the folder holding this mixflow package
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+    code = f"from mixflow.model.compiled import _compile_in_child; _compile_in_child({tuple(k)!r})"
+    child = subprocess.Popen(
+        [sys.executable, "-c", code],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        **procs.popen_kwargs(),
+    )
+    return _Job(False, child=child)
 
 
 _QUIET = threading.local()
@@ -227,44 +340,6 @@ def _announced():
         yield
     finally:
         _QUIET.on = before
-
-
-@contextmanager
-def _children(kernels):
-    """Compile ``kernels`` side by side, each in a child process, while the block runs; wait for them at its end.
-
-    A child is a fresh interpreter (``python -c``, importing this very package), in a session of its own so that
-    Ctrl-C reaches only this process, which then ends the children (and the kernel ends them if this process is
-    killed: :func:`mixflow.procs.popen_kwargs`). A child that fails leaves its kernel to be compiled here."""
-    import subprocess
-    from pathlib import Path
-
-    from mixflow import procs
-
-    root = str(Path(__file__).resolve().parents[2])  # the folder holding this mixflow package
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
-    children = []
-    try:
-        for k in kernels:
-            code = f"from mixflow.model.compiled import _compile_in_child; _compile_in_child({tuple(k)!r})"
-            children.append(
-                subprocess.Popen(
-                    [sys.executable, "-c", code],
-                    env=env,
-                    stdin=subprocess.DEVNULL,
-                    stdout=subprocess.DEVNULL,
-                    stderr=subprocess.DEVNULL,
-                    **procs.popen_kwargs(),
-                )
-            )
-        yield
-        for c in children:
-            c.wait()
-    finally:
-        for c in children:
-            if c.poll() is None:
-                c.kill()
-                c.wait()
 
 
 class CompileClock:
@@ -291,7 +366,8 @@ class CompileClock:
                     return
                 clock._start[threading.get_ident()] = time.perf_counter()
                 if clock.announce and not getattr(_QUIET, "on", False):
-                    _say(f"compiling the model for this machine, once: {describe([k])}, {_about(_estimate([k]))}")
+                    eta = _about(_estimate([k], steps=k.parallel is None))  # a rollout's step loop is compiled first
+                    _say(f"compiling the model for this machine, once: {describe([k])}, {eta}")
 
             def on_end(self, ev):
                 if _kernel_of(ev) is None:
@@ -311,12 +387,17 @@ class CompileClock:
 
 
 def _kernel_of(ev) -> Kernel | None:
-    """The :class:`Kernel` a numba compile event is for, or None for any other function."""
+    """The :class:`Kernel` a numba compile event is for (``parallel`` None: a lane count's step loop), or None for
+    any other function."""
     data = ev.data if isinstance(ev.data, dict) else {}
     disp = data.get("dispatcher")
     name = getattr(getattr(disp, "py_func", None), "__name__", "")
-    if name not in ("_rollout_serial", "_rollout_parallel"):
+    if name not in _PIECES:
         return None
     args = data.get("args") or ()
-    lanes = getattr(args[1], "count", 1) if len(args) > 1 else 1
-    return Kernel(name == "_rollout_parallel", int(lanes))
+    at = 1 if name == "_steps" else 2  # (T, lanes, ...) and (steps address, T, lanes, ...)
+    lanes = getattr(args[at], "count", 1) if len(args) > at else 1
+    return Kernel(_PIECES[name], int(lanes))
+
+
+_PIECES = {"_steps": None, "_rollout_serial": False, "_rollout_parallel": True}
