@@ -58,12 +58,12 @@ def run(cache: Path, out: Path, scenario: str, policy: str, extra: list[str], en
 
 def compile_kernels(cache: Path, lanes: int) -> list[float]:
     """Seconds to compile, into the empty cache ``cache`` in a fresh process (its imports not counted), the step
-    loop of ``lanes`` lanes, then the serial rollout around it, then the parallel one."""
+    loop of ``lanes`` lanes (its block), then the serial rollout around it, then the parallel one."""
     code = (
         "import time, mixflow.scenarios; from mixflow.model import compiled as C, kernel; "
         "from mixflow.model.spec import compile_spec; spec = compile_spec(mixflow.scenarios.paper()); "
         f"a = C._arguments(spec, C.Kernel(False, {lanes})); t = [time.perf_counter()]; "
-        "kernel.steps_address(*a[:4], *a[5:8], a[9], a[11], a[13], a[15]); t.append(time.perf_counter()); "
+        "kernel.block_address(*a); t.append(time.perf_counter()); "
         f"C._compile(spec, C.Kernel(False, {lanes})); t.append(time.perf_counter()); "
         f"C._compile(spec, C.Kernel(True, {lanes})); t.append(time.perf_counter()); "
         "print(*(b - a for a, b in zip(t, t[1:])))"
@@ -103,7 +103,7 @@ def main() -> None:
             for _ in range(args.repeats):
                 with tempfile.TemporaryDirectory() as tmp:
                     times.append(compile_kernels(Path(tmp), w))
-            for i, part in enumerate(("step loop", "serial rollout", "parallel rollout")):
+            for i, part in enumerate(("block (step loop)", "serial rollout", "parallel rollout")):
                 rows[f"{part}, {w} lane{'s' * (w > 1)}"] = statistics.median(t[i] for t in times)
         if args.json:
             print(json.dumps(rows))

@@ -104,19 +104,15 @@ _LOADED: set[Kernel] = set()  # in this process (a kernel's signature does not d
 
 
 def _signatures(spec, k: Kernel) -> list:
-    """[(dispatcher, argument types)] of kernel ``k``: its lane count's step loop and its rollout (whose first
-    argument is the step loop's address)."""
+    """[(dispatcher, argument types)] of kernel ``k``: its lane count's block (the step loop and the copies in and
+    out of it) and its rollout (whose first argument is the block's address)."""
     from numba import types
 
     from mixflow.model import kernel
 
     args = _arguments(spec, k)
-    T, lanes, ro, n, _, Kon, Koff, queue, _, ctrl, _, dem, _, eps, _, rec = args[:16]
     disp = _dispatcher(k)
-    return [
-        (kernel._steps, kernel.steps_types(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec)),
-        (disp, (types.int64, *(disp.typeof_pyval(a) for a in args))),
-    ]
+    return [(kernel._block, kernel.block_types(args)), (disp, (types.int64, *(disp.typeof_pyval(a) for a in args)))]
 
 
 def _load(spec, k: Kernel) -> bool | None:
@@ -395,9 +391,9 @@ def _kernel_of(ev) -> Kernel | None:
     if name not in _PIECES:
         return None
     args = data.get("args") or ()
-    at = 1 if name == "_steps" else 2  # (T, lanes, ...) and (steps address, T, lanes, ...)
+    at = 1 if name == "_block" else 2  # (T, lanes, ...) and (the block's address, T, lanes, ...)
     lanes = getattr(args[at], "count", 1) if len(args) > at else 1
     return Kernel(_PIECES[name], int(lanes))
 
 
-_PIECES = {"_steps": None, "_rollout_serial": False, "_rollout_parallel": True}
+_PIECES = {"_block": None, "_rollout_serial": False, "_rollout_parallel": True}

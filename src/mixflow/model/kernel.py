@@ -22,15 +22,14 @@ each stage reads the spec ``S`` (:class:`~mixflow.model.tables.KernelTables`: on
 index space, ``S.cell[g].slot0``), the block's state and the work tables of earlier stages, and
 fills its own. A work table is ``table[element, field, lane]``, its fields named by the tuples
 below (``cell[g, CW.total, ln]``), allocated once per block by ``_block_body``. Stages are inlined into
-the step loop of ``_steps``, which a block calls once, so a batch is still one compiled call. ``_steps`` is
-compiled on its own, once per lane count, and the rollouts call it through its address
-(:func:`_call_steps`): the block's body is inlined into the serial rollout and into each thread of the
-parallel one, and neither compiles the step again. ``_steps`` and the serial rollout are compiled with the
-pipelines of :mod:`mixflow.model.pipeline`: one removes the parameter copies that inlining makes (each
-would cost a reference count per array passed, every step), and ``_steps``' also marks its array
-arguments ``noalias``; lane counts above one are compiled
-with LLVM's SLP vectorizer on (:func:`_slp_vectorized`). Together these make the lane loops SIMD
-instructions. The equations are those of :mod:`mixflow.model.equations`,
+the step loop of ``_steps``, which a block calls once, so a batch is still one compiled call. The block
+(``_block``: copy the particles' state into the lanes, run the step loop, copy it back) is compiled once per
+lane count, and the rollouts call it through its address (:func:`_call_block`): neither the serial nor the
+parallel rollout compiles the step again. ``_steps`` and ``_block`` are compiled with the pipelines of
+:mod:`mixflow.model.pipeline`: one removes the parameter copies that inlining makes (each would cost a
+reference count per array passed, every step), and ``_steps``' also marks its array arguments
+``noalias``; lane counts above one are compiled with LLVM's SLP vectorizer on (:func:`_slp_vectorized`).
+Together these make the lane loops SIMD instructions. The equations are those of :mod:`mixflow.model.equations`,
 compiled here (a few on scalars, as noted where they are).
 
 The same compiled code runs the compact model the MPC predicts with (:mod:`mixflow.model.compact`: the
@@ -891,7 +890,7 @@ def _scatter(S, p0, n, K, Kon, Koff, queue, cum, nb, slot, Konb, Koffb, queueb, 
 
 
 @njit(cache=True, error_model="numpy", pipeline_class=NoAliasKernelCompiler)
-def _steps(T, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec, sums):
+def _steps(S, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec, sums):
     """Advance a block's lanes (``state``: its state, [element, lane]) over ``dem.shape[0]`` steps of T_s;
     add each lane's TTS (veh*s) to ``sums[0]`` and keep its max |conservation error| in ``sums[1]``.
 
@@ -899,11 +898,10 @@ def _steps(T, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec,
     at k, then applied. Each lane's TTS term goes to ``tmp[KW.tts]`` and, when recording, its conservation
     error after the step to ``tmp[KW.err]``. (The stages are called here rather than from a step function
     inlined into this one: numba inlines by copying the callee's IR with its scope, and a step made of
-    inlined stages took half a minute to copy.) This is compiled apart from the rollouts (which call it
-    through its address, :func:`_call_steps`), with every array argument ``noalias``
+    inlined stages took half a minute to copy.) This is compiled apart from :func:`_block`, with every array
+    argument ``noalias``
     (:class:`~mixflow.model.pipeline.NoAliasKernelCompiler`): they are distinct allocations, and knowing it
     lets the compiler turn the lane loops into SIMD instructions."""
-    S = _records(T)
     W = len(lanes)
     n, Kon, Koff, queue, cum, u = state
     reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = work
@@ -950,12 +948,9 @@ def _steps(T, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec,
 
 
 @njit(inline="always")
-def _block_body(
-    steps, T, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err
-):
+def _block_body(T, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance particles p0 .. p0 + W - 1 (W = len(lanes), a constant the code is compiled for) over
-    ``dem.shape[0]`` steps in place (:func:`_steps`, compiled at address ``steps``); set their TTS (veh*s)
-    and max |conservation error|.
+    ``dem.shape[0]`` steps in place (:func:`_steps`); set their TTS (veh*s) and max |conservation error|.
     Lanes past the last particle repeat it (their results are dropped)."""
     S = _records(T)
     W = len(lanes)
@@ -975,13 +970,18 @@ def _block_body(
     u = np.empty((ctrl.shape[2], W))  # the controls of the current control step
     sums = (np.zeros(W), np.zeros(W))
     tmp[KW.err] = 0.0  # set by recorded steps only
-    _call_steps(
-        steps, T, lanes, ro, pid, (n, Kon, Koff, queue, cum, u), work, ctrl, spc, dem, mu, eps, record, rec, sums
-    )
+    _steps(S, lanes, ro, pid, (n, Kon, Koff, queue, cum, u), work, ctrl, spc, dem, mu, eps, record, rec, sums)
     _scatter(S, p0, n_, K_, Kon_, Koff_, queue_, cum_, n, slot, Kon, Koff, queue, cum)
     for ln in range(min(W, P - p0)):
         tts[p0 + ln] = sums[0][ln]
         err[p0 + ln] = sums[1][ln]
+
+
+@njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
+def _block(T, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+    """:func:`_block_body` as a function of its own, compiled once per lane count: what the rollouts call, through
+    its address (:func:`_call_block`)."""
+    _block_body(T, lanes, p0, ro, n_, K_, Kon_, Koff_, queue_, cum_, ctrl, spc, dem, mu, eps, record, rec, tts, err)
 
 
 @njit(inline="always")
@@ -996,22 +996,22 @@ def _records(T):
 
 
 @njit(cache=True, error_model="numpy", pipeline_class=KernelCompiler)
-def _rollout_serial(steps, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def _rollout_serial(block, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """Advance every particle (row), ``len(lanes)`` at a time. State arrays are updated in place."""
     W = len(lanes)
     for b in range(-(-n.shape[0] // W)):
-        _block_body(
-            steps, T, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
+        _call_block(
+            block, T, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
         )
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _rollout_parallel(steps, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
+def _rollout_parallel(block, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """As :func:`rollout_serial`, the blocks of particles spread over threads."""
     W = len(lanes)
     for b in prange(-(-n.shape[0] // W)):
-        _block_body(
-            steps, T, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
+        _call_block(
+            block, T, lanes, b * W, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
         )
 
 
@@ -1034,36 +1034,37 @@ def rollout_serial(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu
     """Advance every particle (row), ``len(lanes)`` at a time, in place: the state's arrays, ``tts`` [P]
     (veh*s), ``err`` [P] (max |conservation error|, recorded runs) and, if ``record``, ``rec`` [P, steps, width].
     Compiled on its first call for each lane count (with :func:`_slp_vectorized`), then from numba's cache."""
-    steps = steps_address(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec)
+    block = block_address(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
     with _slp_vectorized(lanes):
         _rollout_serial(
-            steps, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
+            block, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
         )
 
 
 def rollout_parallel(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err):
     """As :func:`rollout_serial`, the blocks of particles spread over threads."""
-    steps = steps_address(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec)
+    block = block_address(T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
     with _slp_vectorized(lanes):
         _rollout_parallel(
-            steps, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
+            block, T, lanes, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err
         )
 
 
-# ---- the step loop called through its address. A call of one numba function from another links the callee's
-# code into the caller's and optimises and compiles it again there: with _steps called directly, each rollout
-# (serial and parallel, for each lane count) compiled the whole step again, three times in all for the parallel
-# one (its block function, the threads' function, the rollout). Called through its address, _steps is compiled
-# once per lane count and each rollout, a few lines around the call, in a few seconds.
+# ---- the block called through its address. A call of one numba function from another links the callee's code
+# into the caller's and optimises and compiles it again there: with the block (and the step loop in it) called
+# directly, each rollout (serial and parallel, for each lane count) compiled the whole step again, three times in
+# all for the parallel one (its block function, the threads' function, the rollout). Called through its address,
+# the block is compiled once per lane count and each rollout, a loop around the call, in a few seconds.
 
 
 @intrinsic
-def _call_steps(typingctx, addr, T, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec, sums):
-    """``_steps(T, lanes, ...)``, the compiled :func:`_steps` at ``addr`` (:func:`steps_address`) called in numba's
-    own calling convention, as a direct call would be, without its code linked into the caller's."""
-    argtys = (T, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec, sums)
-    if argtys not in _steps.overloads:  # steps_types must give the types the caller passes
-        raise TypingError(f"_steps is not compiled for the types it is called with here: {argtys}")
+def _call_block(typingctx, addr, T, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec,
+                tts, err):  # fmt: skip
+    """``_block(T, lanes, p0, ...)``, the compiled :func:`_block` at ``addr`` (:func:`block_address`) called in
+    numba's own calling convention, as a direct call would be, without its code linked into the caller's."""
+    argtys = (T, lanes, p0, ro, n, K, Kon, Koff, queue, cum, ctrl, spc, dem, mu, eps, record, rec, tts, err)
+    if argtys not in _block.overloads:  # block_address compiles it for the rollout's own argument types
+        raise TypingError(f"_block is not compiled for the types it is called with here: {argtys}")
 
     def codegen(context, builder, signature, args):
         fnty = context.call_conv.get_function_type(types.none, argtys)
@@ -1076,31 +1077,29 @@ def _call_steps(typingctx, addr, T, lanes, ro, pid, state, work, ctrl, spc, dem,
     return types.none(addr, *argtys), codegen
 
 
-def steps_types(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec) -> tuple:
-    """The argument types of the :func:`_steps` that a rollout with these arguments calls: the block's state and
-    work tables are the C arrays :func:`_block_body` and :func:`_work` allocate, the rest the rollout's own."""
-    f8 = {d: types.Array(types.float64, d, "C") for d in (1, 2, 3)}
-    state = types.Tuple(tuple(f8[a.ndim] for a in (n, Kon, Koff, queue)) + (f8[2], f8[2]))  # + cum, u
-    work = types.Tuple(tuple(f8[d] for d in (3, 3, 3, 3, 2, 3, 3, 3, 3, 3, 3, 2, 3, 2)))  # _work's tables
-    return (typeof(T), typeof(lanes), typeof(ro), types.Array(types.int64, 1, "C"), state, work, typeof(ctrl),
-            types.int64, typeof(dem), types.float64, typeof(eps), types.boolean, typeof(rec),
-            types.UniTuple(f8[1], 2))  # fmt: skip
+def block_types(args) -> tuple:
+    """The argument types of the :func:`_block` a rollout with arguments ``args`` (``rollout_serial``'s, from
+    ``T``) calls: the rollout's own, with the block's first particle ``p0`` (an int64) after ``lanes``."""
+    t = tuple(typeof(a) for a in args)
+    return t[:2] + (types.int64,) + t[2:]
 
 
-_ADDRESSES: dict = {}  # the address of _steps for each kind of rollout arguments, in this process
+_ADDRESSES: dict = {}  # the address of _block for each kind of rollout arguments, in this process
 
 
-def steps_address(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec) -> int:
-    """The address of :func:`_steps` compiled for a rollout with these arguments (loaded from numba's cache, or
-    compiled with :func:`_slp_vectorized`, on the first call in a process)."""
-    key = (len(lanes), type(T), type(ro), n.ndim, Kon.ndim, Koff.ndim, queue.ndim) + tuple(
-        (a.dtype, a.ndim, a.flags.c_contiguous, a.flags.writeable) for a in (ctrl, dem, eps, rec)
+def block_address(*args) -> int:
+    """The address of :func:`_block` compiled for a rollout with arguments ``args`` (``rollout_serial``'s: loaded
+    from numba's cache, or compiled with :func:`_slp_vectorized`, on the first call in a process)."""
+    T, lanes = args[:2]
+    key = (len(lanes), type(T), type(args[2])) + tuple(
+        (a.dtype, a.ndim, a.flags.c_contiguous, a.flags.writeable) if isinstance(a, np.ndarray) else type(a)
+        for a in args[3:]
     )
     addr = _ADDRESSES.get(key)
     if addr is None:
-        sig = steps_types(T, lanes, ro, n, Kon, Koff, queue, ctrl, dem, eps, rec)
+        sig = block_types(args)
         with _slp_vectorized(lanes):
-            _steps.compile(sig)
-        cres = _steps.overloads[sig]
+            _block.compile(sig)
+        cres = _block.overloads[sig]
         addr = _ADDRESSES[key] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
     return addr
