@@ -5,13 +5,14 @@ in its cache (beside the source, or in the user's cache folder where that is rea
 moves it): the first run on a new install waits for the compiler, every later run loads the code in a
 second or two. A run uses one kernel per (serial or parallel, lane count) pair, a :class:`Kernel`: the
 model plant advances one particle (serial, 1 lane), the MPC a swarm (:func:`kernel_for`). A kernel is two
-compiled pieces: the step loop of its lane count (most of the compiling, shared by the serial and the
-parallel kernel of that count) and the rollout around it (a few seconds).
+compiled pieces: the block of its lane count (the step loop: nearly all of the compiling, shared by the
+serial and the parallel kernel of that count) and the rollout around it (a second or two).
 
 * :func:`ensure` loads the kernels a run needs and compiles those this machine does not have yet, saying
-  so on stderr first ("compiling the model for this machine, once: ..."), side by side, one lane count per
-  core (the first in this process, the others in child processes): a CGC run's two kernels take the time
-  of the slower one, not of both, and Ctrl-C ends the compilation at once.
+  so on stderr first ("compiling the model for this machine, once: ..."), side by side, one per core (the
+  first in this process, the others in child processes; each lane count's block first, its other kernel
+  once the block is in the cache): a CGC run's two kernels take the time of the slower one, not of both,
+  and Ctrl-C ends the compilation at once.
 * :class:`CompileClock` counts the seconds spent compiling the kernels while it is open, and says so as
   each begins: a run keeps compilation apart from simulation even where a kernel was not foreseen.
 
@@ -33,10 +34,10 @@ __all__ = ["Kernel", "kernel_for", "needed", "ensure", "CompileClock", "describe
 MPC_POLICIES = ("cgc", "ncgc")  # the policies that predict with the model (mixflow.control.mpc)
 
 
-#: seconds to compile each lane count's step loop, and each rollout around it, on an idle 2-core machine
-#: (``python benchmarks/bench_cold_start.py --kernels``, medians), for the estimate said before compiling
-STEP_S = {1: 13.0, 5: 14.0, 10: 15.0}
-ROLLOUT_S = {False: 2.0, True: 6.0}
+#: seconds to compile each lane count's block (its step loop), and each rollout around it, on the 2-core machine
+#: (``python benchmarks/bench_cold_start.py --kernels``, medians of 3), for the estimate said before compiling
+STEP_S = {1: 24.0, 5: 21.0, 10: 22.5}
+ROLLOUT_S = {False: 0.5, True: 1.5}
 
 
 def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
@@ -49,11 +50,11 @@ def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
 
 
 def describe(kernels) -> str:
-    """ "the serial kernel (1 lane) and the parallel kernel (10 lanes)"; a step loop alone (``parallel`` None, in
-    :class:`CompileClock`'s announcements) is "the model's step (10 lanes)"."""
+    """ "the serial kernel (1 lane) and the parallel kernel (10 lanes)"; a block alone (``parallel`` None, in
+    :class:`CompileClock`'s announcements) is "the model's block (10 lanes)"."""
 
     def one(k: Kernel) -> str:
-        what = "model's step" if k.parallel is None else f"{'parallel' if k.parallel else 'serial'} kernel"
+        what = "model's block" if k.parallel is None else f"{'parallel' if k.parallel else 'serial'} kernel"
         return f"the {what} ({k.lanes} lane{'s' * (k.lanes > 1)})"
 
     parts = [one(k) for k in kernels]
@@ -61,7 +62,7 @@ def describe(kernels) -> str:
 
 
 def _estimate(kernels, steps: bool = True) -> float:
-    """The seconds to compile ``kernels`` one after the other, each lane count's step loop once (unless ``steps``
+    """The seconds to compile ``kernels`` one after the other, each lane count's block once (unless ``steps``
     is False: compiled already)."""
     kernels = list(kernels)
     lanes = {k.lanes for k in kernels} if steps else set()
@@ -209,9 +210,9 @@ def ensure(spec, kernels, *, jobs: int | None = None, announce: bool = True) -> 
 
 
 def _order(missing) -> list[tuple[Kernel, int | None]]:
-    """(kernel, the lane count whose step loop it waits for, or None) in the order they start: first one kernel
-    of each lane count, the longest first, which compiles that count's step loop (most of the work); then the
-    others, each once its count's step loop is in the cache, where it loads it from."""
+    """(kernel, the lane count whose block it waits for, or None) in the order they start: first one kernel
+    of each lane count, the longest first, which compiles that count's block (most of the work); then the
+    others, each once its count's block is in the cache, where it loads it from."""
     first, then = [], []
     for w in sorted({k.lanes for k in missing}, key=lambda w: -STEP_S.get(w, max(STEP_S.values()))):
         ks = sorted(k for k in missing if k.lanes == w)
@@ -234,7 +235,7 @@ def _eta(order, jobs: int) -> float:
 def _compile_side_by_side(spec, order, jobs: int) -> None:
     """Compile the kernels of ``order`` (:func:`_order`) ``jobs`` at a time: one in this process, in a thread
     (:func:`_start_here`), the others in child processes (:func:`_start_child`), each as soon as there is a
-    free place and the step loop it waits for is done. Ctrl-C stops them all at once."""
+    free place and the block it waits for is done. Ctrl-C stops them all at once."""
     pending, running, steps_done = list(order), {}, set()
     try:
         while pending or running:
@@ -362,7 +363,7 @@ class CompileClock:
                     return
                 clock._start[threading.get_ident()] = time.perf_counter()
                 if clock.announce and not getattr(_QUIET, "on", False):
-                    eta = _about(_estimate([k], steps=k.parallel is None))  # a rollout's step loop is compiled first
+                    eta = _about(_estimate([k], steps=k.parallel is None))  # a rollout's block is compiled first
                     _say(f"compiling the model for this machine, once: {describe([k])}, {eta}")
 
             def on_end(self, ev):
@@ -383,7 +384,7 @@ class CompileClock:
 
 
 def _kernel_of(ev) -> Kernel | None:
-    """The :class:`Kernel` a numba compile event is for (``parallel`` None: a lane count's step loop), or None for
+    """The :class:`Kernel` a numba compile event is for (``parallel`` None: a lane count's block), or None for
     any other function."""
     data = ev.data if isinstance(ev.data, dict) else {}
     disp = data.get("dispatcher")
