@@ -106,3 +106,30 @@ def test_a_compile_event_names_its_piece():
     assert compiled.describe([Kernel(None, 5), Kernel(True, 10)]) == (
         "the model's block (5 lanes) and the parallel kernel (10 lanes)"
     )
+
+
+def test_the_blocks_address_is_looked_up_by_every_property_its_type_depends_on(paper_spec):
+    """Two rollouts whose arguments differ in numba type never share a compiled block (its address is looked up
+    without typing the arguments, so the key must tell them apart); equal types share one key."""
+    import numpy as np
+    from numba import typeof
+
+    from mixflow.model import kernel
+    from mixflow.model.simulate import kernel_arguments_for
+    from mixflow.model.state import initial_state
+
+    spec = paper_spec
+    base = kernel_arguments_for(spec, initial_state(spec, 2), np.ones((2, 1, spec.n_controls)), spec.demand[:3], 5)
+    i_ctrl, i_dem = 9, 11  # (rollout_serial's order)
+    ro_dem = np.array(base[i_dem])
+    ro_dem.flags.writeable = False
+    variants = {
+        "a copy": base[:i_dem] + (base[i_dem].copy(),) + base[i_dem + 1 :],  # same types
+        "read-only demand": base[:i_dem] + (ro_dem,) + base[i_dem + 1 :],
+        "Fortran-ordered controls": base[:i_ctrl] + (np.asfortranarray(base[i_ctrl]),) + base[i_ctrl + 1 :],
+        "10 lanes": base[:1] + ((0,) * 10,) + base[2:],
+    }
+    for name, args in variants.items():
+        same_type = kernel.block_types(args) == kernel.block_types(base)
+        assert (kernel._key(args) == kernel._key(base)) == same_type, name
+    assert typeof(ro_dem) != typeof(base[i_dem])  # (the premise: these do differ in type)

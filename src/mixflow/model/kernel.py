@@ -1085,20 +1085,37 @@ def block_types(args) -> tuple:
 
 
 _ADDRESSES: dict = {}  # the address of _block for each kind of rollout arguments, in this process
+_TABLES: dict = {}  # id(T) -> (T, its key): T is kept, so its id is not another's while it is here
+
+
+def _array_key(a) -> tuple:
+    """What numba's type of an array depends on."""
+    f = a.flags
+    return a.dtype, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned
+
+
+def _key(args) -> tuple:
+    """A key that tells apart any two rollout arguments whose numba types differ (cheaper than typing them)."""
+    T, lanes, ro = args[:3]
+    hit = _TABLES.get(id(T))
+    if hit is None or hit[0] is not T:
+        if len(_TABLES) >= 16:
+            _TABLES.clear()
+        fields = tuple(_array_key(x) if isinstance(x, np.ndarray) else type(x) for x in T)
+        hit = _TABLES[id(T)] = (T, (type(T), fields))
+    return (hit[1], type(lanes), tuple(map(type, lanes)), type(ro), tuple(map(type, ro))) + tuple(
+        _array_key(a) if isinstance(a, np.ndarray) else type(a) for a in args[3:]
+    )
 
 
 def block_address(*args) -> int:
     """The address of :func:`_block` compiled for a rollout with arguments ``args`` (``rollout_serial``'s: loaded
     from numba's cache, or compiled with :func:`_slp_vectorized`, on the first call in a process)."""
-    T, lanes = args[:2]
-    key = (len(lanes), type(T), type(args[2])) + tuple(
-        (a.dtype, a.ndim, a.flags.c_contiguous, a.flags.writeable) if isinstance(a, np.ndarray) else type(a)
-        for a in args[3:]
-    )
+    key = _key(args)
     addr = _ADDRESSES.get(key)
     if addr is None:
         sig = block_types(args)
-        with _slp_vectorized(lanes):
+        with _slp_vectorized(args[1]):
             _block.compile(sig)
         cres = _block.overloads[sig]
         addr = _ADDRESSES[key] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
