@@ -5,8 +5,8 @@ cache of its own (``NUMBA_CACHE_DIR``, a temporary folder: what a new install ha
 warm from what the first compiled, and prints the medians of the whole command's wall time (the
 process measured from outside) and of the parts its ``summary.json`` reports (``timing``: start,
 scenario, compiled model, simulation, writing). ``--kernels`` times instead the compilation of each
-lane count's step loop and the serial and parallel rollouts around it (one fresh process and cache
-each): the estimates ``mixflow.model.compiled.STEP_S`` and ``ROLLOUT_S`` say before compiling.
+lane count's block (its step loop) and the serial and parallel rollouts around it (one fresh process and
+cache each): the estimates ``mixflow.model.compiled.BLOCK_S`` and ``ROLLOUT_S`` say before compiling.
 
     python benchmarks/bench_cold_start.py [--repeats 3] [--policy ngnc] [--scenario paper] [--override K=V] [--json]
     python benchmarks/bench_cold_start.py --against ../other-checkout/src   # an older mixflow, in turn
@@ -57,8 +57,8 @@ def run(cache: Path, out: Path, scenario: str, policy: str, extra: list[str], en
 
 
 def compile_kernels(cache: Path, lanes: int) -> list[float]:
-    """Seconds to compile, into the empty cache ``cache`` in a fresh process (its imports not counted), the step
-    loop of ``lanes`` lanes (its block), then the serial rollout around it, then the parallel one."""
+    """Seconds to compile, into the empty cache ``cache`` in a fresh process (its imports not counted), the block
+    of ``lanes`` lanes (its step loop), then the serial rollout around it, then the parallel one."""
     code = (
         "import time, mixflow.scenarios; from mixflow.model import compiled as C, kernel; "
         "from mixflow.model.spec import compile_spec; spec = compile_spec(mixflow.scenarios.paper()); "

@@ -6,11 +6,11 @@ from __future__ import annotations
 import pytest
 
 from mixflow.model import compiled
-from mixflow.model.compiled import ROLLOUT_S, STEP_S, Kernel
+from mixflow.model.compiled import BLOCK_S, ROLLOUT_S, Kernel
 
 
 def test_each_lane_counts_block_starts_first_the_longest_first():
-    assert STEP_S[1] > STEP_S[10] > STEP_S[5]  # (the premise of the order below)
+    assert BLOCK_S[1] > BLOCK_S[10] > BLOCK_S[5]  # (the premise of the order below)
     missing = [Kernel(True, 10), Kernel(False, 1), Kernel(False, 10), Kernel(True, 5)]
     assert compiled._order(missing) == [
         (Kernel(False, 1), None),  # a lane count's first kernel compiles its block: the longest block first
@@ -22,9 +22,10 @@ def test_each_lane_counts_block_starts_first_the_longest_first():
 
 def test_the_estimate_follows_the_schedule_by_hand():
     order = [(Kernel(False, 1), None), (Kernel(False, 10), None), (Kernel(True, 10), 10)]
-    a = STEP_S[1] + ROLLOUT_S[False]  # this process: the serial kernel of 1 lane, its block included
-    b = STEP_S[10] + ROLLOUT_S[False]  # a child: the 10-lane block and its serial rollout
-    c = max(min(a, b), b) + ROLLOUT_S[True]  # the parallel rollout: on the first place free, once b's block is in
+    a = BLOCK_S[1] + ROLLOUT_S[False]  # this process: the serial kernel of 1 lane, its block included
+    b = BLOCK_S[10] + ROLLOUT_S[False]  # a child: the 10-lane block and its serial rollout
+    assert b < a  # so the child is free first, and its block is the one the parallel rollout waits for
+    c = b + ROLLOUT_S[True]  # the parallel rollout: in the child, once the 10-lane block is in the cache
     assert compiled._eta(order, 2) == pytest.approx(max(a, c))
     assert compiled._eta(order, 1) == pytest.approx(a + b + ROLLOUT_S[True])
 

@@ -16,10 +16,10 @@ keeping C_b / K_cb = V_f as the paper's K_cb = C_b / V_f1 has it. The capacities
 from __future__ import annotations
 
 import copy
-import warnings
 
 import numpy as np
 
+from mixflow.experiments.worker import compile_quietly
 from mixflow.scenario.edit import scale_demand_and_initial
 
 __all__ = ["fit_speeds", "accumulations", "ngnc_run"]
@@ -28,21 +28,11 @@ ROUNDS = 3
 FREE = 0.8  # a step counts where SUMO's densest cell and its ramps lie below this share of the critical density
 
 
-def compiled(data: dict):
-    """``data`` compiled quietly (its warnings were given when it was loaded)."""
-    from mixflow.model.spec import compile_spec
-    from mixflow.scenario import parse_scenario
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return compile_spec(parse_scenario(copy.deepcopy(data)))
-
-
 def ngnc_run(data: dict):
     """(spec, records) of the model's NGNC run of ``data``."""
     from mixflow.loop import run_policy
 
-    spec = compiled(data)
+    spec = compile_quietly(data, "the scenario being calibrated")
     return spec, run_policy(spec, "ngnc", progress=False).records
 
 
@@ -78,7 +68,7 @@ def fit_speeds(data: dict, runs: list[dict], scales, horizon_s: float | None, ro
     round's ratio (1 where the fit has converged) and the share of SUMO's steps in free flow it used."""
     out = copy.deepcopy(data)
     ts = float(out["simulation"]["time_step_s"])
-    spec = compiled(out)  # (the record layout: the same at every demand scale)
+    spec = compile_quietly(out, "the scenario being calibrated")  # (the record layout: the same at every scale)
     sumo = [accumulations(spec, r["records"]) for r in runs]
     free = [_free_flow(out, a) for a in sumo]
     report = {

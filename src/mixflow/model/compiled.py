@@ -29,15 +29,20 @@ from contextlib import contextmanager
 
 from mixflow.model.simulate import Kernel, kernel_for
 
-__all__ = ["Kernel", "kernel_for", "needed", "ensure", "CompileClock", "describe", "STEP_S", "ROLLOUT_S"]
+__all__ = ["Kernel", "kernel_for", "needed", "ensure", "CompileClock", "describe", "BLOCK_S", "ROLLOUT_S"]
 
 MPC_POLICIES = ("cgc", "ncgc")  # the policies that predict with the model (mixflow.control.mpc)
 
 
 #: seconds to compile each lane count's block (its step loop), and each rollout around it, on the 2-core machine
 #: (``python benchmarks/bench_cold_start.py --kernels``, medians of 3), for the estimate said before compiling
-STEP_S = {1: 24.0, 5: 21.0, 10: 22.5}
+BLOCK_S = {1: 24.0, 5: 21.0, 10: 22.5}
 ROLLOUT_S = {False: 0.5, True: 1.5}
+
+
+def _block_s(lanes: int) -> float:
+    """:data:`BLOCK_S` of ``lanes``, or the largest for a lane count not measured."""
+    return BLOCK_S.get(lanes, max(BLOCK_S.values()))
 
 
 def needed(policy: str, particles: int, plant: str = "model") -> set[Kernel]:
@@ -61,14 +66,12 @@ def describe(kernels) -> str:
     return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
-def _estimate(kernels, steps: bool = True) -> float:
-    """The seconds to compile ``kernels`` one after the other, each lane count's block once (unless ``steps``
+def _estimate(kernels, block: bool = True) -> float:
+    """The seconds to compile ``kernels`` one after the other, each lane count's block once (unless ``block``
     is False: compiled already)."""
     kernels = list(kernels)
-    lanes = {k.lanes for k in kernels} if steps else set()
-    return sum(STEP_S.get(w, max(STEP_S.values())) for w in lanes) + sum(
-        ROLLOUT_S[bool(k.parallel)] for k in kernels if k.parallel is not None
-    )
+    lanes = {k.lanes for k in kernels} if block else set()
+    return sum(_block_s(w) for w in lanes) + sum(ROLLOUT_S[bool(k.parallel)] for k in kernels if k.parallel is not None)
 
 
 def _about(seconds: float) -> str:
@@ -214,7 +217,7 @@ def _order(missing) -> list[tuple[Kernel, int | None]]:
     of each lane count, the longest first, which compiles that count's block (most of the work); then the
     others, each once its count's block is in the cache, where it loads it from."""
     first, then = [], []
-    for w in sorted({k.lanes for k in missing}, key=lambda w: -STEP_S.get(w, max(STEP_S.values()))):
+    for w in sorted({k.lanes for k in missing}, key=lambda w: -_block_s(w)):
         ks = sorted(k for k in missing if k.lanes == w)
         first.append((ks[0], None))
         then += [(k, w) for k in ks[1:]]
@@ -226,7 +229,7 @@ def _eta(order, jobs: int) -> float:
     free, done = [0.0] * jobs, {}
     for k, after in order:
         i = min(range(jobs), key=free.__getitem__)
-        free[i] = max(free[i], done.get(after, 0.0)) + _estimate([k], steps=after is None)
+        free[i] = max(free[i], done.get(after, 0.0)) + _estimate([k], block=after is None)
         if after is None:
             done[k.lanes] = free[i]
     return max(free)
@@ -236,21 +239,21 @@ def _compile_side_by_side(spec, order, jobs: int) -> None:
     """Compile the kernels of ``order`` (:func:`_order`) ``jobs`` at a time: one in this process, in a thread
     (:func:`_start_here`), the others in child processes (:func:`_start_child`), each as soon as there is a
     free place and the block it waits for is done. Ctrl-C stops them all at once."""
-    pending, running, steps_done = list(order), {}, set()
+    pending, running, blocks_done = list(order), {}, set()
     try:
         while pending or running:
             for item in list(pending):
                 k, after = item
                 if len(running) >= jobs:
                     break
-                if after is None or after in steps_done:
+                if after is None or after in blocks_done:
                     here = not any(j.here for j in running.values())
                     running[k] = _start_here(spec, k) if here else _start_child(k)
                     pending.remove(item)
             finished = [k for k, job in running.items() if job.poll() is not None]
             for k in finished:
                 running.pop(k).check()
-                steps_done.add(k.lanes)  # done, or failed (then the next of its lane count compiles it)
+                blocks_done.add(k.lanes)  # done, or failed (then the next of its lane count compiles it)
             if running and not finished:
                 time.sleep(0.05)
     finally:
@@ -363,7 +366,7 @@ class CompileClock:
                     return
                 clock._start[threading.get_ident()] = time.perf_counter()
                 if clock.announce and not getattr(_QUIET, "on", False):
-                    eta = _about(_estimate([k], steps=k.parallel is None))  # a rollout's block is compiled first
+                    eta = _about(_estimate([k], block=k.parallel is None))  # a rollout's block is compiled first
                     _say(f"compiling the model for this machine, once: {describe([k])}, {eta}")
 
             def on_end(self, ev):

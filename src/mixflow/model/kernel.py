@@ -899,9 +899,8 @@ def _steps(S, lanes, ro, pid, state, work, ctrl, spc, dem, mu, eps, record, rec,
     error after the step to ``tmp[KW.err]``. (The stages are called here rather than from a step function
     inlined into this one: numba inlines by copying the callee's IR with its scope, and a step made of
     inlined stages took half a minute to copy.) This is compiled apart from :func:`_block`, with every array
-    argument ``noalias``
-    (:class:`~mixflow.model.pipeline.NoAliasKernelCompiler`): they are distinct allocations, and knowing it
-    lets the compiler turn the lane loops into SIMD instructions."""
+    argument ``noalias`` (:class:`~mixflow.model.pipeline.NoAliasKernelCompiler`): they are distinct
+    allocations, and knowing it lets the compiler turn the lane loops into SIMD instructions."""
     W = len(lanes)
     n, Kon, Koff, queue, cum, u = state
     reg, leg, bnd, cell, tt_cum, slot, onr, on_cls, offr, off_cls, route, weight, exw, tmp = work
