@@ -98,8 +98,10 @@ def main(argv: list[str]) -> int:
     job, rest = argv[0], argv[1:]
     commands = {
         "venv": None,
-        # the suite on pytest-xdist's workers, a test file to each (its module fixtures run once), at most four
-        "test": [str(PY), "-m", "pytest", "-n", str(TEST_WORKERS), "--dist", "loadfile", *rest],
+        # the suite on pytest-xdist's workers, a test file to each (its module fixtures run once), at most four,
+        # the longest files first (tests/conftest.py: LONGEST_FIRST)
+        "test": [str(PY), "-m", "pytest", "-n", str(TEST_WORKERS), "--dist", "loadfile", "--no-loadscope-reorder"]
+        + rest,
         "case-study": [str(BIN / "mixflow"), "reproduce", *rest],
         "calibrate": [str(BIN / "mixflow"), "calibrate", *rest],
         "bench": [str(PY), "benchmarks/bench_model.py", *rest],

@@ -162,6 +162,32 @@ def pytest_sessionstart(session):
     ensure(None, [Kernel(parallel, lanes) for parallel in (False, True) for lanes in LANES], jobs=2, announce=False)
 
 
+#: the test files that take longest (``--durations``, summed per file), longest first: pytest-xdist hands a worker
+#: one file at a time in the order of the collection (``python3 tasks.py test`` keeps that order with
+#: ``--no-loadscope-reorder``), so these start first and the short files fill in at the end, instead of a long one
+#: starting last while the other worker has nothing left to do. The order only; a file not named runs after these.
+LONGEST_FIRST = (
+    "test_readme.py",  # its sh blocks, after the four shared runs it reads (tests/shared.py)
+    "test_sumo_plant.py",
+    "test_sweep.py",
+    "test_calibration.py",
+    "test_processes.py",
+    "test_output_folders.py",
+    "test_hostile_input.py",
+    "test_calibration_plant.py",
+    "test_plots.py",
+    "test_sumo_network.py",
+    "test_hard_edges.py",
+    "test_reproduce.py",
+    "test_cli.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):  # noqa: ARG001
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file's own order is kept
+
+
 # ---------------------------------------------------------------- the long runs, once per session (tests/shared.py)
 def _shared_run(fixture: str, name: str, make: str):
     """A session fixture ``fixture``: what ``tests.shared.MAKE`` made, once per session (:func:`tests.shared.once`)."""

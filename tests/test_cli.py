@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -276,6 +277,19 @@ def test_tasks_installs_only_what_a_job_needs():
     assert tasks.plan(have, "k", tasks.EXTRAS["case-study"]) is None  # nothing to install
     assert tasks.plan({"pyproject": "k", "extras": []}, "k", ("dev", "sumo")) == ("dev", "sumo")
     assert tasks.plan({"pyproject": "old", "extras": ["dev"]}, "k", ()) == ("dev",)  # keep what was there
+
+
+def test_the_suite_hands_out_its_longest_files_first(request):
+    """tests/conftest.py's LONGEST_FIRST names test files that exist, and this session's collection starts with
+    them, in that order; ``python3 tasks.py test`` tells pytest-xdist to keep that order."""
+    from . import conftest
+
+    here = Path(__file__).parent
+    assert all((here / name).is_file() for name in conftest.LONGEST_FIRST), conftest.LONGEST_FIRST
+    files = list(dict.fromkeys(item.path.name for item in request.session.items))
+    named = [f for f in files if f in conftest.LONGEST_FIRST]
+    assert named == [f for f in conftest.LONGEST_FIRST if f in files] and files[: len(named)] == named
+    assert '"--dist", "loadfile", "--no-loadscope-reorder"' in (here.parent / "tasks.py").read_text()
 
 
 def test_run_check_and_routes_take_scenario_keys_and_a_demand_scale(tmp_path, capsys):

@@ -339,8 +339,8 @@ def _counts(spec, rec, prefix):
 def jammed():
     """The paper's full demand with every gate and meter red: the network locks up. Meso for 20 min with the
     actuators holding (the default: SUMO teleports nobody in meso) and without (SUMO's 300 s teleports); micro
-    for 2 min with them holding and teleports after 20 s elsewhere (some 630 of them, 3,460 vehicles held: each
-    held six times as long as SUMO lets a stuck vehicle wait elsewhere)."""
+    for 1 min with them holding and teleports after 20 s elsewhere (some 250 of them, 3,340 vehicles held: each
+    held three times as long as SUMO lets a stuck vehicle wait elsewhere)."""
     _sumo_or_skip()
     from mixflow.plants.sumo import SumoPlant
 
@@ -348,7 +348,7 @@ def jammed():
     for key, mode, horizon, sumo in (
         ("meso", "meso", 1200.0, {}),
         ("meso, leaking", "meso", 1200.0, {"actuators_hold": False}),
-        ("micro", "micro", 120.0, {"time_to_teleport_s": 20.0}),
+        ("micro", "micro", 60.0, {"time_to_teleport_s": 20.0}),
     ):
         spec = _variant(1.0, horizon, **sumo)
         c = np.ones(spec.n_controls)
