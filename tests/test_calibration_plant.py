@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from mixflow.cli import main
 from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
 from mixflow.scenario.edit import scale_demand_and_initial
 
-from .conftest import PAPER
+from .conftest import PAPER, sumo_or_skip
 
 
 def test_nrmse_by_hand():
@@ -272,3 +273,47 @@ def test_the_expressway_speed_fit_recovers_known_speeds_from_synthetic_runs():
     same = [{"records": ngnc_run(scale_demand_and_initial(base, s, None))[1]} for s in scales]
     kept, report = fit_speeds(base, same, scales, None, rounds=1)
     assert [e["mainline"]["free_flow_speed_kmh"] for e in kept["expressways"]] == [80.0, 80.0], report
+
+
+def test_an_override_is_the_design_calibrated(tmp_path):
+    """``calibrate --network S --override plant.sumo.grid=7``: the scenario calibrated (and so the SUMO network each
+    run builds from it) is S with the key set, validated again; S's file and dict are not touched; no overrides
+    leave the scenario as loaded. A key S has not, or a value it cannot take, is one ValueError line."""
+    from mixflow.calibration.plant import base_scenario, typed_overrides
+    from mixflow.plants.sumo import network as sn
+
+    plain = PlantCalibrationOptions(scenario=PAPER, out=tmp_path)
+    assert base_scenario(plain) == scenario_to_dict(load_scenario(PAPER))
+    opts = PlantCalibrationOptions(
+        scenario=PAPER, out=tmp_path, overrides=(("plant.sumo.grid", 7), ("plant.sumo.arterial_speed_kmh", 40.0))
+    )
+    data = base_scenario(opts)
+    lay = sn.layout(parse_scenario(data))
+    assert [rg.grid for rg in lay.regions.values()] == [7, 7]
+    assert data["plant"]["sumo"]["arterial_speed_kmh"] == 40.0
+    assert "plant" not in tomllib.loads(PAPER.read_text())  # the file as it was
+    assert typed_overrides(opts) == ["plant.sumo.grid=7", "plant.sumo.arterial_speed_kmh=40.0"]
+    for bad, says in (
+        (("plant.sumo.gridd", 7), "plant.sumo.gridd: unknown key (did you mean 'grid'?)"),
+        (("plant.sumo.grid", 70), "less than or equal to 40"),
+        (("regions.SR9.xi", 1.0), "--override regions.SR9.xi"),
+    ):
+        with pytest.raises(ValueError) as exc:
+            base_scenario(PlantCalibrationOptions(scenario=PAPER, out=tmp_path, overrides=(bad,)))
+        assert says in str(exc.value) and "\n" not in str(exc.value), str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("argv", "says"),
+    [
+        (["--network", str(PAPER), "--override", "plant.sumo.gird=7"], "plant.sumo.gird: unknown key"),
+        (["--network", str(PAPER), "--override", "plant.sumo.grid"], "--override 'plant.sumo.grid': expected KEY"),
+        (["--quick", "--override", "plant.sumo.grid=7"], "--override: only with --network"),
+    ],
+)
+def test_a_bad_override_of_calibrate_is_one_line(argv, says, tmp_path, capsys):
+    sumo_or_skip()
+    rc = main(["calibrate", *argv, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and says in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()

@@ -66,6 +66,7 @@ class PlantCalibrationOptions:
 
     scenario: Path
     out: Path
+    overrides: tuple[tuple[str, object], ...] = ()  # (dotted key, value), applied to the scenario in order
     scales: tuple[float, ...] = DEFAULT_SCALES
     holdout_scales: tuple[float, ...] = (DEFAULT_HOLDOUT,)
     holdout_seeds: int = 1  # held-out runs per scale, SUMO seeds seed + 1000 ..
@@ -328,10 +329,9 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
 
     from mixflow.experiments.runs import mark_incomplete
     from mixflow.io import write_json, write_text
-    from mixflow.scenario import load_scenario, scenario_to_dict
 
     t0 = time.perf_counter()
-    base = scenario_to_dict(load_scenario(opts.scenario))
+    base = base_scenario(opts)
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [
@@ -373,6 +373,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     header = (
         f"# {base['meta']['name']} with {what} calibrated to its SUMO network ({opts.mode}),\n"
         f"# by `mixflow calibrate --network` (demand x {', '.join(f'{s:g}' for s in opts.scales)}, seed {opts.seed})\n"
+        + "".join(f"# with --override {o}\n" for o in typed_overrides(opts))
     )
     load_check = _check_scenario(cal_data)
     write_text(target, header + tomli_w.dumps(cal_data))
@@ -393,6 +394,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     held, (model_cal, model_raw) = held_runs[0], models[held_jobs[0][3]]
     cal = {
         "scenario": str(opts.scenario),
+        "overrides": typed_overrides(opts),
         "mode": opts.mode,
         "scales": list(opts.scales),
         "seed": opts.seed,
@@ -415,6 +417,22 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
 
 
 _OUTPUTS = ("calibration.json", "model_vs_sumo.json", "mfd_fit.png", "model_vs_sumo.png")
+
+
+def typed_overrides(opts: PlantCalibrationOptions) -> list[str]:
+    """``opts.overrides`` as ``KEY=VALUE`` (the value in TOML), for the calibration's records."""
+    import tomli_w
+
+    return [f"{k}={tomli_w.dumps({'v': v})[4:].strip()}" for k, v in opts.overrides]
+
+
+def base_scenario(opts: PlantCalibrationOptions) -> dict:
+    """The scenario calibrated: ``opts.scenario`` with ``opts.overrides`` (a design of its SUMO network such as
+    ``plant.sumo.grid=7``, or any key) applied and validated again (:func:`mixflow.scenario.edit.with_settings`)."""
+    from mixflow.scenario import load_scenario, scenario_to_dict
+    from mixflow.scenario.edit import with_settings
+
+    return with_settings(scenario_to_dict(load_scenario(opts.scenario)), opts.overrides, source=str(opts.scenario))
 
 
 def _check_scenario(data: dict) -> list[str]:

@@ -13,7 +13,15 @@ from pathlib import Path
 
 import mixflow.sumo_tools as _sumo
 from mixflow.calibration.pipeline import write_calibrated_scenario
-from mixflow.cli.common import add_executor_argument, at_least, checked_executor, scenario_arg
+from mixflow.cli.common import (
+    add_executor_argument,
+    add_scenario_values,
+    at_least,
+    checked_executor,
+    load,
+    scenario_arg,
+    scenario_values,
+)
 from mixflow.errors import install_hint
 
 __all__ = ["add_calibrate_parser", "cmd_calibrate"]
@@ -101,6 +109,8 @@ def add_calibrate_parser(sub) -> None:
     )
     p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
     add_executor_argument(p)
+    add_scenario_values(p, demand_scale=False)  # --override: with --network, a design of the scenario's network
+
     p.add_argument(
         "--shares",
         default=None,
@@ -257,6 +267,7 @@ def cmd_calibrate(args) -> int:
         ("--sumo-mode", args.sumo_mode),
         ("--free-shape", args.free_shape or None),
         ("--speeds", args.speeds),
+        ("--override", args.override or None),
     ):
         if val is not None:
             raise UsageError(f"{flag}: only with --network")
@@ -332,7 +343,6 @@ def _calibrate_network(args) -> int:
     from mixflow.errors import UsageError
     from mixflow.outdir import OutputError, locked, prepare_resumable
     from mixflow.plants.sumo import libsumo_missing
-    from mixflow.scenario import load_scenario
 
     for flag, val in (
         ("--shares", args.shares),
@@ -347,7 +357,9 @@ def _calibrate_network(args) -> int:
     why = libsumo_missing()
     if why is not None:
         raise UsageError(why)
-    load_scenario(args.network)  # a bad scenario fails now, with its one-line message
+    overrides = tuple(scenario_values(args))
+    # a bad scenario, or a bad --override of it, fails now, with its one-line message
+    load(args.network, overrides=overrides, spec=False)
     # --quick: the same runs, 15 minutes long (the initial load makes the regions congest at once)
     scales = _scales(args.scales, "--scales") if args.scales is not None else DEFAULT_SCALES
     hold = (DEFAULT_HOLDOUT,) if args.holdout_scale is None else _scales(args.holdout_scale, "--holdout-scale")
@@ -365,6 +377,7 @@ def _calibrate_network(args) -> int:
         raise UsageError(f"{args.write_as}: --as: is the input scenario itself; write the copy elsewhere")
     opts = PlantCalibrationOptions(
         scenario=Path(args.network),
+        overrides=overrides,
         out=out.resolve(),
         scales=scales,
         holdout_scales=hold,

@@ -50,6 +50,27 @@ def apply_setting(data: dict, key: str, value) -> None:
     _table(data, parts, create=True)[parts[-1]] = value
 
 
+def with_settings(data: dict, settings, *, source: str) -> dict:
+    """The scenario dict ``data`` (not changed) with the (dotted key, value) ``settings`` applied in order
+    (:func:`apply_setting`) and validated again as ``source`` "(with command-line values)"; ``data`` itself when
+    there are none. ValueError (one line) for a key the scenario has not, or a value that makes it invalid."""
+    if not settings:
+        return data
+    import warnings
+
+    from mixflow.scenario.load import parse_scenario, scenario_to_dict
+
+    data = copy.deepcopy(data)
+    for key, value in settings:
+        try:
+            apply_setting(data, key, value)
+        except KeyError as exc:
+            raise ValueError(f"--override {key}: {exc.args[0]}") from None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the scenario's own were given when it was loaded
+        return scenario_to_dict(parse_scenario(data, source=f"{source} (with command-line values)"))
+
+
 def _table(data: dict, parts: list[str], *, create: bool) -> dict:
     """The table of ``data`` that holds the last of the dotted ``parts``, entries of a list of named tables
     (regions, expressways) found by their name; tables the scenario leaves out are made where ``create``."""
