@@ -428,7 +428,8 @@ def typed_overrides(opts: PlantCalibrationOptions) -> list[str]:
 
 def base_scenario(opts: PlantCalibrationOptions) -> dict:
     """The scenario calibrated: ``opts.scenario`` with ``opts.overrides`` (a design of its SUMO network such as
-    ``plant.sumo.grid=7``, or any key) applied and validated again (:func:`mixflow.scenario.edit.with_settings`)."""
+    ``plant.sumo.grid=7``, or any key) applied and validated again, as ``--override`` does elsewhere
+    (:func:`mixflow.scenario.edit.with_settings`)."""
     from mixflow.scenario import load_scenario, scenario_to_dict
     from mixflow.scenario.edit import with_settings
 

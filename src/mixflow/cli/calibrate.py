@@ -110,7 +110,6 @@ def add_calibrate_parser(sub) -> None:
     p.add_argument("--jobs", type=int, default=2, help="SUMO runs at a time (default: 2)")
     add_executor_argument(p)
     add_scenario_values(p, demand_scale=False)  # --override: with --network, a design of the scenario's network
-
     p.add_argument(
         "--shares",
         default=None,

@@ -116,31 +116,28 @@ def load(path: str, *, limits=None, mu=None, compliance=None, seed=None, overrid
 
     from mixflow.errors import UsageError
     from mixflow.model.spec import compile_spec
-    from mixflow.scenario import load_scenario, parse_scenario, scenario_to_dict
+    from mixflow.scenario import load_scenario, scenario_to_dict
 
     sc = load_scenario(path, limits=limits)
     if demand_scale is not None and not (math.isfinite(demand_scale) and demand_scale > 0):
         raise UsageError(f"--demand-scale: must be a positive number (got {demand_scale:g})")
     if mu is not None or compliance is not None or seed is not None or overrides or demand_scale is not None:
-        from mixflow.scenario.edit import apply_setting, scale_demand_and_initial
+        from mixflow.scenario.edit import apply_settings, reparse, scale_demand_and_initial
 
         data = scenario_to_dict(sc)
         if demand_scale is not None:
             data = scale_demand_and_initial(data, demand_scale)
-        for key, value in overrides:
-            try:
-                apply_setting(data, key, value)
-            except KeyError as exc:
-                raise UsageError(f"--override {key}: {exc.args[0]}") from None
+        try:
+            apply_settings(data, overrides)
+        except KeyError as exc:
+            raise UsageError(exc.args[0]) from None
         if mu is not None:
             data["behaviour"][sc.behaviour.mu_key()] = mu  # in the scenario's own unit
         if compliance is not None:
             data["behaviour"]["compliance"] = compliance
         if seed is not None:
             data["control"]["mpc"]["seed"] = seed
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the file's warnings were given once already
-            sc = parse_scenario(data, source=f"{path} (with command-line values)", limits=limits)
+        sc = reparse(data, path, limits)
     return sc, compile_spec(sc, source=path) if spec else None
 
 

@@ -50,25 +50,42 @@ def apply_setting(data: dict, key: str, value) -> None:
     _table(data, parts, create=True)[parts[-1]] = value
 
 
-def with_settings(data: dict, settings, *, source: str) -> dict:
-    """The scenario dict ``data`` (not changed) with the (dotted key, value) ``settings`` applied in order
-    (:func:`apply_setting`) and validated again as ``source`` "(with command-line values)"; ``data`` itself when
-    there are none. ValueError (one line) for a key the scenario has not, or a value that makes it invalid."""
-    if not settings:
-        return data
-    import warnings
-
-    from mixflow.scenario.load import parse_scenario, scenario_to_dict
-
-    data = copy.deepcopy(data)
+def apply_settings(data: dict, settings) -> None:
+    """:func:`apply_setting` for each (dotted key, value) of ``settings``, in order (in place): what
+    ``--override`` does; KeyError ``"--override KEY: reason"`` for the first key the scenario has not."""
     for key, value in settings:
         try:
             apply_setting(data, key, value)
         except KeyError as exc:
-            raise ValueError(f"--override {key}: {exc.args[0]}") from None
+            raise KeyError(f"--override {key}: {exc.args[0]}") from None
+
+
+def reparse(data: dict, source: str, limits=None):
+    """The scenario dict ``data``, edited from a scenario loaded from ``source``, validated again as
+    "``source`` (with command-line values)", without its warnings (they were given when it was loaded)."""
+    import warnings
+
+    from mixflow.scenario.load import parse_scenario
+
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the scenario's own were given when it was loaded
-        return scenario_to_dict(parse_scenario(data, source=f"{source} (with command-line values)"))
+        warnings.simplefilter("ignore")
+        return parse_scenario(data, source=f"{source} (with command-line values)", limits=limits)
+
+
+def with_settings(data: dict, settings, *, source: str) -> dict:
+    """The scenario dict ``data`` (not changed) with ``settings`` applied (:func:`apply_settings`) and validated
+    again (:func:`reparse`); ``data`` itself when there are none. ValueError (one line) for a key the scenario has
+    not, or a value that makes it invalid."""
+    if not settings:
+        return data
+    from mixflow.scenario.load import scenario_to_dict
+
+    data = copy.deepcopy(data)
+    try:
+        apply_settings(data, settings)
+    except KeyError as exc:
+        raise ValueError(exc.args[0]) from None
+    return scenario_to_dict(reparse(data, source))
 
 
 def _table(data: dict, parts: list[str], *, create: bool) -> dict:
