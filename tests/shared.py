@@ -159,6 +159,6 @@ def network_calibration(folder: Path) -> dict:
 def sumo_study(folder: Path) -> dict:
     """The README's ``mixflow reproduce --plant sumo ... --quick`` (two policies, two route choices)."""
     sumo_or_skip()
-    argv = readme.command(r"reproduce --plant sumo")
+    argv = readme.command(r"reproduce --plant sumo --controller-model")
     _clone_like(folder)
     return _typed(argv, folder)

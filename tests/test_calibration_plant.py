@@ -317,3 +317,34 @@ def test_a_bad_override_of_calibrate_is_one_line(argv, says, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and says in err and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_shipped_calibrations_are_named_after_their_files_and_say_their_design():
+    """``scenarios/paper-sumo-*.toml`` are written by ``calibrate --network ... --as FILE``: each is named after its
+    file, and the design (``paper-sumo-design``: the README's command with its ``--override``\\ s) is the paper's
+    scenario with those ``[plant.sumo]`` keys set, the same demand, the overrides in its header, description and
+    in the README command that writes it."""
+    import re
+
+    from tests import readme
+
+    paper = tomllib.loads(PAPER.read_text())
+    for path in sorted(PAPER.parent.glob("paper-sumo-*.toml")):
+        text = path.read_text()
+        data = tomllib.loads(text)
+        assert data["meta"]["name"] == path.stem
+        assert data["demand"] == paper["demand"], path
+        overrides = re.findall(r"^# with --override (\S+?)=(.+)$", text, re.M)
+        assert [f"--override {k}={v}" in data["meta"]["description"] for k, v in overrides] == [True] * len(overrides)
+        sumo = data.get("plant", {}).get("sumo", {})
+        assert {k.removeprefix("plant.sumo."): tomllib.loads(f"v = {v}")["v"] for k, v in overrides} == {
+            k: v for k, v in sumo.items() if k in {"grid", "route_choice", "trip_radius_m"}
+        }, path
+    design = tomllib.loads((PAPER.parent / "paper-sumo-design.toml").read_text())["plant"]["sumo"]
+    assert (design["grid"], design["route_choice"], design["trip_radius_m"]) == (7, "sumo", 1000)
+    line = " ".join(readme.README.replace("\\\n", " ").split())
+    cmd = re.search(r"mixflow calibrate --network scenarios/paper\.toml [^`]*?--as \S*paper-sumo-design\.toml", line)
+    assert cmd is not None
+    assert all(
+        f"--override plant.sumo.{k}" in cmd.group(0) for k in ("grid=7", "route_choice=sumo", "trip_radius_m=1000")
+    )

@@ -406,25 +406,29 @@ def test_a_meter_releases_one_vehicle_per_lane_per_green():
     assert np.all(released <= greens * lanes + lanes) and np.all(saturated >= 0.5 * greens * lanes), released
 
 
-def test_route_choice_sumo_reroutes_the_drivers_who_do_not_follow_guidance():
-    """route_choice = "sumo": SUMO's rerouting device changes unguided drivers' routes as the network loads;
-    a traveller who complies with guidance keeps the guided route (the vehicle type without the device), so
-    with every guided traveller complying only the drivers of OD pairs with one route (whom guidance cannot
-    address) are rerouted, within that route's regions."""
+def test_route_choice_sumo_reroutes_the_drivers_and_holds_the_guided_ones_to_their_route():
+    """route_choice = "sumo": SUMO's rerouting device changes unguided drivers' routes as the network loads. A
+    traveller who complies with guidance keeps the guided route: with ``guided_route = "fixed"`` on its street
+    path (the vehicle type without the device), so with every guided traveller complying only the drivers of OD
+    pairs with one route (whom guidance cannot address) are rerouted; with ``"via"`` (the default) SUMO reroutes
+    it too, through its route's boundary links and ramps (via edges), so it changes streets but never its route."""
     _sumo_or_skip()
     from mixflow.plants.sumo import SumoPlant
 
-    spec = _variant(0.4, 1200.0, route_choice="sumo", reroute_period_s=30.0)
-    every = np.ones(len(spec.od_pairs), bool)
-    with SumoPlant(spec, seed=0, compliance=0.0) as p:
-        run(p, np.ones(spec.n_controls), spec.n_steps, guided=every, seed=0)
-        free = p.stats()["sumo"]
-    with SumoPlant(spec, seed=0, compliance=1.0) as p:
-        run(p, np.ones(spec.n_controls), spec.n_steps, guided=every, seed=0)
-        held = p.stats()["sumo"]
+    stats = {}
+    for name, compliance, extra in (("free", 0.0, {}), ("fixed", 1.0, {"guided_route": "fixed"}), ("via", 1.0, {})):
+        spec = _variant(0.4, 1200.0, route_choice="sumo", reroute_period_s=30.0, **extra)
+        every = np.ones(len(spec.od_pairs), bool)
+        with SumoPlant(spec, seed=0, compliance=compliance) as p:
+            run(p, np.ones(spec.n_controls), spec.n_steps, guided=every, seed=0)
+            stats[name] = p.stats()["sumo"]
+    free, fixed, via = stats["free"], stats["fixed"], stats["via"]
     assert free["route_choice"] == "sumo" and free["rerouted"] > 0 and free["conservation_error_veh"] == 0
-    assert held["vehicles_generated"] == free["vehicles_generated"]
-    assert held["rerouted"] < free["rerouted"]
+    assert (fixed["guided_route"], via["guided_route"]) == ("fixed", "via")
+    assert fixed["vehicles_generated"] == free["vehicles_generated"] == via["vehicles_generated"]
+    assert fixed["rerouted"] < free["rerouted"] and fixed["rerouted"] < via["rerouted"]
+    assert fixed["guided_left_route"] == 0 and via["guided_left_route"] == 0
+    assert via["conservation_error_veh"] == 0
 
 
 def test_experienced_route_choice_is_the_edges_estimate_until_it_has_trips():

@@ -41,6 +41,7 @@ ends with ``manifest.json``, written last: every file it holds (``runs/`` includ
 from __future__ import annotations
 
 import copy
+import re
 import time
 import warnings
 from collections.abc import Callable
@@ -360,14 +361,13 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     cal_data = _calibrated(base, fit)
     if opts.fit_speeds:
         cal_data, fit["expressway_speeds"] = fit_speeds(cal_data, fit_runs, opts.scales, opts.horizon_s)
-    what = (
-        "eq. (13), the trip lengths and the expressways' speeds" if opts.fit_speeds else "eq. (13) and the trip lengths"
-    )
-    meta = cal_data.setdefault("meta", {})
-    meta["name"] = f"{base['meta']['name']}-sumo-{opts.mode}"
+    what = "eq. (13)" + [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
+    meta = cal_data.setdefault("meta", {})  # named as the file it is written to (--as), else NAME-sumo-MODE
+    stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(opts.write_as).stem)[:64] if opts.write_as is not None else ""
+    meta["name"] = stem or f"{base['meta']['name']}-sumo-{opts.mode}"
     meta["description"] = (
         f"{meta.get('description', base['meta']['name'])}; {what} calibrated to its SUMO network ({opts.mode}) by "
-        "mixflow calibrate --network"
+        "mixflow calibrate --network" + "".join(f", --override {o}" for o in typed_overrides(opts))
     )
     target = Path(opts.write_as) if opts.write_as is not None else out / "calibrated.toml"
     header = (

@@ -336,6 +336,10 @@ class SumoConfig(_Model):
     reroute_period_s: Annotated[float, Field(ge=1, le=86_400)] = 60.0
     reroute_adaptation_s: Annotated[float, Field(ge=1, le=86_400)] = 180.0
     reroute_share: Annotated[float, Field(ge=0, le=1)] = 1.0
+    # with route_choice "sumo", a traveller who follows guidance: "via" (SUMO's rerouting device too, held to the
+    # guided route by its boundary links and ramps as via edges: it navigates the streets, not the route) or
+    # "fixed" (no device: the street path built at departure)
+    guided_route: Annotated[str, Field(pattern=r"^(via|fixed)$")] = "via"
     # a ramp meter: "block" (one green block of eta * meter_cycle_s per cycle) or "one_per_green" (one vehicle per
     # lane per 2 s green, the cycle 3600 / (eta x the ramp's capacity per lane) bounded to [meter_min_cycle_s,
     # meter_max_cycle_s]: all green below the bound, that minimum rate above it, all red at eta = 0)

@@ -200,6 +200,13 @@ def route_waypoints(lay: SumoLayout, route: Route) -> list[Waypoint]:
     return out
 
 
+def gateway_edges(lay: SumoLayout) -> frozenset[str]:
+    """The edges that decide a mixflow route: every boundary link, on-ramp queue edge and off-ramp."""
+    links = (a for g in lay.gates.values() for a, _ in g.links)
+    ramps = [o.queue_edge for o in lay.onramps.values()] + [f.edge for f in lay.offramps.values()]
+    return frozenset((*links, *ramps))
+
+
 def route_trip(lay: SumoLayout, route: Route) -> tuple[str, str, list[str]]:
     """(from edge, to edge, via edges) of a SUMO trip that follows ``route``."""
     wps = [w.edge for w in route_waypoints(lay, route)]

@@ -16,6 +16,7 @@ from mixflow.plants.base import Observation
 from mixflow.plants.departures import choose_route, poisson_departures
 from mixflow.plants.sumo.actuators import GUIDED_TYPE, HELD_TYPES_XML, Actuators
 from mixflow.plants.sumo.detectors import Detectors
+from mixflow.plants.sumo.guided import GuidedPaths
 from mixflow.plants.sumo.initial import MESO_SEGMENT_M, insert_initial
 from mixflow.plants.sumo.measure import Measurement
 from mixflow.plants.sumo.places import Places, nearby_streets
@@ -50,6 +51,7 @@ class SumoSession:
         import libsumo
 
         from mixflow.model.spec import compile_spec
+        from mixflow.plants.sumo.layout import gateway_edges
         from mixflow.plants.sumo.network import layout
         from mixflow.scenario import parse_scenario, sumo_config
 
@@ -61,6 +63,7 @@ class SumoSession:
             sc = parse_scenario(scenario)
         self.spec = spec = compile_spec(sc)
         self.lay = layout(sc)
+        self.gateways = gateway_edges(self.lay)  # a guided traveller's via edges (guided_route = "via")
         self.cfg = sumo_config(sc)
         self.net_file, self.mode = str(net_file), mode
         if time_to_teleport_s is None:
@@ -120,7 +123,7 @@ class SumoSession:
         ]  # fmt: skip
         if self.mode == "meso":
             args += ["--mesosim", "true", "--meso-junction-control", "true", "--meso-edgelength", f"{MESO_SEGMENT_M:g}"]
-        if self.route_choice == "sumo":  # the device on a share of the drivers, but never on a guided one (_add)
+        if self.route_choice == "sumo":  # the device on a share of the drivers (a guided one: guided_route, _add)
             cfg = self.cfg
             args += [
                 "--device.rerouting.probability", f"{cfg.reroute_share:g}",
@@ -158,6 +161,7 @@ class SumoSession:
         self._rerouting: dict[str, str] = {}  # equipped vehicle -> the route id it was last seen on
         self.rerouted = 0  # equipped vehicles' route changes seen
         self.left_route_set = 0  # of those, onto a path that is none of the OD pair's routes
+        self.guided_paths = GuidedPaths(tc, self.gateways)  # guided travellers with the device (guided_route)
         self._teleports = Teleports(tc, self.mode, self.places, self._log_file)
         self.generated = 0
         self.arrived = 0
@@ -216,20 +220,24 @@ class SumoSession:
     ) -> None:
         """Add vehicle ``vid`` on route ``rid`` (mixflow route ``y``); ``t``: its departure (a trip whose time
         counts in the experienced route times: not one placed on the road at the start). With route_choice
-        "sumo" SUMO gives a share of the drivers its rerouting device (its own seeded draw), a ``guided`` one
-        (complying with guidance) never: it is of the vehicle type that has none."""
+        "sumo" SUMO gives a share of the drivers its rerouting device (its own seeded draw); a ``guided`` one
+        (complying with guidance) too, held to its route by the route's boundary links and ramps as via edges, with
+        ``guided_route = "via"``, and never with ``"fixed"``: then it is of the vehicle type that has none."""
         dest = self.routes.dest_code(y)
         arrival = "random" if dest < self.places.nR else "max"  # a trip into a region ends anywhere on its last street
-        base = GUIDED_TYPE if guided and self.route_choice == "sumo" else "DEFAULT_VEHTYPE"
+        rerouted = self.route_choice == "sumo" and (not guided or self.cfg.guided_route == "via")
+        base = GUIDED_TYPE if guided and not rerouted and self.route_choice == "sumo" else "DEFAULT_VEHTYPE"
         vtype = self.actuators.vehicle_type(vid, rid, base, self.routes.edges_of.get(rid))
         self.tc.vehicle.add(
             vid, rid, typeID=vtype, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
         )
+        if guided and rerouted:  # SUMO reroutes it through its route's boundary links and ramps only
+            self.guided_paths.add(vid, self.routes.edges_of[rid])
         self.veh[vid] = (y, origin_node, dest)
         self.generated += 1
         if t is not None:
             self.experienced.depart(vid, y, t)
-        if self.route_choice == "sumo" and not guided:
+        if rerouted:
             self._rerouting[vid] = rid  # (equipped or not: a route SUMO changed shows in its id)
 
     def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
@@ -294,7 +302,11 @@ class SumoSession:
                 continue
             self._rerouting[v] = now
             self.rerouted += 1
-            y = self.routes.route_of_path(self.veh[v][0], tc.vehicle.getRoute(v))
+            edges = tc.vehicle.getRoute(v)
+            y = self.routes.route_of_path(self.veh[v][0], edges)
+            if v in self.guided_paths.path and self.guided_paths.rerouted(v, edges, y == self.veh[v][0]):
+                self._rerouting[v] = tc.vehicle.getRouteID(v)  # (its route as it is now: on the guided one)
+                continue
             if y < 0:
                 self.left_route_set += 1
                 continue
@@ -322,6 +334,7 @@ class SumoSession:
             self.arrived += 1
             self.experienced.arrive(v, now)
             self._rerouting.pop(v, None)
+            self.guided_paths.forget(v)
             self.actuators.forget(v)
             if info is not None:
                 done[info[2]] += 1
@@ -465,8 +478,11 @@ class SumoSession:
             "time_to_teleport_s": float(self.time_to_teleport_s),
             "held_at_actuators_max": int(self.actuators.held_max),
             "route_choice": self.route_choice,
+            "guided_route": self.cfg.guided_route,
             "rerouted": int(self.rerouted),
             "rerouted_off_the_route_set": int(self.left_route_set),
+            "guided_kept_on_route": int(self.guided_paths.kept),
+            "guided_left_route": int(self.guided_paths.left),
             "max_off_road": int(self.detectors.off_road_max),
             "conservation_error_veh": int(self.max_error),
             "routes_built": len(self.routes),
