@@ -28,11 +28,11 @@ class GuidedPaths:
             self.tc.vehicle.setVia(v, via)
 
     def rerouted(self, v: str, edges, on_route: bool) -> bool:
-        """SUMO gave ``v`` the path ``edges``: kept where it is ``on_route`` (its guided route); else ``v`` back on
-        its previous path from where it is. False where that cannot be (its previous path does not pass here)."""
+        """SUMO gave ``v`` the path ``edges``. On its guided route (``on_route``) it takes it: False. Else it goes back
+        on its previous path from where it is: True; False where that path does not pass here (counted)."""
         if on_route:
             self.path[v] = tuple(edges)
-            return True
+            return False
         tc, old = self.tc, self.path[v]
         here = edges[tc.vehicle.getRouteIndex(v)]
         if here not in old:

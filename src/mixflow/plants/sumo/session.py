@@ -225,19 +225,20 @@ class SumoSession:
         ``guided_route = "via"``, and never with ``"fixed"``: then it is of the vehicle type that has none."""
         dest = self.routes.dest_code(y)
         arrival = "random" if dest < self.places.nR else "max"  # a trip into a region ends anywhere on its last street
-        rerouted = self.route_choice == "sumo" and (not guided or self.cfg.guided_route == "via")
-        base = GUIDED_TYPE if guided and not rerouted and self.route_choice == "sumo" else "DEFAULT_VEHTYPE"
+        fixed = guided and self.route_choice == "sumo" and self.cfg.guided_route == "fixed"
+        equipped = self.route_choice == "sumo" and not fixed
+        base = GUIDED_TYPE if fixed else "DEFAULT_VEHTYPE"
         vtype = self.actuators.vehicle_type(vid, rid, base, self.routes.edges_of.get(rid))
         self.tc.vehicle.add(
             vid, rid, typeID=vtype, depart="now", departLane=lane, departPos=pos, departSpeed=speed, arrivalPos=arrival
         )
-        if guided and rerouted:  # SUMO reroutes it through its route's boundary links and ramps only
+        if guided and equipped:  # SUMO reroutes it through its route's boundary links and ramps only
             self.guided_paths.add(vid, self.routes.edges_of[rid])
         self.veh[vid] = (y, origin_node, dest)
         self.generated += 1
         if t is not None:
             self.experienced.depart(vid, y, t)
-        if rerouted:
+        if equipped:
             self._rerouting[vid] = rid  # (equipped or not: a route SUMO changed shows in its id)
 
     def _random_street(self, region: str, rng, avoid: str | None = None) -> str:
@@ -305,7 +306,7 @@ class SumoSession:
             edges = tc.vehicle.getRoute(v)
             y = self.routes.route_of_path(self.veh[v][0], edges)
             if v in self.guided_paths.path and self.guided_paths.rerouted(v, edges, y == self.veh[v][0]):
-                self._rerouting[v] = tc.vehicle.getRouteID(v)  # (its route as it is now: on the guided one)
+                self._rerouting[v] = tc.vehicle.getRouteID(v)  # (the route it is back on)
                 continue
             if y < 0:
                 self.left_route_set += 1
