@@ -340,6 +340,49 @@ def test_a_held_signal_goes_to_the_handler_outside_the_block():
         time.sleep(0.05)
 
 
+_SELF_INTERRUPTING_MODULE = """
+import os, signal, time
+try:  # as an extension module's initialisation does: an error of its own for whatever stopped it
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.2)
+except BaseException:
+    raise ImportError("selfint failed to import")
+from json import dumps  # a nested import, unwrapped
+WHOLE = True
+"""
+
+
+@pytest.mark.parametrize("atomic", [True, False])
+def test_an_interrupt_during_an_import_is_delivered_after_it_whole(tmp_path, atomic):
+    (tmp_path / "selfint.py").write_text(_SELF_INTERRUPTING_MODULE)
+    code = (
+        "import contextlib, sys; from mixflow import procs\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        f"with (procs.atomic_imports() if {atomic} else contextlib.nullcontext()):\n"
+        "    try:\n"
+        "        import selfint\n"
+        "    except KeyboardInterrupt:\n"
+        "        print('interrupted', 'json' in sys.modules)\n"  # the module ran to its end, then the interrupt
+        "    except ImportError as e:\n"
+        "        print('ImportError', e)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    first = "interrupted True" if atomic else "ImportError selfint failed to import"
+    assert (r.stdout, r.stderr, r.returncode) == (first + "\n", "", 0)
+
+
+def test_atomic_imports_leave_a_module_its_own_loader_and_go_when_done():
+    code = (
+        "import sys; from mixflow import procs\n"
+        "with procs.atomic_imports():\n"
+        "    import fractions\n"
+        "print(type(fractions.__loader__).__name__, fractions.__spec__.loader is fractions.__loader__)\n"
+        "print(any(type(f).__name__ == '_AtomicImports' for f in sys.meta_path))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    assert (r.stdout, r.returncode) == ("SourceFileLoader True\nFalse\n", 0), r.stderr
+
+
 def test_a_held_sigterm_with_its_default_action_ends_the_process():
     code = (
         "import os, signal; from mixflow import procs\n"

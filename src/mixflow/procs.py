@@ -60,6 +60,7 @@ __all__ = [
     "end_pool",
     "interrupts_deferred",
     "no_interrupts",
+    "atomic_imports",
     "terms_as_exception",
     "Terminated",
     "worker_pool",
@@ -255,6 +256,85 @@ def _deliver(signum: int, handler) -> None:
         handler(signum, sys._getframe(1))
     else:  # SIG_DFL, or a handler not set from Python
         signal.raise_signal(signum)
+
+
+class _HeldLoader:
+    """A module's loader whose work (creating and running the module) runs with interrupts deferred."""
+
+    def __init__(self, loader, guard: _AtomicImports):
+        self._loader, self._guard = loader, guard
+
+    def __getattr__(self, name):
+        return getattr(self._loader, name)
+
+    def create_module(self, spec):
+        with self._guard.holding():
+            return self._loader.create_module(spec)
+
+    def exec_module(self, module):
+        spec = getattr(module, "__spec__", None)
+        if spec is not None and spec.loader is self:  # the module keeps its own loader, not this wrapper
+            spec.loader = self._loader
+        if getattr(module, "__loader__", None) is self:
+            module.__loader__ = self._loader
+        with self._guard.holding():
+            self._loader.exec_module(module)
+
+
+class _AtomicImports:
+    """A finder first on ``sys.meta_path`` that finds as the others do and wraps the loader of each outermost
+    import of the main thread in :class:`_HeldLoader` (the imports it makes run inside, unwrapped)."""
+
+    def __init__(self):
+        self._busy = False
+
+    @contextmanager
+    def holding(self):
+        self._busy = True
+        try:
+            with interrupts_deferred():
+                yield
+        finally:
+            self._busy = False
+
+    def find_spec(self, name, path=None, target=None):
+        if self._busy or threading.current_thread() is not threading.main_thread():
+            return None
+        self._busy = True
+        try:
+            for finder in list(sys.meta_path):
+                if finder is not self and hasattr(finder, "find_spec"):
+                    spec = finder.find_spec(name, path, target)
+                    if spec is not None:
+                        break
+            else:
+                return None
+        finally:
+            self._busy = False
+        if spec.loader is not None and hasattr(spec.loader, "exec_module"):
+            spec.loader = _HeldLoader(spec.loader, self)
+        return spec
+
+
+@contextmanager
+def atomic_imports():
+    """Within the block, a module imported in the main thread is imported whole before a Ctrl-C or SIGTERM
+    that arrived meanwhile is delivered (:func:`interrupts_deferred`, one block per outermost import).
+
+    An interrupt inside an import is not safe: an extension module's initialisation may turn the
+    KeyboardInterrupt into an ImportError (numba's ``_dispatcher`` reports "numba._devicearray failed to
+    import"), a traceback instead of one line, and ``try: import x except ImportError`` then drops the
+    interrupt altogether. The imports a command makes lazily, deep in its work, are made whole instead.
+    """
+    guard = _AtomicImports()
+    sys.meta_path.insert(0, guard)
+    try:
+        yield
+    finally:
+        try:
+            sys.meta_path.remove(guard)
+        except ValueError:
+            pass
 
 
 @contextmanager

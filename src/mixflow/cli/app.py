@@ -263,14 +263,15 @@ def main(argv: list[str] | None = None, *, starting=None) -> int:
     Ctrl-C ends a command with status 130 and SIGTERM with 143, each with one line, after the command has
     cleaned up (staging folders removed, workers ended: both unwind as :class:`KeyboardInterrupt`).
     ``starting`` is the SIGINT handler :func:`mixflow.cli.main` installed while importing, replaced here by
-    Python's own once the handling below is in place.
+    Python's own once the handling below is in place. The modules a command imports on its way are imported
+    whole before an interrupt is delivered (:func:`mixflow.procs.atomic_imports`).
     """
-    from mixflow.procs import Terminated, terms_as_exception
+    from mixflow.procs import Terminated, atomic_imports, terms_as_exception
 
     try:
         if starting is not None and signal.getsignal(signal.SIGINT) is starting:
             signal.signal(signal.SIGINT, signal.default_int_handler)
-        with terms_as_exception():
+        with terms_as_exception(), atomic_imports():
             return _command(argv)
     except Terminated:
         print("mixflow: terminated", file=sys.stderr)
