@@ -43,8 +43,22 @@ def good():
     return corridor_one_region()
 
 
-def test_good_input_runs(capsys, tmp_path):
-    p = _write(tmp_path, good())
+def _trapezoid(d, **keys):
+    """Region 0 with a trapezoidal MFD (its flat top 1,000 .. 2,100 vehicles, jammed at 3,400), ``keys`` changed
+    (None: left out)."""
+    r = d["regions"][0]
+    del r["xi"], r["gamma"]
+    r.update(mfd_shape="trapezoid", plateau_end_veh=2100.0, jam_accumulation_veh=3400.0)
+    for k, v in keys.items():
+        r.pop(k) if v is None else r.update({k: v})
+
+
+@pytest.mark.parametrize("shape", ["exponential", "trapezoid"])
+def test_good_input_runs(capsys, tmp_path, shape):
+    d = good()
+    if shape == "trapezoid":
+        _trapezoid(d)
+    p = _write(tmp_path, d)
     rc, err = _run(capsys, p)
     assert rc == 0, err
 
@@ -105,6 +119,13 @@ def test_good_input_runs(capsys, tmp_path):
         (lambda d: d["simulation"].update(control_step_s=65.0), "simulation", ["multiple"]),
         (lambda d: d["behaviour"].update(compliance=1.5), "behaviour.compliance", ["less than or equal to 1"]),
         (lambda d: d["demand"].append(copy.deepcopy(d["demand"][0])), "demand[4]", ["twice"]),
+        (lambda d: d["regions"][0].update(mfd_shape="cubic"), "regions[0].mfd_shape", ["pattern"]),
+        (lambda d: _trapezoid(d, xi=1.0), "regions[0].xi", ["not a parameter", "trapezoid"]),
+        (lambda d: _trapezoid(d, plateau_end_veh=None), "regions[0].plateau_end_veh", ["missing", "trapezoid"]),
+        (lambda d: d["regions"][0].update(plateau_end_veh=5000.0), "regions[0].plateau_end_veh", ["not a parameter"]),
+        (lambda d: _trapezoid(d, plateau_end_veh=50.0), "regions[0].plateau_end_veh", ["exceed critical"]),
+        (lambda d: _trapezoid(d, jam_accumulation_veh=2000.0), "regions[0].jam_accumulation_veh", ["exceed plateau"]),
+        (lambda d: _trapezoid(d, jam_accumulation_veh=2500.0), "regions[0].jam_accumulation_veh", ["max_accumulation"]),
     ],
 )
 def test_bad_scenarios(capsys, tmp_path, mutate, field, words):

@@ -51,6 +51,31 @@ def test_mfd_speed_eq13_and_production():
     assert n[np.argmax(p)] == pytest.approx(4650 / 1.286, rel=1e-3)
 
 
+def test_trapezoid_speed_by_hand_and_the_kernels_own():
+    from types import SimpleNamespace
+
+    from mixflow.model.kernel import _v_trap
+
+    vf, ncr, n2, njam = 10.0, 100.0, 300.0, 500.0
+    # free flow below n_cr, v_f n_cr / n on the flat top, times (n_jam - n) / (n_jam - n_2) past n_2, jammed at n_jam
+    cases = [(0.0, 10.0), (50.0, 10.0), (100.0, 10.0), (200.0, 5.0), (300.0, 1000.0 / 300.0), (400.0, 1.25)]
+    for n, v in cases:
+        assert eq.trapezoid_speed(n, vf, ncr, n2, njam) == pytest.approx(v, rel=1e-12)
+        assert _v_trap(n, vf, ncr, n2, njam) == pytest.approx(v, rel=1e-12)
+    for n in (500.0, 800.0):  # production 0: the jam speed, a finite, very long time
+        assert eq.trapezoid_speed(n, vf, ncr, n2, njam) == _v_trap(n, vf, ncr, n2, njam) == eq.MIN_SPEED
+    n = np.linspace(0.0, 490.0, 50)
+    p = n * eq.trapezoid_speed(n, vf, ncr, n2, njam)
+    np.testing.assert_allclose(p, np.minimum.reduce([vf * n, np.full_like(n, vf * ncr), vf * ncr * (njam - n) / 200.0]))
+    # a region of each shape side by side; the production peak's largest accumulation for each
+    A = SimpleNamespace(r_vf=np.array([9.0, vf]), r_ncr=np.array([4650.0, ncr]), r_xi=np.array([1.286, 0.0]),
+                        r_gamma=np.array([1.0, 1.0]), r_trap=np.array([0.0, 1.0]), r_n2=np.array([0.0, n2]),
+                        r_njam=np.array([0.0, njam]))  # fmt: skip
+    v = eq.region_speeds(np.array([[4650.0, 400.0]]), A)
+    np.testing.assert_allclose(v, [[9.0 * math.exp(-1.286), 1.25]])
+    np.testing.assert_allclose(eq.peak_accumulation(A), [4650.0 / 1.286, n2])
+
+
 def test_leg_outflow_eq14():
     # n^y = 300 of n = 1000, v = 5 m/s, ATL = 1500 m: (0.3)(5000)/1500 = 1.0 veh/s
     n_total, ny = 1000.0, 300.0

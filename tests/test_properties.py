@@ -86,10 +86,20 @@ def small_queue_aware_spec():
     return build(d)
 
 
+@pytest.fixture(scope="module")
+def small_trapezoid_spec():
+    """Region A with a trapezoidal MFD (its falling branch within reach of the states below), B with eq. (13)."""
+    d = two_regions()
+    a = d["regions"][0]
+    del a["xi"], a["gamma"]
+    a.update(mfd_shape="trapezoid", critical_accumulation_veh=600.0, plateau_end_veh=1500.0, jam_accumulation_veh=3600.0)
+    return build(d)
+
+
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), load=st.floats(0.0, 0.9), queue_aware=st.booleans())
-def test_compiled_equals_reference(small_spec, small_queue_aware_spec, seed, load, queue_aware):
-    spec = small_queue_aware_spec if queue_aware else small_spec
+@given(seed=st.integers(0, 2**32 - 1), load=st.floats(0.0, 0.9), kind=st.sampled_from(["eq13", "queue", "trapezoid"]))
+def test_compiled_equals_reference(small_spec, small_queue_aware_spec, small_trapezoid_spec, seed, load, kind):
+    spec = {"eq13": small_spec, "queue": small_queue_aware_spec, "trapezoid": small_trapezoid_spec}[kind]
     rng = np.random.default_rng(seed)
     P = 3
     s0 = random_state(spec, rng, P, load)

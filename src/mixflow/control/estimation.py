@@ -190,12 +190,12 @@ def _internal_completions(model: NetworkSpec, st: State) -> np.ndarray:
     n = st.n[0]
     nr = st.region_accumulation(model)[0]
     out = np.zeros(len(nr))
+    v = eq.region_speeds(nr, A)
     for lg in range(len(n)):
         if A.leg_end[lg] != LEG_END_COMPLETE or n[lg] <= 0:
             continue
         r = A.leg_region[lg]
-        v = eq.mfd_speed(nr[r], A.r_vf[r], A.r_ncr[r], A.r_xi[r], A.r_gamma[r])
-        out[r] += eq.leg_outflow_demand(n[lg], v, A.leg_atl[lg])
+        out[r] += eq.leg_outflow_demand(n[lg], v[r], A.leg_atl[lg])
     return out
 
 

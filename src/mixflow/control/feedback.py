@@ -65,7 +65,7 @@ class FeedbackPolicy(BasePolicy):
         if self.pcfg is not None and self.pcfg.setpoint == "critical":
             nstar = A.r_ncr.copy()
         else:
-            nstar = A.r_ncr * (A.r_xi * A.r_gamma) ** (-1.0 / A.r_gamma)
+            nstar = eq.peak_accumulation(A)  # the largest accumulation at the production peak
         return kstar, nstar
 
     def decide(self, spec: NetworkSpec, obs: Observation, k_ctrl: int) -> np.ndarray:

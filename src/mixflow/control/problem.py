@@ -139,7 +139,7 @@ def cost_to_go(spec: NetworkSpec, st: State) -> np.ndarray:
     A = spec.arrays
     P = st.n.shape[0]
     nr = st.region_accumulation(spec)
-    v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)
+    v = eq.region_speeds(nr, A)
     cost = (st.n * A.leg_atl / v[:, A.leg_region]).sum(1)
     Ktot = st.K.sum(2)
     if len(A.g_exp):

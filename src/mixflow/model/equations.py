@@ -16,6 +16,9 @@ __all__ = [
     "cell_speed",
     "mfd_speed",
     "mfd_production",
+    "trapezoid_speed",
+    "region_speeds",
+    "peak_accumulation",
     "leg_outflow_demand",
     "region_receiving",
     "cell_travel_time",
@@ -73,6 +76,35 @@ def mfd_speed(n, vf, ncr, xi, gamma):
 def mfd_production(n, vf, ncr, xi, gamma):
     """Production P(n) = v(n) n (Section III-B)."""
     return n * vf * np.exp(-xi * (np.maximum(n, 0.0) / ncr) ** gamma)
+
+
+def trapezoid_speed(n, vf, ncr, n2, njam):
+    """A trapezoidal MFD in place of eq. (13): production P(n) = min(v_f n, v_f n_cr, v_f n_cr (n_jam - n) /
+    (n_jam - n_2)) -- free flow up to n_cr, a flat top from n_cr to n_2, a falling branch to gridlock at
+    n_jam -- and v(n) = P(n) / n (v_f when empty), floored at ``MIN_SPEED`` (a finite, very long time).
+    """
+    n = np.maximum(n, 0.0)
+    top = vf * ncr * np.minimum(1.0, (njam - n) / (njam - n2))
+    return np.maximum(np.minimum(vf, top / np.maximum(n, _TINY)), MIN_SPEED)
+
+
+def region_speeds(n, A):
+    """Each region's speed v(n) [..., n_regions] from its accumulation ``n`` [..., n_regions]: eq. (13), or the
+    trapezoid (:func:`trapezoid_speed`) where the region's MFD is one (``A`` has the spec's ``r_*`` arrays)."""
+    v = mfd_speed(n, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)
+    trap = np.asarray(A.r_trap) != 0
+    if trap.any():
+        v = np.where(trap, trapezoid_speed(n, A.r_vf, A.r_ncr, np.where(trap, A.r_n2, 1.0),
+                                           np.where(trap, A.r_njam, 2.0)), v)  # fmt: skip
+    return v
+
+
+def peak_accumulation(A):
+    """[n_regions]: the largest accumulation at which each region's production P(n) = n v(n) is at its peak:
+    n_cr (xi gamma)^(-1/gamma) for eq. (13), the flat top's end n_2 for the trapezoid."""
+    trap = np.asarray(A.r_trap) != 0
+    xg = np.where(trap, 1.0, np.asarray(A.r_xi) * A.r_gamma)  # (the trapezoid's unused xi = 0 left out)
+    return np.where(trap, A.r_n2, A.r_ncr * xg ** (-1.0 / np.asarray(A.r_gamma)))
 
 
 def leg_outflow_demand(n_leg, v, atl):

@@ -57,7 +57,7 @@ def state_flows(spec: NetworkSpec, st: State, u: np.ndarray) -> dict:
 
     # ---- 1. regions (13), cells and ramps (1)-(4), (12)
     nr = st.n @ I["leg_region"]  # [P, nR]
-    v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)
+    v = eq.region_speeds(nr, A)
     Ktot = st.K.sum(2)
     Kon_tot = st.Kon.sum(2)
     Koff_tot = st.Koff.sum(2)

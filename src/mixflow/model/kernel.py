@@ -119,6 +119,15 @@ def _v(n, vf, ncr, xi, gamma):
 
 
 @njit
+def _v_trap(n, vf, ncr, n2, njam):
+    """The trapezoidal MFD on scalars (as equations.trapezoid_speed): v_f up to n_cr, then v_f n_cr / n on the
+    flat top, scaled by (n_jam - n) / (n_jam - n_2) past n_2; floored at the jam speed."""
+    n = max(n, 0.0)
+    top = vf * ncr * min(1.0, (njam - n) / (njam - n2))
+    return max(min(vf, top / max(n, 1e-300)), _MIN_SPEED)
+
+
+@njit
 def _fifo(demand, supply):
     """The share of ``demand`` that ``supply`` admits: min(1, supply / demand)."""
     return supply / demand if demand > supply else 1.0
@@ -245,7 +254,7 @@ def _sum_slots(W, slot, field, s0, s1, out, i, f):
 # ---------------------------------------------------------------- III-B, III-A: the state at k
 @njit(inline="always")
 def _region_speeds(S, W, n, reg):
-    """Eq. (13): each region's accumulation n_i = sum of its legs' n_i^y, and its speed v(n_i)."""
+    """Eq. (13) (or the trapezoid): each region's accumulation n_i = sum of its legs' n_i^y, and its speed v(n_i)."""
     for r in range(reg.shape[0]):
         for ln in range(W):
             reg[r, RW.acc, ln] = 0.0
@@ -256,6 +265,13 @@ def _region_speeds(S, W, n, reg):
     for r in range(reg.shape[0]):
         R = S.region[r]
         vf, ncr, xi, gamma = R.vf, R.ncr, R.xi, R.gamma
+        if R.trap != 0.0:
+            n2, njam = R.n2, R.njam
+            for ln in range(W):
+                v = _v_trap(reg[r, RW.acc, ln], vf, ncr, n2, njam)
+                reg[r, RW.speed, ln] = v
+                reg[r, RW.inv_speed, ln] = 1.0 / v
+            continue
         for ln in range(W):
             v = _v(reg[r, RW.acc, ln], vf, ncr, xi, gamma)
             reg[r, RW.speed, ln] = v

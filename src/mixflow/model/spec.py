@@ -64,6 +64,9 @@ _FIELDS = (
     "r_ncr",  # n_cr, eq. (13)
     "r_xi",  # xi, eq. (13)
     "r_gamma",  # gamma, eq. (13)
+    "r_trap",  # 1: the region's MFD is the trapezoid (equations.trapezoid_speed) instead of eq. (13); 0: eq. (13)
+    "r_n2",  # the trapezoid's flat top ends at n_2 (0 for eq. (13))
+    "r_njam",  # the trapezoid's production falls to 0 at n_jam (0 for eq. (13))
     "r_nmax",  # n_max, eqs. (19), (36)
     "r_cmax",  # c_max, eq. (19): the receiving capacity (veh/s)
     # region legs [l]; the legs of a route are consecutive, in driving order

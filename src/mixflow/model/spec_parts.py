@@ -111,16 +111,20 @@ class Regions:
 
 
 def build_regions(sc: Scenario) -> Regions:
-    """Regions: the MFD of eq. (13) and the limits of eq. (19)."""
+    """Regions: the MFD of eq. (13) (or the trapezoid) and the limits of eq. (19)."""
     R = sc.regions
+    trap = [r.mfd_shape == "trapezoid" for r in R]
     return Regions(
         names=[r.name for r in R],
         index={r.name: i for i, r in enumerate(R)},
         fields=dict(
             r_vf=read_only([r.free_flow_speed_m_s for r in R], F64),
             r_ncr=read_only([r.critical_accumulation_veh for r in R], F64),
-            r_xi=read_only([r.xi for r in R], F64),
-            r_gamma=read_only([r.gamma for r in R], F64),
+            r_xi=read_only([0.0 if t else r.xi for r, t in zip(R, trap, strict=True)], F64),  # v = v_f: unused
+            r_gamma=read_only([1.0 if t else r.gamma for r, t in zip(R, trap, strict=True)], F64),
+            r_trap=read_only([float(t) for t in trap], F64),
+            r_n2=read_only([r.plateau_end_veh if t else 0.0 for r, t in zip(R, trap, strict=True)], F64),
+            r_njam=read_only([r.jam_accumulation_veh if t else 0.0 for r, t in zip(R, trap, strict=True)], F64),
             r_nmax=read_only([r.max_accumulation_veh for r in R], F64),
             r_cmax=read_only([r.receiving_capacity_veh_s for r in R], F64),
         ),

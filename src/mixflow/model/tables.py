@@ -41,7 +41,10 @@ def _dtype(*fields):
     return np.dtype(list(fields), align=True)
 
 
-REGION = _dtype(("vf", F8), ("ncr", F8), ("xi", F8), ("gamma", F8), ("nmax", F8), ("cmax", F8))  # eqs. (13), (19)
+REGION = _dtype(  # eqs. (13) or the trapezoid (trap 1, n2, njam), (19)
+    ("vf", F8), ("ncr", F8), ("xi", F8), ("gamma", F8), ("trap", F8), ("n2", F8), ("njam", F8), ("nmax", F8),
+    ("cmax", F8),
+)  # fmt: skip
 LEG = _dtype(
     ("atl", F8),  # ATL of its path type, m
     ("inv_atl", F8),  # 1 / ATL
@@ -199,7 +202,7 @@ def _origin_region(first_leg, leg_region) -> np.ndarray:
 #: the quantities :class:`~mixflow.model.spec.SpecArrays` reads as views of a table: (table, the prefix of their
 #: names there) -> the table's fields; ``r_vf`` is ``region["vf"]``, ``leg_atl`` is ``leg["atl"]``, ...
 VIEWS = {
-    ("region", "r_"): ("vf", "ncr", "xi", "gamma", "nmax", "cmax"),
+    ("region", "r_"): ("vf", "ncr", "xi", "gamma", "trap", "n2", "njam", "nmax", "cmax"),
     ("leg", "leg_"): ("atl", "inv_atl"),
     ("exp", "e_"): ("ls", "vf1", "c1", "kj1", "w1", "cb", "kcb", "lam", "lr"),
 }
@@ -237,8 +240,18 @@ def build_tables(A) -> KernelTables:
         ctrl_eta_start=int(A.ctrl_eta_start),
         ctrl_g_start=int(A.ctrl_g_start),
         region=_table(
-            REGION, len(A.r_vf), vf=A.r_vf, ncr=A.r_ncr, xi=A.r_xi, gamma=A.r_gamma, nmax=A.r_nmax, cmax=A.r_cmax
-        ),
+            REGION,
+            len(A.r_vf),
+            vf=A.r_vf,
+            ncr=A.r_ncr,
+            xi=A.r_xi,
+            gamma=A.r_gamma,
+            trap=A.r_trap,
+            n2=A.r_n2,
+            njam=A.r_njam,
+            nmax=A.r_nmax,
+            cmax=A.r_cmax,
+        ),  # fmt: skip
         leg=_table(
             LEG,
             len(A.leg_region),

@@ -34,7 +34,7 @@ def route_travel_times(spec: NetworkSpec, nr, Ktot, Kon_tot, Koff_tot, phi_leg=N
     """
     A = spec.arrays
     P = nr.shape[0]
-    v = eq.mfd_speed(nr, A.r_vf, A.r_ncr, A.r_xi, A.r_gamma)  # [P, nR]
+    v = eq.region_speeds(nr, A)  # [P, nR]
     ny = len(A.y_first_leg)
     T = np.zeros((P, ny))
     qa = bool(A.tt_queue_aware) and phi_leg is not None

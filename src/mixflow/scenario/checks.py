@@ -17,6 +17,48 @@ from mixflow.scenario.schema import (
 # --------------------------------------------------------------------------- semantics
 
 
+#: each MFD shape's own keys of a region (the others' are errors there)
+MFD_SHAPE_KEYS = {"exponential": ("xi", "gamma"), "trapezoid": ("plateau_end_veh", "jam_accumulation_veh")}
+
+
+def _mfd_problems(f: str, r, fail) -> None:
+    """A region's MFD: its shape's keys there and no other's, and a usable speed for 0 <= n <= n_max."""
+    own = MFD_SHAPE_KEYS[r.mfd_shape]
+    for shape, keys in MFD_SHAPE_KEYS.items():
+        for key in keys:
+            if shape != r.mfd_shape and getattr(r, key) is not None:
+                fail(f"{f}.{key}", f"not a parameter of mfd_shape = {r.mfd_shape!r} (it takes {', '.join(own)})")
+            elif shape == r.mfd_shape and getattr(r, key) is None:
+                fail(f"{f}.{key}", f"missing: mfd_shape = {r.mfd_shape!r} needs it")
+    if any(getattr(r, key) is None for key in own):
+        return
+    if r.mfd_shape == "trapezoid":
+        if not r.critical_accumulation_veh < r.plateau_end_veh:
+            fail(f"{f}.plateau_end_veh", "must exceed critical_accumulation_veh (the flat top runs from it)")
+        elif not r.plateau_end_veh < r.jam_accumulation_veh:
+            fail(f"{f}.jam_accumulation_veh", "must exceed plateau_end_veh (the production falls from it)")
+        elif not r.max_accumulation_veh < r.jam_accumulation_veh:
+            fail(
+                f"{f}.jam_accumulation_veh",
+                f"must exceed max_accumulation_veh = {r.max_accumulation_veh:g} (eq. (19) admits vehicles up to "
+                "n_max, and at n_jam the region would be gridlocked for good)",
+            )
+        return
+    ratio = r.max_accumulation_veh / r.critical_accumulation_veh
+    try:
+        exponent = r.xi * ratio**r.gamma
+    except OverflowError:
+        exponent = math.inf
+    if not exponent <= MAX_MFD_EXPONENT:  # eq. (13) must stay a usable speed for 0 <= n <= n_max
+        fail(
+            f"{f}.xi",
+            f"the MFD speed at max_accumulation_veh, v_f exp(-xi (n_max/n_cr)^gamma) = v_f exp(-{exponent:.4g}), "
+            f"is degenerate (it underflows, and every travel time with it): xi (n_max/n_cr)^gamma must be at most "
+            f"{MAX_MFD_EXPONENT:g}, a speed at n_max of at least 1e-12 v_f; lower xi or gamma, or raise "
+            "critical_accumulation_veh",
+        )
+
+
 def semantic_problems(sc: Scenario) -> list[tuple[str, str]]:  # noqa: C901 - a flat list of checks
     """Checks across fields that the schema cannot express; every problem, in file order."""
     out: list[tuple[str, str]] = []
@@ -41,19 +83,7 @@ def semantic_problems(sc: Scenario) -> list[tuple[str, str]]:  # noqa: C901 - a 
             fail(f"{f}.critical_accumulation_veh", "must be below max_accumulation_veh")
         if r.initial_accumulation_veh > r.max_accumulation_veh:
             fail(f"{f}.initial_accumulation_veh", "exceeds max_accumulation_veh")
-        ratio = r.max_accumulation_veh / r.critical_accumulation_veh
-        try:
-            exponent = r.xi * ratio**r.gamma
-        except OverflowError:
-            exponent = math.inf
-        if not exponent <= MAX_MFD_EXPONENT:  # eq. (13) must stay a usable speed for 0 <= n <= n_max
-            fail(
-                f"{f}.xi",
-                f"the MFD speed at max_accumulation_veh, v_f exp(-xi (n_max/n_cr)^gamma) = v_f exp(-{exponent:.4g}), "
-                f"is degenerate (it underflows, and every travel time with it): xi (n_max/n_cr)^gamma must be at most "
-                f"{MAX_MFD_EXPONENT:g}, a speed at n_max of at least 1e-12 v_f; lower xi or gamma, or raise "
-                "critical_accumulation_veh",
-            )
+        _mfd_problems(f, r, fail)
         if r.receiving_capacity_veh_s * ts > r.max_accumulation_veh:
             fail(f"{f}.receiving_capacity_veh_s", "times time_step_s exceeds max_accumulation_veh")
         for key in TRIP_LENGTH_KEYS:

@@ -145,9 +145,14 @@ class TripLengths(_Model):
 class Region(_Model):
     name: Name
     free_flow_speed_m_s: Speed_m_s  # v_f, eq. (13)
-    critical_accumulation_veh: Vehicles  # n_cr, eq. (13)
-    xi: Pos  # eq. (13)
-    gamma: Pos  # eq. (13)
+    # "exponential": eq. (13), v_f exp(-xi (n/n_cr)^gamma); "trapezoid": production min(v_f n, v_f n_cr,
+    # v_f n_cr (n_jam - n)/(n_jam - n_2)), a flat top from n_cr to plateau_end_veh, zero at jam_accumulation_veh
+    mfd_shape: Annotated[str, Field(pattern=r"^(exponential|trapezoid)$")] = "exponential"
+    critical_accumulation_veh: Vehicles  # n_cr, eq. (13); the trapezoid's flat top starts there
+    xi: Pos | None = None  # eq. (13); only there
+    gamma: Pos | None = None  # eq. (13); only there
+    plateau_end_veh: Vehicles | None = None  # n_2: the trapezoid's flat top ends there; only there
+    jam_accumulation_veh: Vehicles | None = None  # n_jam: the trapezoid's production falls to 0 there; only there
     max_accumulation_veh: Vehicles  # n_max, eq. (19), (36)
     receiving_capacity_veh_s: Flow_veh_s  # c_max, eq. (19)
     initial_accumulation_veh: Vehicles0  # n_i(0)
