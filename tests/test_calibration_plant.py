@@ -35,15 +35,16 @@ def test_scale_demand_and_initial_scales_demand_and_initial_load_only():
     parse_scenario(s)  # still a valid scenario
 
 
-def _synthetic_run(vf, xi, gamma, ncr, rng):
+def _synthetic_run(vf, xi, gamma, ncr, rng, speed=None):
     """A fake SUMO run's measurements: accumulations over a peak, split over the legs 70/30 (SR1) and 50/50
-    (SR2), completions from eqs. (13)-(18) with the legs' lengths, with 2% noise."""
+    (SR2), completions from eqs. (13)-(18) (or ``speed(n)`` in place of eq. (13)) with the legs' lengths, with 2%
+    noise."""
     n = np.repeat(np.concatenate([np.linspace(50, 9000, 60), np.linspace(9000, 50, 60)]), 6)  # 6 steps per T_c
     nn = np.stack([n, 0.6 * n], axis=1)
     legs = ["interior_interior", "interior_boundary", "boundary_interior", "interior_interior"]
     L = np.array([2000.0, 1500.0, 2083.0, 2100.0])  # SR2's boundary_interior: too few legs, the scenario's 2083
     leg_acc = np.stack([0.7 * nn[:, 0], 0.3 * nn[:, 0], 0.5 * nn[:, 1], 0.5 * nn[:, 1]], axis=1)
-    v = mfd_speed(nn, vf, xi, gamma, ncr) * (1 + 0.02 * rng.standard_normal(nn.shape))
+    v = (mfd_speed(nn, vf, xi, gamma, ncr) if speed is None else speed(nn)) * (1 + 0.02 * rng.standard_normal(nn.shape))
     G = np.stack([v[:, 0] * (leg_acc[:, :2] / L[:2]).sum(1), v[:, 1] * (leg_acc[:, 2:] / L[2:]).sum(1)], axis=1)
     return {
         "region_acc": nn.tolist(),
@@ -107,6 +108,33 @@ def test_fit_recovers_eq13_and_averages_trip_lengths():
     row = tl["SR2"]["boundary_interior"]  # 20 legs ended: fewer than 50, the scenario's value stays
     assert "measured_m" not in row and row["legs_ended"] == 20 and "fewer than 50" in row["kept"]
     assert row["scenario_m"] == 2083
+
+
+def test_fit_recovers_a_trapezoid_and_writes_a_valid_scenario_with_it():
+    """Completions from a flat-topped MFD (free flow to 1,500 veh, level to 4,000, falling to 0 at 16,000): the
+    trapezoid's fit recovers it; the calibrated scenario has it in place of eq. (13), and is valid."""
+    from mixflow.calibration.plant import _calibrated
+    from mixflow.model.equations import trapezoid_speed
+
+    rng = np.random.default_rng(4)
+    d = scenario_to_dict(load_scenario(PAPER))  # n_max 13,000: n_jam must lie above it
+    truth = (10.0, 1500.0, 4000.0, 16000.0)
+    runs = [_synthetic_run(0, 0, 0, 0, rng, speed=lambda n: trapezoid_speed(n, *truth)) for _ in range(2)]
+    fit = _fit(d, runs, PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50, mfd_shape="trapezoid"))
+    for name in ("SR1", "SR2"):  # SR2's accumulations reach 5,400 vehicles, SR1's 9,000
+        f = fit["mfd"][name]
+        assert f["shape"] == "trapezoid" and f["xi"] is None
+        got = (f["free_flow_speed_m_s"], f["critical_accumulation_veh"], f["plateau_end_veh"])
+        np.testing.assert_allclose(got, truth[:3], rtol=0.03, err_msg=name)
+        assert f["jam_accumulation_veh"] == pytest.approx(truth[3], rel=0.1 if name == "SR1" else 0.3), name
+        assert f["production_peak_veh_m_s"] == pytest.approx(f["free_flow_speed_m_s"] * f["critical_accumulation_veh"])
+        assert f["r2"] > 0.95
+    cal = _calibrated(d, fit)
+    for r in cal["regions"]:
+        assert r["mfd_shape"] == "trapezoid" and "xi" not in r and "gamma" not in r
+        assert r["jam_accumulation_veh"] > r["max_accumulation_veh"]
+    sc = parse_scenario(cal)
+    assert [r.mfd_shape for r in sc.regions] == ["trapezoid", "trapezoid"]
 
 
 def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):
@@ -309,6 +337,8 @@ def test_an_override_is_the_design_calibrated(tmp_path):
         (["--network", str(PAPER), "--override", "plant.sumo.gird=7"], "plant.sumo.gird: unknown key"),
         (["--network", str(PAPER), "--override", "plant.sumo.grid"], "--override 'plant.sumo.grid': expected KEY"),
         (["--quick", "--override", "plant.sumo.grid=7"], "--override: only with --network"),
+        (["--network", str(PAPER), "--mfd-shape", "trapezoid", "--free-shape"], "trapezoid: not with --free-shape"),
+        (["--quick", "--mfd-shape", "trapezoid"], "--mfd-shape: only with --network"),
     ],
 )
 def test_a_bad_override_of_calibrate_is_one_line(argv, says, tmp_path, capsys):

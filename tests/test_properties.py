@@ -92,7 +92,9 @@ def small_trapezoid_spec():
     d = two_regions()
     a = d["regions"][0]
     del a["xi"], a["gamma"]
-    a.update(mfd_shape="trapezoid", critical_accumulation_veh=600.0, plateau_end_veh=1500.0, jam_accumulation_veh=3600.0)
+    a.update(
+        mfd_shape="trapezoid", critical_accumulation_veh=600.0, plateau_end_veh=1500.0, jam_accumulation_veh=3600.0
+    )
     return build(d)
 
 

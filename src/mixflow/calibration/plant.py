@@ -78,6 +78,7 @@ class PlantCalibrationOptions:
     horizon_s: float | None = None  # None: the scenario's
     n_cr: float | None = None
     free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
+    mfd_shape: str = "exponential"  # or "trapezoid": fit mixflow.calibration.mfd_shapes.fit_trapezoid instead
     fit_speeds: bool = False  # True: the expressways' free-flow speeds fitted to SUMO (mixflow.calibration.speeds)
     min_legs: int = MIN_LEGS
     write_as: Path | None = None  # default: out / "calibrated.toml"
@@ -153,9 +154,20 @@ def _run_all(jobs, mode: str, out: Path, n_jobs: int, log, executor: str = "proc
     return [{**summaries[name], **store.arrays(name)} for name, _, _ in jobs]
 
 
-def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
-    """Trip lengths per (region, path type), then eq. (13) per region, from the fitting runs."""
+def _fit_region(n, v, rd: dict, opts: PlantCalibrationOptions) -> dict:
+    """A region's MFD fitted to (n, v): the trapezoid with n_jam above n_max (where eq. (19) stops admitting
+    vehicles), or eq. (13) with the scenario's xi and gamma (unless ``free_shape`` or ``n_cr``)."""
+    from mixflow.calibration.mfd_shapes import fit_trapezoid
     from mixflow.calibration.stats import fit_mfd
+
+    if opts.mfd_shape == "trapezoid":
+        return fit_trapezoid(n, v, jam_min=float(rd["max_accumulation_veh"]) * (1 + 1e-3))
+    shape = None if (opts.free_shape or opts.n_cr is not None) else (rd.get("xi", 1.0), rd.get("gamma", 1.0))
+    return fit_mfd(n, v, n_cr=opts.n_cr, shape=shape).to_dict()
+
+
+def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
+    """Trip lengths per (region, path type), then eq. (13) (or the trapezoid) per region, from the fitting runs."""
 
     regions = [r["name"] for r in data["regions"]]
     dist: dict[tuple[int, str], float] = {}
@@ -201,13 +213,14 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
             n_all.append(n[keep])
             v_all.append(p[keep] / n[keep])
         rd = data["regions"][i]
-        shape = None if (opts.free_shape or opts.n_cr is not None) else (rd.get("xi", 1.0), rd.get("gamma", 1.0))
-        fits[name] = fit_mfd(np.concatenate(n_pts), np.concatenate(vg_pts), n_cr=opts.n_cr, shape=shape).to_dict()
+
+        def fit(n, v, rd=rd):
+            return _fit_region(n, v, rd, opts)
+
+        fits[name] = fit(np.concatenate(n_pts), np.concatenate(vg_pts))
         points[name] = (np.concatenate(n_pts), np.concatenate(vg_pts))
         try:  # for the record only: in meso the speeds may hardly vary
-            speed_fits[name] = fit_mfd(
-                np.concatenate(n_all), np.concatenate(v_all), n_cr=opts.n_cr, shape=shape
-            ).to_dict()
+            speed_fits[name] = fit(np.concatenate(n_all), np.concatenate(v_all))
         except ValueError as exc:
             speed_fits[name] = {"error": str(exc)}
     return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}
@@ -239,14 +252,13 @@ def measured_peak(n: np.ndarray, v_g: np.ndarray, bin_veh: float = PEAK_BIN_VEH,
 
 def _peaks(data: dict, fit: dict, points: dict) -> dict:
     """Per region: the production peak measured in SUMO (:func:`measured_peak`), the fitted eq. (13)'s and the
-    scenario's (its own eq. (13): n* = n_cr (xi gamma)^(-1/gamma), P(n*) = n* v(n*)), and measured / scenario."""
-    from mixflow.calibration.stats import production_peak
+    scenario's (its own MFD's, :func:`mixflow.calibration.mfd_shapes.peak`), and measured / scenario."""
+    from mixflow.calibration.mfd_shapes import peak
 
     out = {}
     for r in data["regions"]:
         name = r["name"]
-        n_star, p_star = production_peak(float(r["free_flow_speed_m_s"]), float(r.get("xi", 1.0)),
-                                         float(r.get("gamma", 1.0)), float(r["critical_accumulation_veh"]))  # fmt: skip
+        n_star, p_star = peak(r)
         scen = {"production_veh_m_s": p_star, "accumulation_veh": n_star}
         f = fit["mfd"][name]
         row = {
@@ -266,13 +278,11 @@ def _peaks(data: dict, fit: dict, points: dict) -> dict:
 
 
 def _calibrated(data: dict, fit: dict) -> dict:
+    from mixflow.calibration import mfd_shapes
+
     d = copy.deepcopy(data)
     for r in d["regions"]:
-        f = fit["mfd"][r["name"]]
-        r["free_flow_speed_m_s"] = round(f["free_flow_speed_m_s"], 4)
-        r["critical_accumulation_veh"] = round(f["critical_accumulation_veh"], 1)
-        r["xi"] = round(f["xi"], 4)
-        r["gamma"] = round(f["gamma"], 4)
+        mfd_shapes.apply(r, fit["mfd"][r["name"]])
         tl = r.setdefault("trip_lengths_m", {})
         for key, row in fit["trip_lengths_m"].get(r["name"], {}).items():
             if "measured_m" in row:
@@ -361,7 +371,7 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     cal_data = _calibrated(base, fit)
     if opts.fit_speeds:
         cal_data, fit["expressway_speeds"] = fit_speeds(cal_data, fit_runs, opts.scales, opts.horizon_s)
-    what = "eq. (13)" + [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
+    what = {"trapezoid": "a trapezoidal MFD"}.get(opts.mfd_shape, "eq. (13)") + [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
     meta = cal_data.setdefault("meta", {})  # named as the file it is written to (--as), else NAME-sumo-MODE
     stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(opts.write_as).stem)[:64] if opts.write_as is not None else ""
     meta["name"] = stem or f"{base['meta']['name']}-sumo-{opts.mode}"
@@ -405,7 +415,9 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
         "wall_s": time.perf_counter() - t0,
     }
     write_json(out / "calibration.json", cal)
-    _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
+    from mixflow.calibration.plots import plant_figures
+
+    plant_figures(out, base, points, fit, held, model_cal, model_raw, regions, exps)
     from mixflow.outdir import command_line, write_folder_manifest
 
     # last: every file the folder holds (the outputs, calibrated.toml where --as leaves it there, runs/)
@@ -452,48 +464,3 @@ def _check_scenario(data: dict) -> list[str]:
                 "add larger --scales)"
             ) from None
     return [str(x.message) for x in w]
-
-
-def _figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) -> None:
-    """``mfd_fit.png`` (each region's production n v_G in SUMO, the eq. (13) fit with its parameters and n_cr, the
-    scenario's MFD, SUMO's measured production peak and the scenario's) and ``model_vs_sumo.png`` (accumulations
-    in SUMO and in the model, calibrated or not)."""
-    from mixflow.calibration.plots import fit_label, mark_accumulations
-    from mixflow.calibration.stats import mfd_speed
-    from mixflow.plotting import legend_below, pyplot, save_figure
-
-    plt = pyplot()
-    fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 4.6), squeeze=False, layout="constrained")
-    for i, name in enumerate(regions):
-        ax = axes[0, i]
-        n, v = points[name]
-        ax.plot(n, n * v, ".", ms=2, color="0.5", label="SUMO, per control step")
-        f = fit["mfd"][name]
-        x = np.linspace(0, max(1.0, 1.2 * float(n.max()) if len(n) else 1.0), 200)
-        ax.plot(x, x * mfd_speed(x, f["free_flow_speed_m_s"], f["xi"], f["gamma"], f["critical_accumulation_veh"]),
-                "k-", label=fit_label(f).replace(", γ", ",\nγ"))  # fmt: skip
-        mark_accumulations(ax, f, colour="k")
-        rb = next(r for r in base["regions"] if r["name"] == name)
-        ax.plot(x, x * mfd_speed(x, rb["free_flow_speed_m_s"], rb.get("xi", 1.0), rb.get("gamma", 1.0),
-                                 rb["critical_accumulation_veh"]), "C0:", label="scenario")  # fmt: skip
-        pk = fit["mfd_peak"][name]
-        ax.plot(pk["scenario"]["accumulation_veh"], pk["scenario"]["production_veh_m_s"], "o", color="C0", mfc="none",
-                label=f"scenario's peak, {pk['scenario']['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
-        if "measured" in pk:
-            m = pk["measured"]
-            ax.plot(m["accumulation_veh"], m["production_veh_m_s"], "*", color="C3", ms=10,
-                    label=f"SUMO's peak, {m['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
-        ax.set(title=name, xlabel="accumulation n (veh)", ylabel="n v_G (veh m/s)")
-        legend_below(ax, ncol=1, fontsize=7)
-    save_figure(fig, out / "mfd_fit.png")
-    ts = float(base["simulation"]["time_step_s"])
-    series = [(n, i, "region_acc") for i, n in enumerate(regions)] + [(n, i, "exp_acc") for i, n in enumerate(exps)]
-    fig, axes = plt.subplots(1, len(series), figsize=(3.6 * len(series), 3.2), squeeze=False, layout="constrained")
-    for ax, (name, i, key) in zip(axes[0], series, strict=True):
-        for lab, src, style in (("SUMO", held, "k-"), ("model, calibrated", model_cal, "C0-"),
-                                ("model, scenario", model_raw, "C1:")):  # fmt: skip
-            y = np.asarray(src[key], float)[:, i]
-            ax.plot(np.arange(1, len(y) + 1) * ts / 60.0, y, style, label=lab, lw=1.2)
-        ax.set(title=name, xlabel="time (min)", ylabel="vehicles")
-    axes[0, 0].legend(fontsize=7)
-    save_figure(fig, out / "model_vs_sumo.png")

@@ -11,7 +11,7 @@ import numpy as np
 from mixflow.calibration.stats import mfd_points, mfd_speed, run_first_trips
 from mixflow.plotting import save_figure
 
-__all__ = ["fig6", "fig7", "fig_mfd", "fit_label", "mark_accumulations", "write_figures"]
+__all__ = ["fig6", "fig7", "fig_mfd", "fit_label", "mark_accumulations", "plant_figures", "write_figures"]
 
 
 def _plt():
@@ -155,3 +155,45 @@ def write_figures(out, runs: list[dict], n_first: int, fit: dict | None, note: s
         save_figure(fig, out / name)
         names.append(name)
     return names
+
+
+def plant_figures(out, base, points, fit, held, model_cal, model_raw, regions, exps) -> None:
+    """``mfd_fit.png`` (each region's production n v_G in SUMO, the eq. (13) fit with its parameters and n_cr, the
+    scenario's MFD, SUMO's measured production peak and the scenario's) and ``model_vs_sumo.png`` (accumulations
+    in SUMO and in the model, calibrated or not)."""
+    from mixflow.calibration.mfd_shapes import label, speed
+    from mixflow.plotting import legend_below, pyplot, save_figure
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(regions), figsize=(4.5 * len(regions), 4.6), squeeze=False, layout="constrained")
+    for i, name in enumerate(regions):
+        ax = axes[0, i]
+        n, v = points[name]
+        ax.plot(n, n * v, ".", ms=2, color="0.5", label="SUMO, per control step")
+        f = fit["mfd"][name]
+        x = np.linspace(0, max(1.0, 1.2 * float(n.max()) if len(n) else 1.0), 200)
+        ax.plot(x, x * speed(f, x), "k-", label=label(f).replace(", γ", ",\nγ").replace(", flat", ",\nflat"))
+        mark_accumulations(ax, f, colour="k")
+        rb = next(r for r in base["regions"] if r["name"] == name)
+        ax.plot(x, x * speed(rb, x), "C0:", label="scenario")
+        pk = fit["mfd_peak"][name]
+        ax.plot(pk["scenario"]["accumulation_veh"], pk["scenario"]["production_veh_m_s"], "o", color="C0", mfc="none",
+                label=f"scenario's peak, {pk['scenario']['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
+        if "measured" in pk:
+            m = pk["measured"]
+            ax.plot(m["accumulation_veh"], m["production_veh_m_s"], "*", color="C3", ms=10,
+                    label=f"SUMO's peak, {m['production_veh_m_s']:.0f} veh m/s")  # fmt: skip
+        ax.set(title=name, xlabel="accumulation n (veh)", ylabel="n v_G (veh m/s)")
+        legend_below(ax, ncol=1, fontsize=7)
+    save_figure(fig, out / "mfd_fit.png")
+    ts = float(base["simulation"]["time_step_s"])
+    series = [(n, i, "region_acc") for i, n in enumerate(regions)] + [(n, i, "exp_acc") for i, n in enumerate(exps)]
+    fig, axes = plt.subplots(1, len(series), figsize=(3.6 * len(series), 3.2), squeeze=False, layout="constrained")
+    for ax, (name, i, key) in zip(axes[0], series, strict=True):
+        for lab, src, style in (("SUMO", held, "k-"), ("model, calibrated", model_cal, "C0-"),
+                                ("model, scenario", model_raw, "C1:")):  # fmt: skip
+            y = np.asarray(src[key], float)[:, i]
+            ax.plot(np.arange(1, len(y) + 1) * ts / 60.0, y, style, label=lab, lw=1.2)
+        ax.set(title=name, xlabel="time (min)", ylabel="vehicles")
+    axes[0, 0].legend(fontsize=7)
+    save_figure(fig, out / "model_vs_sumo.png")

@@ -88,6 +88,13 @@ def add_calibrate_parser(sub) -> None:
         "and fit v_f and n_cr",
     )
     p.add_argument(
+        "--mfd-shape",
+        choices=("exponential", "trapezoid"),
+        default=None,
+        help="with --network: the regions' MFD to fit: eq. (13) (exponential, the default) or a trapezoid (a flat "
+        "top from n_cr to n_2, the production falling to 0 at n_jam above n_max)",
+    )
+    p.add_argument(
         "--speeds",
         choices=("fit", "keep"),
         default=None,
@@ -265,6 +272,7 @@ def cmd_calibrate(args) -> int:
         ("--horizon", args.horizon),
         ("--sumo-mode", args.sumo_mode),
         ("--free-shape", args.free_shape or None),
+        ("--mfd-shape", args.mfd_shape),
         ("--speeds", args.speeds),
         ("--override", args.override or None),
     ):
@@ -369,6 +377,9 @@ def _calibrate_network(args) -> int:
     at_least(args.jobs, "--jobs")
     if args.n_cr is not None and not (math.isfinite(args.n_cr) and args.n_cr > 0):
         raise UsageError(f"--n-cr: must be a positive number of vehicles (got {args.n_cr:g})")
+    if args.mfd_shape == "trapezoid" and (args.n_cr is not None or args.free_shape):
+        raise UsageError(f"--mfd-shape trapezoid: not with {'--n-cr' if args.n_cr is not None else '--free-shape'} "
+                         "(options of eq. (13))")  # fmt: skip
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out}: --out: not a directory")
@@ -388,6 +399,7 @@ def _calibrate_network(args) -> int:
         horizon_s=horizon,
         n_cr=args.n_cr,
         free_shape=args.free_shape,
+        mfd_shape=args.mfd_shape or "exponential",
         fit_speeds=args.speeds == "fit",
         write_as=None if args.write_as is None else Path(args.write_as),
     )
@@ -402,8 +414,13 @@ def _calibrate_network(args) -> int:
     import json
 
     cmp = json.loads((opts.out / "model_vs_sumo.json").read_text())
-    print("eq. (13) per region (fitted to SUMO):")
+    print(f"{'the trapezoidal MFD' if opts.mfd_shape == 'trapezoid' else 'eq. (13)'} per region (fitted to SUMO):")
     for name, f in cal["mfd"].items():
+        if opts.mfd_shape == "trapezoid":
+            print(f"  {name}: v_f {f['free_flow_speed_m_s']:.2f} m/s, flat top {f['critical_accumulation_veh']:.0f} .. "
+                  f"{f['plateau_end_veh']:.0f} veh at {f['production_peak_veh_m_s']:.0f} veh m/s, n_jam "
+                  f"{f['jam_accumulation_veh']:.0f} veh, R2 {f['r2']:.2f}")  # fmt: skip
+            continue
         print(
             f"  {name}: v_f {f['free_flow_speed_m_s']:.2f} m/s, xi {f['xi']:.3f}, gamma {f['gamma']:.3f}, "
             f"n_cr {f['critical_accumulation_veh']:.0f} veh (production peak at "
