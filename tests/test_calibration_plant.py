@@ -378,3 +378,14 @@ def test_the_shipped_calibrations_are_named_after_their_files_and_say_their_desi
     assert all(
         f"--override plant.sumo.{k}" in cmd.group(0) for k in ("grid=7", "route_choice=sumo", "trip_radius_m=1000")
     )
+    # the same design with the trapezoidal MFD: the same command with --mfd-shape trapezoid, only the MFD differs
+    pattern = r"mixflow calibrate --network scenarios/paper\.toml [^`]*?--as \S*paper-sumo-design-trapezoid\.toml"
+    trap = re.search(pattern, line)
+    assert trap is not None and "--mfd-shape trapezoid" in trap.group(0)
+    assert trap.group(0).replace(" --mfd-shape trapezoid", "").split("--out")[0] == cmd.group(0).split("--out")[0]
+    a, b = (tomllib.loads((PAPER.parent / f).read_text()) for f in ("paper-sumo-design.toml",
+                                                                    "paper-sumo-design-trapezoid.toml"))  # fmt: skip
+    plants = [scenario_to_dict(parse_scenario(x))["plant"] for x in (a, b)]  # (with their defaults)
+    assert plants[0] == plants[1] and a["demand"] == b["demand"]
+    assert [r["mfd_shape"] for r in b["regions"]] == ["trapezoid", "trapezoid"]
+    assert [r["trip_lengths_m"] for r in a["regions"]] == [r["trip_lengths_m"] for r in b["regions"]]

@@ -371,7 +371,8 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     cal_data = _calibrated(base, fit)
     if opts.fit_speeds:
         cal_data, fit["expressway_speeds"] = fit_speeds(cal_data, fit_runs, opts.scales, opts.horizon_s)
-    what = {"trapezoid": "a trapezoidal MFD"}.get(opts.mfd_shape, "eq. (13)") + [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
+    what = "a trapezoidal MFD" if opts.mfd_shape == "trapezoid" else "eq. (13)"
+    what += [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
     meta = cal_data.setdefault("meta", {})  # named as the file it is written to (--as), else NAME-sumo-MODE
     stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(opts.write_as).stem)[:64] if opts.write_as is not None else ""
     meta["name"] = stem or f"{base['meta']['name']}-sumo-{opts.mode}"
