@@ -9,10 +9,10 @@
 
 Each creates ./.venv on first use (and again when pyproject.toml changes) and installs
 mixflow into it with what that job needs: the case study and the benchmark need mixflow
-alone; the tests need the test tools, gymnasium, Eclipse SUMO, Dask, cma and SciPy (the extras ``dev``,
-``rl``, ``sumo``, ``distributed`` and ``optimisers``: the suite runs the SUMO calibration, checks the
-environment, sweeps on a Dask cluster and tries every optimiser); ``calibrate`` needs SUMO. Extras
-installed once are kept.
+alone; the tests need the test tools, gymnasium, Eclipse SUMO, Dask, cma, SciPy and pymetis (the extras
+``dev``, ``rl``, ``sumo``, ``distributed``, ``optimisers`` and ``city``: the suite runs the SUMO calibration,
+checks the environment, sweeps on a Dask cluster, tries every optimiser and imports a real network);
+``calibrate`` needs SUMO. Extras installed once are kept.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ EXTRAS = {
     "case-study": (),
     "bench": (),
     "calibrate": ("sumo",),
-    "test": ("dev", "rl", "sumo", "distributed", "optimisers"),
-    "venv": ("dev", "rl", "sumo", "distributed", "optimisers"),
+    "test": ("dev", "rl", "sumo", "distributed", "optimisers", "city"),
+    "venv": ("dev", "rl", "sumo", "distributed", "optimisers", "city"),
 }
 
 
