@@ -30,7 +30,7 @@ def _square(prefix: str, x0: float) -> tuple[list[str], list[tuple[str, str, str
     return nodes, edges
 
 
-def hand_made(folder, *, connector: bool = True, motorway: bool = True, typed: bool = True):
+def hand_made(folder, *, connector: bool = True, motorway: bool = True, typed: bool = True, ramps: bool = True):
     """Two 1 km street squares W (x 500..1500) and E (x 3000..4000), joined by a street w1 <-> e0; above them a
     4.5 km motorway each way (eastbound m0 -> m3 at y 0, westbound n3 -> n0 at y 30, three 1.5 km edges each);
     ramps: eastbound off at m1 to W, on at m2 from E; westbound off at n2 to E, on at n1 from W."""
@@ -47,8 +47,8 @@ def hand_made(folder, *, connector: bool = True, motorway: bool = True, typed: b
         nodes += [f'<node id="n{i}" x="{1500 * i}" y="30"/>' for i in range(4)]
         edges += [f'<edge id="mw{i}{i + 1}" from="m{i}" to="m{i + 1}" type="highway.motorway"/>' for i in range(3)]
         edges += [f'<edge id="mw{i + 1}{i}" from="n{i + 1}" to="n{i}" type="highway.motorway"/>' for i in range(3)]
-        ramps = [("off_eb", "m1", "w1"), ("on_eb", "e0", "m2"), ("off_wb", "n2", "e0"), ("on_wb", "w1", "n1")]
-        edges += [f'<edge id="{i}" from="{a}" to="{b}" type="highway.motorway_link"/>' for i, a, b in ramps]
+        links = [("off_eb", "m1", "w1"), ("on_eb", "e0", "m2"), ("off_wb", "n2", "e0"), ("on_wb", "w1", "n1")]
+        edges += [f'<edge id="{i}" from="{a}" to="{b}" type="highway.motorway_link"/>' for i, a, b in links if ramps]
     if not typed:  # the same roads, their design given on each edge instead of a type
         design = {"highway.motorway": 'numLanes="2" speed="27.78"', "highway.motorway_link": 'numLanes="1" '
                   'speed="16.67"', "highway.secondary": 'numLanes="1" speed="13.89"'}  # fmt: skip
@@ -183,7 +183,8 @@ def test_impossible_partitions_are_one_line_errors(tmp_path, small):
     [
         (None, "no such file"),
         ("not xml at all", "not a readable SUMO network"),
-        ("<routes/>", "no edge a passenger car may use"),
+        ("<routes/>", "its root element is <routes>, not <net>"),
+        ('<net version="1.20"/>', "no edge a passenger car may use"),
     ],
 )
 def test_unreadable_networks_are_one_line_errors(tmp_path, text, says):
@@ -225,3 +226,134 @@ def test_brunswick_streets_fall_into_k_connected_regions(brunswick, k):
     out = net.length_m[list(part.left_out)].sum() / net.length_m[net.kind == 0].sum()
     assert 0 < out <= MAX_LEFT_OUT_SHARE  # a few car-park lanes and cut-off stubs
     assert all((b, a) in part.boundaries for a, b in part.boundaries)  # streets cross both ways
+
+
+# --------------------------------------------------------------------------- mixflow import-sumo
+
+
+TRIPS = [  # (from edge, to edge, count, depart of the first, spacing s): W -> E streets, the motorway's ends, ramps
+    ("w0w1", "e1e3", 6, 0.0, 120.0),
+    ("e3e1", "w2w0", 4, 30.0, 200.0),
+    ("mw01", "e0e1", 3, 60.0, 300.0),  # the eastbound motorway's start to E: E1's upstream end -> E's region
+    ("w3w1", "mw23", 2, 10.0, 600.0),  # W to the eastbound motorway's end
+    ("w0w2", "w1w3", 5, 0.0, 60.0),  # within W
+]
+
+
+def _trips_file(path, extra=""):
+    rows = []
+    k = 0
+    for frm, to, n, t0, dt in TRIPS:
+        for j in range(n):
+            rows.append((t0 + j * dt, f'<trip id="t{k}" depart="{t0 + j * dt:.2f}" from="{frm}" to="{to}"/>'))
+            k += 1
+    body = "\n".join(r for _, r in sorted(rows))
+    path.write_text(f"<routes>\n{body}\n{extra}</routes>\n")
+    return path
+
+
+def test_import_of_the_hand_made_network_is_the_known_scenario(tmp_path, small):
+    from mixflow.city.importer import import_sumo, write_import
+    from mixflow.scenario import load_scenario
+
+    net_path = small.path
+    res = import_sumo(net_path, [_trips_file(tmp_path / "trips.xml")], 2, name="small")
+    regions = {}
+    for name, edges in res.layout["regions"].items():
+        regions[name] = "w" if "w0w1" in edges else "e"
+        assert ("e1e3" in edges) == (regions[name] == "e")
+    by = {v: k for k, v in regions.items()}
+    ex = {e["name"]: e for e in res.data["expressways"]}
+    eb, wb = ex["E1"], ex["E2"]  # the chains, longest first, then by their first edge: mw01 before mw32
+    assert res.layout["expressways"]["E1"] == ["mw01", "mw12", "mw23"]
+    for e in (eb, wb):
+        assert e["cells"] == 9 and e["cell_length_m"] == pytest.approx(500.0, rel=0.02)
+    # eastbound: off at 1.5 km (the end of cell 3) into W, on at 3 km (the start of cell 7) from E
+    assert eb["off_ramps"] == [{"region": by["w"], "cell": 3}] and eb["on_ramps"] == [{"region": by["e"], "cell": 7}]
+    assert wb["off_ramps"] == [{"region": by["e"], "cell": 3}] and wb["on_ramps"] == [{"region": by["w"], "cell": 7}]
+    assert res.data["boundaries"] == [{"regions": sorted(regions)}]
+    totals = {}
+    for d in res.data["demand"]:
+        t, v = d["times_s"], d["rates_veh_s"]
+        totals[(d["origin"], d["destination"])] = sum(
+            0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1)
+        )
+    want = {(by["w"], by["e"]): 6, (by["e"], by["w"]): 4, ("E1", by["e"]): 3, (by["w"], "E1"): 2, (by["w"], by["w"]): 5}
+    assert totals.keys() == want.keys()
+    for od, n in want.items():
+        assert totals[od] == pytest.approx(n, rel=1e-9), od
+    assert res.report["trips_read"] == 20 and res.report["trips_unmapped"] == 0 and res.report["unroutable"] == {}
+    paths = write_import(res, tmp_path / "small.toml")
+    assert [p.name for p in paths] == ["small.toml", "small.layout.json", "small.regions.png"]
+    sc = load_scenario(tmp_path / "small.toml")  # the file, as a user loads it
+    assert [r.name for r in sc.regions] == ["R1", "R2"] and len(sc.expressways) == 2
+
+
+def test_the_imported_scenario_runs_and_loses_no_vehicle(tmp_path, small, capsys):
+    from mixflow.cli import main
+
+    trips = _trips_file(tmp_path / "trips.xml")
+    assert main(["import-sumo", small.path, "--routes", str(trips), "--regions", "2", "--out", str(tmp_path / "c.toml"),
+                 "--no-plots"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "2 on- and 2 off-ramps" in out and "20 trips read, 20 mapped to 5 OD pairs" in out, out
+    assert main(["routes", str(tmp_path / "c.toml")]) == 0
+    assert main(["run", str(tmp_path / "c.toml"), "--policy", "ngnc", "--out", str(tmp_path / "r"), "--no-plots",
+                 "--no-progress"]) == 0  # fmt: skip
+    import json
+
+    s = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert s["vehicles_total"] == pytest.approx(20.0) and abs(s["conservation_error_veh"]) < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("case", "says"),
+    [
+        ("no motorway", "no motorway (no highway.motorway edges)"),
+        ("no ramps", "the motorway has no ramps to the streets"),
+        ("too many regions", "--regions 9 is more than the street graph allows"),
+        ("disconnected", "the street graph is disconnected"),
+        ("unknown edge", "uses edge 'nowhere', which"),
+        ("not sumo", "not a readable SUMO network"),
+    ],
+)
+def test_bad_networks_and_routes_are_one_line_errors(tmp_path, case, says, capsys):
+    from mixflow.cli import main
+
+    kw = {"no motorway": {"motorway": False}, "no ramps": {"ramps": False}, "disconnected": {"connector": False}}
+    net = hand_made(tmp_path / "n", **kw.get(case, {}))
+    if case == "not sumo":
+        net = tmp_path / "junk.net.xml"
+        net.write_text("<html><body>not a network</body></html>")
+    trips = _trips_file(tmp_path / "trips.xml", '<trip id="x" depart="5" from="nowhere" to="w0w1"/>\n'
+                        if case == "unknown edge" else "")  # fmt: skip
+    k = "9" if case == "too many regions" else "2"
+    rc = main(["import-sumo", str(net), "--routes", str(trips), "--regions", k, "--out", str(tmp_path / "c.toml")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and says in err, err
+    named = trips if case == "unknown edge" else net
+    assert err.startswith(f"mixflow: {named}:"), err
+    assert not (tmp_path / "c.toml").exists()
+
+
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_brunswick_imports_into_k_regions(brunswick, k, tmp_path):
+    from mixflow.city.importer import import_sumo
+    from mixflow.scenario import parse_scenario
+
+    d = BRUNSWICK.parent
+    routes = [d / "osm.passenger.trips.xml", d / "osm.truck.trips.xml"]
+    res = import_sumo(BRUNSWICK, routes, k)
+    _check_partition(res.net, res.part)
+    rep = res.report
+    assert rep["ramps_left_out"] == []  # every ramp assigned to a region
+    assert sum(len(e["on_ramps"]) + len(e["off_ramps"]) for e in res.data["expressways"]) == 8
+    assert rep["trips_read"] == 2725 + 322
+    total = sum(sum(0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1))
+                for dd in res.data["demand"] for t, v in [(dd["times_s"], dd["rates_veh_s"])])  # fmt: skip
+    assert total == pytest.approx(rep["trips_mapped"] - sum(rep["unroutable"].values()), rel=1e-9)
+    assert rep["trips_mapped"] + rep["trips_unmapped"] == rep["trips_read"]
+    sc = parse_scenario(res.data)
+    assert len(sc.regions) == k and len(sc.expressways) == 4
+    lay_edges = [e for es in res.layout["regions"].values() for e in es]
+    assert len(lay_edges) == len(set(lay_edges)) == int((res.part.region >= 0).sum())

@@ -70,19 +70,20 @@ def direction_chains(net: StreetNetwork) -> list[tuple[int, ...]]:
 
 def _run(net: StreetNetwork, first: tuple[int, ...], forward: bool) -> tuple[set[int], set[int], set[int]]:
     """From the ramp edges ``first``, every ramp edge reachable through ramp edges (forward or backward), and the
-    street and motorway edges at the run's far ends."""
+    street and motorway edges at the run's far ends. A ramp edge that reaches a street ends the run there: the
+    links beyond it (a turn at the ramp's street end onto the other ramp of the junction) are not this ramp's."""
     nbr = net.succ if forward else net.pred
     ramps, streets, motorways = set(first), set(), set()
     todo = list(first)
     while todo:
         i = todo.pop()
+        here = [j for j in nbr[i] if net.kind[j] == STREET]
+        streets.update(here)
         for j in nbr[i]:
             k = net.kind[j]
-            if k == RAMP and j not in ramps:
+            if k == RAMP and j not in ramps and not here:
                 ramps.add(j)
                 todo.append(j)
-            elif k == STREET:
-                streets.add(j)
             elif k == MOTORWAY:
                 motorways.add(j)
     return ramps, streets, motorways

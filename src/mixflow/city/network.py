@@ -67,6 +67,20 @@ def _sumolib(path: str):
     return sumolib
 
 
+def _root_tag(p: Path) -> str | None:
+    """The XML root element's name of ``p`` (gzipped or not), None where it is no XML."""
+    import gzip
+    import xml.etree.ElementTree as ET
+
+    try:
+        with gzip.open(p, "rb") if p.name.endswith(".gz") else open(p, "rb") as f:
+            for _, el in ET.iterparse(f, events=("start",)):
+                return el.tag
+    except (ET.ParseError, OSError, EOFError):
+        return None
+    return None
+
+
 def read_network(path: str | Path) -> StreetNetwork:
     """Read ``path`` (``.net.xml`` or ``.net.xml.gz``); :class:`CityError` where it is no readable SUMO network or
     has no car edges."""
@@ -77,6 +91,10 @@ def read_network(path: str | Path) -> StreetNetwork:
     if not p.is_file():
         raise CityError(f"{shown}: no such file")
     sumolib = _sumolib(shown)
+    tag = _root_tag(p)
+    if tag != "net":
+        what = "no XML" if tag is None else f"its root element is <{tag}>, not <net>"
+        raise CityError(f"{shown}: not a readable SUMO network ({what})")
     try:
         net = sumolib.net.readNet(str(p), withInternal=False)
     except (xml.sax.SAXException, OSError, EOFError, ValueError, KeyError, AttributeError, TypeError) as exc:

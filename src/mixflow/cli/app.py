@@ -1,4 +1,5 @@
-"""Command line: ``mixflow run | routes | check | scenarios | generate | sumo-net | reproduce | sweep | calibrate``.
+"""Command line: ``mixflow run | routes | check | scenarios | generate | sumo-net | reproduce | sweep | calibrate |
+import-sumo``.
 
 Every problem with the input -- a malformed scenario, an impossible parameter, a busy or
 unwritable output folder, a missing optional dependency -- ends with one line per problem on
@@ -199,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
     from mixflow.cli.calibrate import add_calibrate_parser
 
     add_calibrate_parser(sub)
+    from mixflow.cli.import_sumo import add_import_parser
+
+    add_import_parser(sub)
     return ap
 
 
