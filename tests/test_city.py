@@ -357,3 +357,43 @@ def test_brunswick_imports_into_k_regions(brunswick, k, tmp_path):
     assert len(sc.regions) == k and len(sc.expressways) == 4
     lay_edges = [e for es in res.layout["regions"].values() for e in es]
     assert len(lay_edges) == len(set(lay_edges)) == int((res.part.region >= 0).sum())
+
+
+def test_regions_from_the_users_map(tmp_path, small, capsys):
+    """The user's own regions: each square one (the connector with the west), by CSV or JSON; a map that misses a
+    street, names a motorway or makes a region of two parts is refused in one line."""
+    import json
+
+    from mixflow.city.network import STREET
+    from mixflow.cli import main
+
+    streets = [small.edges[i] for i in small.of_kind(STREET)]
+    mine = {e: ("west" if e.startswith("w") else "east") for e in streets}
+    (tmp_path / "map.csv").write_text("edge,region\n" + "".join(f"{e},{r}\n" for e, r in mine.items()))
+    (tmp_path / "map.json").write_text(json.dumps(mine))
+    trips = _trips_file(tmp_path / "trips.xml")
+    for f in ("map.csv", "map.json"):
+        out = tmp_path / f"{f}.toml"
+        assert main(["import-sumo", small.path, "--routes", str(trips), "--regions-from", str(tmp_path / f),
+                     "--out", str(out), "--no-plots"]) == 0, capsys.readouterr().err  # fmt: skip
+        lay = json.loads(out.with_suffix(".layout.json").read_text())
+        assert {k: sorted(v) for k, v in lay["regions"].items()} == {
+            r: sorted(e for e, x in mine.items() if x == r) for r in ("west", "east")
+        }
+        # the connector's two directions: w1e0 (west, turning into the east) and e0w1 (east, into the west)
+        assert lay["boundaries"] == {"west:east": ["w1e0"], "east:west": ["e0w1"]}
+    capsys.readouterr()
+    bad = {
+        "missing": ({e: r for e, r in mine.items() if e != "w0w1"}, "1 street edges have no region, the first 'w0w1'"),
+        "motorway": ({**mine, "mw01": "west"}, "edge 'mw01' is a motorway, not a street"),
+        "unknown": ({**mine, "zz": "west"}, "edge 'zz' is not in"),
+        "two parts": ({**mine, "w0w1": "east"}, "region 'east' is not connected"),
+    }
+    for case, (m, says) in bad.items():
+        (tmp_path / "bad.json").write_text(json.dumps(m))
+        rc = main(["import-sumo", small.path, "--routes", str(trips), "--regions-from", str(tmp_path / "bad.json"),
+                   "--out", str(tmp_path / "bad.toml")])  # fmt: skip
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and says in err and str(tmp_path / "bad.json") in err, (case, err)
+    rc = main(["import-sumo", small.path, "--routes", str(trips), "--out", str(tmp_path / "x.toml")])
+    assert rc == 2 and "give --regions K or --regions-from FILE" in capsys.readouterr().err

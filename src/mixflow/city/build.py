@@ -155,7 +155,7 @@ def build_scenario(net, part, exps, ramps, demand, *, name: str, cell_m: float =
                    drain_s: float = 1800.0, seed: int = 0) -> tuple[dict, dict]:  # fmt: skip
     """The scenario dict and a report of what was taken, estimated and left out (see the module)."""
     rng = np.random.default_rng(seed)
-    names = [f"R{i + 1}" for i in range(part.k)]
+    names = list(part.names)
     ramp_region, ramp_ends = {}, {}
     for r in ramps:
         reg = [part.region[s] for s in r.street_edges if part.region[s] >= 0]

@@ -26,7 +26,7 @@ def regions_figure(res, path: Path) -> Path:
     streets = net.kind == STREET
     for r in range(part.k):
         sel = streets & (part.region == r)
-        ax.add_collection(LineCollection(seg[sel], colors=[cmap(r % cmap.N)], lw=0.8, label=f"R{r + 1}"))
+        ax.add_collection(LineCollection(seg[sel], colors=[cmap(r % cmap.N)], lw=0.8, label=part.names[r]))
     out = streets & (part.region < 0)
     if out.any():
         ax.add_collection(LineCollection(seg[out], colors="0.75", lw=0.6, label="left out"))

@@ -29,15 +29,16 @@ class ImportResult:
     exps: list
 
 
-def import_sumo(net_path, routes, k: int, *, cell_m: float = 500.0, bin_s: float = 300.0,
-                name: str | None = None) -> ImportResult:  # fmt: skip
-    """Import ``net_path`` with the demand of the ``routes`` files into ``k`` regions (see the module);
-    :class:`CityError` (one line) where the network or a file cannot be imported."""
+def import_sumo(net_path, routes, k: int | None, *, cell_m: float = 500.0, bin_s: float = 300.0,
+                name: str | None = None, regions_from=None) -> ImportResult:  # fmt: skip
+    """Import ``net_path`` with the demand of the ``routes`` files into ``k`` regions, or the regions of the edge ->
+    region map ``regions_from`` (see the module); :class:`CityError` (one line) where the network or a file
+    cannot be imported."""
     from mixflow.city.build import build_scenario
     from mixflow.city.demand import edge_places, read_demand
     from mixflow.city.expressway import expressways, find_ramps
     from mixflow.city.network import read_network
-    from mixflow.city.partition import partition_streets
+    from mixflow.city.partition import partition_from_map, partition_streets, read_region_map
 
     net = read_network(net_path)
     exps = expressways(net)
@@ -47,10 +48,13 @@ def import_sumo(net_path, routes, k: int, *, cell_m: float = 500.0, bin_s: float
     ramps, inter = find_ramps(net)
     if not ramps:
         raise CityError(f"{net.path}: the motorway has no ramps to the streets: no traffic can enter or leave it")
-    part = partition_streets(net, k)
+    if regions_from is not None:
+        part = partition_from_map(net, read_region_map(regions_from), regions_from)
+    else:
+        part = partition_streets(net, k)
     if not routes:
         raise CityError(f"{net.path}: give the demand: --routes FILE[,FILE] (SUMO trips or routes)")
-    names = [f"R{i + 1}" for i in range(part.k)]
+    names = list(part.names)
     chain_names = [f"E{i + 1}" for i in range(len(exps))]
     places = edge_places(net, part.region, names, [e.edges for e in exps], ramps, chain_names)
     demand = read_demand(routes, net, places, bin_s=bin_s)

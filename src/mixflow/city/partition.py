@@ -24,7 +24,15 @@ import numpy as np
 
 from mixflow.city.network import STREET, CityError, StreetNetwork
 
-__all__ = ["Partition", "partition_streets", "street_components", "MIN_EDGES_PER_REGION", "MAX_LEFT_OUT_SHARE"]
+__all__ = [
+    "Partition",
+    "partition_streets",
+    "partition_from_map",
+    "read_region_map",
+    "street_components",
+    "MIN_EDGES_PER_REGION",
+    "MAX_LEFT_OUT_SHARE",
+]
 
 #: a region has at least this many street edges, a block's (K above the street edges / this is refused)
 MIN_EDGES_PER_REGION = 4
@@ -43,6 +51,11 @@ class Partition:
     boundaries: dict[tuple[int, int], tuple[int, ...]]  # (from region, to region) -> its approach edges
     left_out: tuple[int, ...]  # street edges outside the largest connected part
     method: str
+    names: tuple[str, ...] = ()  # the regions' names (default R1, R2, ...)
+
+    def __post_init__(self):
+        if not self.names:
+            object.__setattr__(self, "names", tuple(f"R{i + 1}" for i in range(self.k)))
 
 
 def _street_links(net: StreetNetwork, streets: np.ndarray) -> dict[tuple[int, int], int]:
@@ -115,12 +128,84 @@ def partition_streets(net: StreetNetwork, k: int) -> Partition:
         method = "METIS k-way, contiguous (pymetis)"
     if k > 1:
         _make_connected(net, main, region, k)
+    return Partition(k, region, _boundaries(net, main, region), left_out, method)
+
+
+def _boundaries(net: StreetNetwork, main, region) -> dict[tuple[int, int], tuple[int, ...]]:
     bounds: dict[tuple[int, int], list[int]] = {}
     for e in main:
         a = region[e]
         for b in sorted({int(region[j]) for j in net.succ[e] if region[j] >= 0 and region[j] != a}):
             bounds.setdefault((int(a), b), []).append(int(e))
-    return Partition(k, region, {key: tuple(v) for key, v in sorted(bounds.items())}, left_out, method)
+    return {key: tuple(v) for key, v in sorted(bounds.items())}
+
+
+def read_region_map(path) -> dict[str, str]:
+    """A user's edge -> region map: a CSV file of ``edge,region`` rows (a header row ``edge,region`` allowed) or a
+    JSON object ``{"edge": "region"}``; :class:`CityError` naming the file and the row where it is malformed."""
+    import csv
+    import json
+    import re
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise CityError(f"{path}: no such file")
+    text = p.read_text(errors="replace")
+    if p.suffix == ".json":
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise CityError(f"{path}: not JSON ({exc})") from None
+        if not isinstance(data, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise CityError(f'{path}: must be one JSON object of "edge": "region" strings')
+        rows = list(data.items())
+    else:
+        rows = []
+        for n, row in enumerate(csv.reader(text.splitlines()), 1):
+            if not row or (n == 1 and [c.strip() for c in row] == ["edge", "region"]):
+                continue
+            if len(row) != 2:
+                raise CityError(f"{path}: row {n}: expected 'edge,region', got {len(row)} fields")
+            rows.append((row[0].strip(), row[1].strip()))
+    out: dict[str, str] = {}
+    for e, r in rows:
+        if not re.fullmatch(r"[A-Za-z0-9_.\-]{1,64}", r):
+            raise CityError(f"{path}: edge {e!r}: region name {r!r} is not a name (letters, digits, _ . -)")
+        if e in out and out[e] != r:
+            raise CityError(f"{path}: edge {e!r} is in two regions, {out[e]!r} and {r!r}")
+        out[e] = r
+    return out
+
+
+def partition_from_map(net: StreetNetwork, mapping: dict[str, str], path) -> Partition:
+    """The user's regions (``mapping``: edge -> region, :func:`read_region_map`): every street edge of the largest
+    connected part in one, each region connected; the boundaries as for :func:`partition_streets`."""
+    streets, comp = street_components(net)
+    main = streets[comp == 0]
+    at = net.index
+    bad = [e for e in mapping if e not in at]
+    if bad:
+        raise CityError(f"{path}: edge {bad[0]!r} is not in {net.path} ({len(bad)} unknown edges)")
+    kinds = {1: "a motorway", 2: "a ramp"}
+    odd = [e for e in mapping if net.kind[at[e]] != STREET]
+    if odd:
+        raise CityError(f"{path}: edge {odd[0]!r} is {kinds[int(net.kind[at[odd[0]]])]}, not a street")
+    missing = [net.edges[i] for i in main if net.edges[i] not in mapping]
+    if missing:
+        raise CityError(f"{path}: {len(missing)} street edges have no region, the first {missing[0]!r}")
+    names = tuple(dict.fromkeys(mapping[net.edges[i]] for i in main))
+    idx = {n: i for i, n in enumerate(names)}
+    region = np.full(len(net.edges), -1, int)
+    for i in main:
+        region[i] = idx[mapping[net.edges[i]]]
+    pieces = _pieces(main, region, _street_links(net, main))
+    if len(pieces) != len(names):
+        r = next(r for r in range(len(names)) if sum(1 for q, _ in pieces if q == r) > 1)
+        n = sum(1 for q, _ in pieces if q == r)
+        raise CityError(f"{path}: region {names[r]!r} is not connected (its streets fall into {n} parts)")
+    left = tuple(int(e) for e in streets[comp > 0])
+    return Partition(len(names), region, _boundaries(net, main, region), left, f"from {path}", names)
 
 
 def _metis(net: StreetNetwork, main: np.ndarray, k: int) -> np.ndarray:

@@ -20,7 +20,10 @@ def add_import_parser(sub) -> None:
     )
     p.add_argument("network", metavar="NET", help="the SUMO network")
     p.add_argument("--routes", required=True, metavar="FILE[,FILE]", help="SUMO trips or routes files (the demand)")
-    p.add_argument("--regions", type=int, required=True, metavar="K", help="the number of regions")
+    p.add_argument("--regions", type=int, default=None, metavar="K", help="the number of regions (METIS)")
+    p.add_argument("--regions-from", default=None, metavar="FILE",
+                   help="the regions from an edge -> region map instead: CSV rows edge,region or a JSON object; "
+                   "every street edge in one, each region connected")  # fmt: skip
     p.add_argument("--out", required=True, metavar="FILE.toml", help="the scenario to write")
     p.add_argument("--cell-length", type=float, default=500.0, metavar="M",
                    help="the expressway cells' length, about (default: 500 m)")  # fmt: skip
@@ -37,6 +40,8 @@ def cmd_import_sumo(args) -> int:
     for flag, v, low in (("--cell-length", args.cell_length, 10.0), ("--bin", args.bin, 1.0)):
         if not (math.isfinite(v) and v >= low):
             raise UsageError(f"{flag}: must be at least {low:g} (got {v:g})")
+    if (args.regions is None) == (args.regions_from is None):
+        raise UsageError("give --regions K or --regions-from FILE (one of them)")
     out = Path(args.out)
     if out.suffix != ".toml":
         raise UsageError(f"{args.out}: --out: name a .toml file (the scenario)")
@@ -46,7 +51,8 @@ def cmd_import_sumo(args) -> int:
     try:
         from mixflow.city.importer import import_sumo, write_import
 
-        res = import_sumo(args.network, routes, args.regions, cell_m=args.cell_length, bin_s=args.bin, name=out.stem)
+        res = import_sumo(args.network, routes, args.regions, cell_m=args.cell_length, bin_s=args.bin, name=out.stem,
+                          regions_from=args.regions_from)  # fmt: skip
         out.parent.mkdir(parents=True, exist_ok=True)
         paths = write_import(res, out, plots=not args.no_plots)
     except CityError as exc:
@@ -58,7 +64,7 @@ def cmd_import_sumo(args) -> int:
           f"({', '.join(f'{e.length_m / 1000:.1f}' for e in res.exps)} km), "
           f"{sum(len(e['on_ramps']) for e in res.data['expressways'])} on- and "
           f"{sum(len(e['off_ramps']) for e in res.data['expressways'])} off-ramps, {r['interchanges']} interchange "
-          f"links; {args.regions} regions by {r['regions_method']}, {len(res.data['boundaries'])} boundaries; "
+          f"links; {res.part.k} regions by {r['regions_method']}, {len(res.data['boundaries'])} boundaries; "
           f"{r['street_edges_left_out']} street edges left out (not connected to the rest)")  # fmt: skip
     gone = sum(r["unroutable"].values())
     print(f"demand: {r['trips_read']} trips read, {r['trips_mapped']:.0f} mapped to {len(res.data['demand'])} OD "
