@@ -562,8 +562,9 @@ def test_calibration_mfd_fit_names_its_parameters():
 
 
 def test_plant_calibration_mfd_fit_names_its_parameters(monkeypatch, tmp_path):
-    """mfd_fit.png of the SUMO-plant calibration (calibration.plant._figures), from synthetic inputs."""
+    """mfd_fit.png of the SUMO-plant calibration (calibration.plots.plant_figures), from synthetic inputs."""
     from mixflow.calibration import plant
+    from mixflow.calibration.plots import plant_figures
 
     n, v, _, fit = _mfd_fit_inputs()
     n, v = np.repeat(n, 5), np.repeat(v, 5)  # five control steps at each point: bins with enough for a peak
@@ -574,7 +575,7 @@ def test_plant_calibration_mfd_fit_names_its_parameters(monkeypatch, tmp_path):
     acc = {"region_acc": np.ones((5, 1)), "exp_acc": np.ones((5, 1))}
     fits = {"mfd": {"R": fit}}
     fits["mfd_peak"] = plant._peaks(base, fits, {"R": (n, v)})
-    plant._figures(tmp_path, base, {"R": (n, v)}, fits, acc, acc, acc, ["R"], ["E"])
+    plant_figures(tmp_path, base, {"R": (n, v)}, fits, acc, acc, acc, ["R"], ["E"])
     assert set(saved) == {"mfd_fit.png", "model_vs_sumo.png"}
     fig = _drawn(saved["mfd_fit.png"])
     (ax,) = fig.axes
