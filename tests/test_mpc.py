@@ -126,6 +126,36 @@ def test_feedback_baselines_stay_in_bounds(paper_spec):
             assert res.controls[:, sl["perimeter"]].min() < 1.0
 
 
+def test_alineas_queue_override_lets_a_full_ramp_go(paper_spec):
+    """ALINEA with queue_override q: an on-ramp denser than q K_j gets eta = 1 (and its rate r the ramp's
+    capacity), the others ALINEA's own eta; without the override the same observation meters them all."""
+    import dataclasses
+
+    from mixflow.control.feedback import FeedbackPolicy
+    from mixflow.plants.model import ModelPlant
+    from mixflow.scenario import AlineaConfig
+
+    spec = paper_spec
+    A = spec.arrays
+    obs = ModelPlant(spec).reset()
+    kj2 = A.e_kj2[A.o_exp]
+    dense = dataclasses.replace(
+        obs,
+        cell_density=np.full_like(obs.cell_density, 0.2),  # every merge far above K*: ALINEA meters hard
+        onramp_density=np.where(np.arange(len(kj2)) == 0, 0.6 * kj2, 0.1 * kj2),  # ramp 0 60% full
+    )
+    sl = spec.control_slices()["metering"]
+    plain = FeedbackPolicy(spec, alinea=AlineaConfig())
+    held = FeedbackPolicy(spec, alinea=AlineaConfig(queue_override=0.5))
+    a, b = plain.decide(spec, dense, 0)[sl], held.decide(spec, dense, 0)[sl]
+    assert np.all(a < 1.0)
+    assert b[0] == 1.0 and held.r[0] == A.e_c2[A.o_exp][0]
+    np.testing.assert_array_equal(b[1:], a[1:])
+    res = run_policy(build({**scenario_to_dict(spec.scenario), "control": {"alinea": {"queue_override": 0.3}}}),
+                     "alinea", progress=False)  # fmt: skip
+    assert res.conservation_error_veh < 1e-6 and np.all((res.controls >= 0) & (res.controls <= 1))
+
+
 def test_perimeter_controller_aims_at_the_set_point_of_the_network_it_is_given(paper_spec):
     """PI perimeter control with a controller's model whose n_cr is a quarter of the plant's: its set-point
     n* = n_cr / xi is that model's, so it gates from the start, where with the plant's own it barely does."""

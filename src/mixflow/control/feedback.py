@@ -6,7 +6,9 @@ current state, and can run alone or together (``alinea+perimeter``).
 * **ALINEA** (Papageorgiou, Hadj-Salem & Blosseville 1991), in density terms: each
   on-ramp keeps a metered flow r(k) = r(k-1) + K_R (K* - K_merge(k)), clipped to
   [0, C_2], and applies eta = r / (the flow the ramp would send unmetered), clipped to
-  [0, 1]. K* is the merge bottleneck's K_cb, or the mainline critical density.
+  [0, 1]. K* is the merge bottleneck's K_cb, or the mainline critical density. With a queue override
+  (``queue_override`` q, as practice adds to ALINEA so that a ramp's queue does not spill back into the
+  streets: Smaragdis & Papageorgiou 2003) a ramp denser than q K_j is opened, eta = 1, and r set to C_2.
 * **Perimeter PI** (as Keyvan-Ekbatani et al. 2012): every boundary direction i -> j
   protects the receiving region: u(k) = u(k-1) - K_P (n_j(k) - n_j(k-1)) - K_I (n_j(k) - n*_j),
   clipped to [u_min, 1]; n* is n_cr or the production peak n_cr (xi gamma)^(-1/gamma).
@@ -82,6 +84,10 @@ class FeedbackPolicy(BasePolicy):
                 eq.ctm_receiving(kmerge, A.e_w1[e], A.e_kj1[e], A.e_c1[e]),
             )
             eta = np.where(send > 1e-9, self.r / np.maximum(send, 1e-9), 1.0)
+            if self.acfg.queue_override is not None:  # the ramp's queue near its end: let it go
+                full = obs.onramp_density >= self.acfg.queue_override * A.e_kj2[e]
+                eta = np.where(full, 1.0, eta)
+                self.r = np.where(full, A.e_c2[e], self.r)
             ctrl[sl["metering"]] = np.clip(eta, 0.0, 1.0)
         if self.use_perimeter and len(A.b_from):
             nr = obs.region_accumulation

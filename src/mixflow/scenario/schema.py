@@ -278,6 +278,9 @@ class AlineaConfig(_Model):
     # K_R: veh/s of metered flow per veh/m of density error (above 1e4 a millionth of a vehicle per metre swings it)
     gain_m_s: Annotated[float, Field(gt=0, le=1e4)] = 5.0
     target_density_veh_km: Pos | None = None  # default: the merge bottleneck's K_cb (or the critical density)
+    # queue override: a meter whose ramp holds more than this share of its jam density is opened (eta = 1) and
+    # ALINEA resumes from the ramp's capacity once it has emptied below it; None (the default): ALINEA alone
+    queue_override: Annotated[float, Field(gt=0, le=1)] | None = None
 
 
 class PerimeterConfig(_Model):
