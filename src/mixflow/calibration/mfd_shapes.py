@@ -100,12 +100,9 @@ def fit_trapezoid(n: Sequence[float], v: Sequence[float], *, jam_min: float, min
     ``plateau_end_veh``, ``jam_accumulation_veh``, ``r2_production``."""
     from scipy.optimize import least_squares
 
-    n = np.asarray(n, dtype=float)
-    v = np.asarray(v, dtype=float)
-    keep = np.isfinite(n) & np.isfinite(v) & (n >= min_accumulation) & (v > 0)
-    n, v = n[keep], v[keep]
-    if n.size < 5:
-        raise ValueError(f"need at least 5 (accumulation, speed) points with n >= {min_accumulation:g}, got {n.size}")
+    from mixflow.calibration.stats import usable_points
+
+    n, v = usable_points(n, v, min_accumulation, 5)
     if not (math.isfinite(jam_min) and jam_min > 0):
         raise ValueError(f"jam_min must be a positive number of vehicles (got {jam_min!r})")
     n_obs = float(n.max())

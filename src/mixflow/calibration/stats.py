@@ -100,6 +100,20 @@ def _best_fit(model, n, v, starts, bounds):
     return best[1], best[2]
 
 
+def usable_points(n, v, min_accumulation: float, at_least: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (accumulation, speed) points an MFD is fitted to: finite, n >= ``min_accumulation``, v > 0; ValueError
+    where fewer than ``at_least`` are left."""
+    n = np.asarray(n, dtype=float)
+    v = np.asarray(v, dtype=float)
+    keep = np.isfinite(n) & np.isfinite(v) & (n >= min_accumulation) & (v > 0)
+    n, v = n[keep], v[keep]
+    if n.size < at_least:
+        raise ValueError(
+            f"need at least {at_least} (accumulation, speed) points with n >= {min_accumulation:g}, got {n.size}"
+        )
+    return n, v
+
+
 def fit_mfd(
     n: Sequence[float],
     v: Sequence[float],
@@ -117,12 +131,7 @@ def fit_mfd(
     With ``shape = (xi, gamma)`` those two are kept and v_f and n_cr fitted (``n_cr`` must then be None).
     Points with ``n < min_accumulation`` (an almost empty network, speed undefined) are left out.
     """
-    n = np.asarray(n, dtype=float)
-    v = np.asarray(v, dtype=float)
-    keep = np.isfinite(n) & np.isfinite(v) & (n >= min_accumulation) & (v > 0)
-    n, v = n[keep], v[keep]
-    if n.size < 4:
-        raise ValueError(f"need at least 4 (accumulation, speed) points with n >= {min_accumulation:g}, got {n.size}")
+    n, v = usable_points(n, v, min_accumulation, 4)
     order = np.argsort(n)
     low = v[order[: max(3, n.size // 10)]]
     v0 = float(np.median(low))
