@@ -284,7 +284,20 @@ def test_import_of_the_hand_made_network_is_the_known_scenario(tmp_path, small):
         assert totals[od] == pytest.approx(n, rel=1e-9), od
     assert res.report["trips_read"] == 20 and res.report["trips_unmapped"] == 0 and res.report["unroutable"] == {}
     paths = write_import(res, tmp_path / "small.toml")
-    assert [p.name for p in paths] == ["small.toml", "small.layout.json", "small.regions.png"]
+    assert [p.name for p in paths] == ["small.toml", "small.layout.json", "small.net.xml.gz", "small.regions.png"]
+    # the gates at the ends of the boundary approaches (w1e0 ends at e0, e0w1 at w1), the meters where the
+    # streets feed the on-ramps (on_eb at e0, on_wb at w1): traffic lights added at e0 and w1, and nothing else
+    sig = res.layout["signals"]
+    assert (sig["gates"], sig["meters"], sig["added"]) == (["e0", "w1"], ["e0", "w1"], ["e0", "w1"])
+    import sumolib
+
+    before, after = sumolib.net.readNet(net_path), sumolib.net.readNet(str(tmp_path / "small.net.xml.gz"))
+    assert {n.getID() for n in after.getNodes() if n.getType() == "traffic_light"} == {"e0", "w1"}
+    assert {e.getID() for e in after.getEdges()} == {e.getID() for e in before.getEdges()}
+    for e in before.getEdges():
+        a = after.getEdge(e.getID())
+        assert (a.getLaneNumber(), a.getSpeed()) == (e.getLaneNumber(), e.getSpeed())
+        assert a.getLength() == pytest.approx(e.getLength(), abs=0.01) or e.getID() in sig["edge_lengths_changed_m"]
     sc = load_scenario(tmp_path / "small.toml")  # the file, as a user loads it
     assert [r.name for r in sc.regions] == ["R1", "R2"] and len(sc.expressways) == 2
 
@@ -294,7 +307,7 @@ def test_the_imported_scenario_runs_and_loses_no_vehicle(tmp_path, small, capsys
 
     trips = _trips_file(tmp_path / "trips.xml")
     assert main(["import-sumo", small.path, "--routes", str(trips), "--regions", "2", "--out", str(tmp_path / "c.toml"),
-                 "--no-plots"]) == 0  # fmt: skip
+                 "--no-plots", "--no-signals"]) == 0  # fmt: skip
     out = capsys.readouterr().out
     assert "2 on- and 2 off-ramps" in out and "20 trips read, 20 mapped to 5 OD pairs" in out, out
     assert main(["routes", str(tmp_path / "c.toml")]) == 0

@@ -4,7 +4,8 @@ The chain: read the network (:mod:`~mixflow.city.network`), find its direction c
 (:mod:`~mixflow.city.expressway`), partition its streets (:mod:`~mixflow.city.partition`), map the trips to
 OD pairs (:mod:`~mixflow.city.demand`) and build the scenario (:mod:`~mixflow.city.build`), validated as any
 scenario is. Beside the scenario ``OUT.toml`` it writes ``OUT.layout.json`` (which SUMO edges are each
-region, boundary, expressway and ramp, and what was left out) and ``OUT.regions.png`` (the figure).
+region, boundary, expressway and ramp, and what was left out), ``OUT.net.xml.gz`` (the network with the traffic
+lights its gates and meters need, :mod:`~mixflow.city.signals`) and ``OUT.regions.png`` (the figure).
 """
 
 from __future__ import annotations
@@ -128,8 +129,10 @@ def _validated(data: dict, shown: str) -> dict:
     raise CityError(f"{shown}: the imported scenario could not be made valid")
 
 
-def write_import(res: ImportResult, out: str | Path, *, plots: bool = True) -> list[Path]:
-    """Write the scenario to ``out`` (TOML), its layout and figure beside it (atomically); the paths."""
+def write_import(res: ImportResult, out: str | Path, *, plots: bool = True, signals: bool = True) -> list[Path]:
+    """Write the scenario to ``out`` (TOML), its layout and figure beside it (atomically), and with ``signals`` the
+    network with its gates' and meters' traffic lights (``OUT.net.xml.gz``, :mod:`mixflow.city.signals`); the
+    paths."""
     import json
 
     import tomli_w
@@ -137,6 +140,12 @@ def write_import(res: ImportResult, out: str | Path, *, plots: bool = True) -> l
     from mixflow.io import write_text
 
     out = Path(out)
+    paths = []
+    if signals:
+        from mixflow.city.signals import add_signals
+
+        res.layout["signals"] = add_signals(res, out.with_suffix(".net.xml.gz"))
+        paths.append(out.with_suffix(".net.xml.gz"))
     header = (
         f"# {res.data['meta']['name']}: imported from {res.layout['network']} by `mixflow import-sumo`.\n"
         "# The regions' MFD (eq. (13)), n_max, c_max and trip lengths, and the expressways' capacities, are first\n"
@@ -145,7 +154,7 @@ def write_import(res: ImportResult, out: str | Path, *, plots: bool = True) -> l
     write_text(out, header + tomli_w.dumps(res.data))
     lay = out.with_suffix(".layout.json")
     write_text(lay, json.dumps({**res.layout, "report": res.report}, indent=1))
-    paths = [out, lay]
+    paths = [out, lay, *paths]
     if plots:
         from mixflow.city.figure import regions_figure
 

@@ -30,6 +30,9 @@ def add_import_parser(sub) -> None:
     p.add_argument("--bin", type=float, default=300.0, metavar="S",
                    help="the demand's time bins (default: 300 s)")  # fmt: skip
     p.add_argument("--no-plots", action="store_true", help="do not write OUT.regions.png")
+    p.add_argument("--no-signals", action="store_true",
+                   help="do not write OUT.net.xml.gz (the network with a traffic light at every gate and meter "
+                   "junction that has none, added by netconvert)")  # fmt: skip
     p.set_defaults(func=cmd_import_sumo)
 
 
@@ -54,7 +57,7 @@ def cmd_import_sumo(args) -> int:
         res = import_sumo(args.network, routes, args.regions, cell_m=args.cell_length, bin_s=args.bin, name=out.stem,
                           regions_from=args.regions_from)  # fmt: skip
         out.parent.mkdir(parents=True, exist_ok=True)
-        paths = write_import(res, out, plots=not args.no_plots)
+        paths = write_import(res, out, plots=not args.no_plots, signals=not args.no_signals)
     except CityError as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
@@ -72,5 +75,10 @@ def cmd_import_sumo(args) -> int:
           f"{', '.join(r['unroutable']) or 'none'})")  # fmt: skip
     for x in r["ramps_left_out"]:
         print(f"left out: the {x['kind']}-ramp {x['ramp_edges'][0]} on {x['expressway']}: {x['why']}")
+    sig = res.layout.get("signals")
+    if sig:
+        print(f"signals: {len(sig['gates'])} gate and {len(sig['meters'])} meter junctions, {len(sig['added'])} "
+              f"traffic lights added ({len(sig['already_signalised'])} had one); netconvert's junction shapes "
+              f"changed the length of {len(sig['edge_lengths_changed_m'])} edges")  # fmt: skip
     print("wrote " + ", ".join(str(p) for p in paths))
     return 0
