@@ -410,3 +410,16 @@ def test_regions_from_the_users_map(tmp_path, small, capsys):
         assert rc == 2 and err.count("\n") == 1 and says in err and str(tmp_path / "bad.json") in err, (case, err)
     rc = main(["import-sumo", small.path, "--routes", str(trips), "--out", str(tmp_path / "x.toml")])
     assert rc == 2 and "give --regions K or --regions-from FILE" in capsys.readouterr().err
+
+
+def test_the_cells_put_the_ramps_on_their_edges():
+    """A 5 km chain with ramps at 1,250 m and 2,500 m: 500 m cells would put the first mid-cell; 625 m cells (8,
+    within 20% of 500) put both on cell edges. No cell shorter than T_s v_f."""
+    from mixflow.city.build import _cells
+    from mixflow.city.expressway import Expressway, Ramp
+
+    r = Ramp("on", 0, (), (), 100.0)
+    ex = Expressway((0,), 5000.0, ((r, 1250.0),), ((r, 2500.0),))
+    assert _cells(ex, 500.0, 300.0) == 8
+    assert _cells(Expressway((0,), 5000.0, (), ()), 500.0, 300.0) == 10  # no ramps: the count nearest 500 m
+    assert 5000.0 / _cells(ex, 500.0, 700.0) >= 700.0  # CFL first

@@ -11,7 +11,8 @@ header, for ``mixflow calibrate --network`` to replace:
   1.3 x the mean straight-line distance between the places the type joins (the region's streets, its
   boundaries' approach edges, its ramps' street ends), at least v_f T_s;
 * an **expressway** (one direction chain): cells of about ``cell_m`` (the chain's length over a whole number
-  of them; T_s v_f at most a cell), each ramp in the cell nearest where it joins or leaves (an on-ramp's cell
+  of them, within 20% of ``cell_m``, the number that puts the ramps nearest the cells' edges; T_s v_f at most
+  a cell), each ramp in the cell nearest where it joins or leaves (an on-ramp's cell
   starts there, an off-ramp's ends there; one ramp per cell, moved one cell on where two meet), the mainline's
   speed and lanes length-weighted from its edges, 1,900 veh/h per lane and 133 veh/km per lane (7.5 m a car);
   the ramps' speed from their edges, one lane, their mean length;
@@ -105,13 +106,27 @@ def _regions(net, part, names, ramp_ends, ts, rng) -> list[dict]:
     return out
 
 
+def _cells(ex, cell_m: float, min_m: float) -> int:
+    """The number of cells of a chain: of the counts whose cells are within 20% of ``cell_m`` and at least
+    ``min_m`` long (CFL: no car crosses a cell in one step), the one that puts its ramps nearest a cell's edge
+    (the largest distance smallest), the count nearest ``cell_m`` where they tie."""
+    pos = [p for _, p in (*ex.on_ramps, *ex.off_ramps)]
+    near = max(1, int(round(ex.length_m / cell_m)))
+    ok = [n for n in range(max(1, int(ex.length_m / (1.2 * cell_m))), int(ex.length_m / (0.8 * cell_m)) + 1)
+          if ex.length_m / n >= min_m] or [max(1, int(ex.length_m // min_m))]  # fmt: skip
+
+    def worst(n: int) -> float:
+        ls = ex.length_m / n
+        return max((abs(p - round(p / ls) * ls) for p in pos), default=0.0)
+
+    return min(ok, key=lambda n: (round(worst(n), 6), abs(n - near)))
+
+
 def _expressway(net, name, ex, ramp_region, cell_m, ts, report) -> dict:
     e = list(ex.edges)
     vf = _wmean(net.speed_m_s[e], net.length_m[e])
     lanes = max(1, int(round(_wmean(net.lanes[e], net.length_m[e]))))
-    n = max(1, int(round(ex.length_m / cell_m)))
-    while n > 1 and ex.length_m / n < vf * ts:  # CFL: no car crosses a cell in one step
-        n -= 1
+    n = _cells(ex, cell_m, vf * ts)
     ls = ex.length_m / n
     ramps = [r for r, _ in (*ex.on_ramps, *ex.off_ramps)]
     rv = [x for r in ramps for x in r.ramp_edges]
