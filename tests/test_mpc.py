@@ -126,6 +126,22 @@ def test_feedback_baselines_stay_in_bounds(paper_spec):
             assert res.controls[:, sl["perimeter"]].min() < 1.0
 
 
+def test_the_deadband_does_nothing_unless_the_gain_is_predicted_larger():
+    """min_gain g: a decision is applied only where it is predicted to save more than g of doing nothing's TTS.
+    With g = 0.99 no decision can, and the run is NGNC's, control for control and vehicle for vehicle; with a
+    small g it is CGC's where the gains are large."""
+    d = two_regions(horizon=1200.0)
+    d["control"] = {"mpc": {**FAST}}
+    base = run_policy(build(d), "cgc", progress=False)
+    d["control"]["mpc"]["min_gain"] = 0.99
+    held = run_policy(build(d), "cgc", progress=False)
+    ngnc = run_policy(build(d), "ngnc", progress=False)
+    st = held.summary()["mpc"]
+    assert st["decisions_held_by_min_gain"] == st["decisions"] > 0
+    np.testing.assert_allclose(held.tts_veh_h, ngnc.tts_veh_h, rtol=1e-9)
+    assert base.summary()["mpc"]["decisions_held_by_min_gain"] == 0 and base.tts_veh_h != held.tts_veh_h
+
+
 def test_alineas_queue_override_lets_a_full_ramp_go(paper_spec):
     """ALINEA with queue_override q: an on-ramp denser than q K_j gets eta = 1 (and its rate r the ramp's
     capacity), the others ALINEA's own eta; without the override the same observation meters them all."""

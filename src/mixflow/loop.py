@@ -79,7 +79,7 @@ def run_policy(
     ):
         for kc in range(nck):
             c = np.asarray(policy.decide(spec, obs, kc), float)
-            plant.apply(c, guided)
+            plant.apply(c, np.asarray(policy.guided(spec), bool))  # (the MPC's deadband may guide nobody)
             recs = plant.advance(spc)
             chunks.append(recs)
             applied.append(np.repeat(c[None], len(recs), axis=0))

@@ -18,7 +18,9 @@ The policies are small search strategies over that problem:
 
 Every search starts from the previous decision shifted by one step and from "do nothing" (u = eta
 = 1, guidance equal to the current logit split), so no decision is worse in prediction than
-doing nothing.
+doing nothing. With ``min_gain`` g > 0 (a deadband) the decision is applied only where its predicted TTS,
+held over the horizon with the compliance known, is more than g below doing nothing's; otherwise the MPC does
+nothing at that step: u = eta = 1 and no traveller guided (NGNC's step).
 """
 
 from __future__ import annotations
@@ -105,11 +107,14 @@ class MPCPolicy(BasePolicy):
         self.solve_s: list[float] = []
         self.nfev = 0
         self.iterations: list[int] = []
+        self.held = 0  # decisions the deadband (min_gain) turned into doing nothing
+        self._holding = False
         if hasattr(self.estimator, "reset"):  # an estimator that remembers (optional)
             self.estimator.reset()
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
-        return np.ones(len(spec.od_pairs), bool)
+        """Every OD pair, but none during a step the deadband (``min_gain``) made the MPC do nothing."""
+        return np.full(len(spec.od_pairs), not self._holding, bool)
 
     @property
     def kernels(self) -> tuple:
@@ -129,6 +134,8 @@ class MPCPolicy(BasePolicy):
                 "model_evaluations": int(self.nfev),
                 "model_steps": int(self.nfev * c.prediction_steps * self.model.steps_per_control),
                 "mean_iterations": float(np.mean(self.iterations)) if self.iterations else 0.0,
+                "min_gain": c.min_gain,
+                "decisions_held_by_min_gain": int(self.held),
                 "warmup_s": float(self.warmup_s or 0.0),
                 "prediction_steps": c.prediction_steps,
                 "control_steps": c.control_steps,
@@ -167,6 +174,10 @@ class MPCPolicy(BasePolicy):
             dec = self._cgc(pose, np.full(n_od, self.eps))
         else:
             dec = self._ncgc(pose, np.full(n_od, self.eps))
+        self._holding = self.config.min_gain > 0 and not self._pays(pose, dec, n_od)
+        if self._holding:  # no control and no guidance this step: NGNC's
+            dec = self._do_nothing.copy()
+            self.held += 1
         self.solve_s.append(time.perf_counter() - t0)
         return self.to_controls(dec)
 
@@ -224,6 +235,17 @@ class MPCPolicy(BasePolicy):
             x = self._search("joint", pose(idx, np.ones(self.n_decision), eps_od), self.rng_guidance, extra)[0]
         ctrl[idx] = x
         return ctrl
+
+    def _pays(self, pose, dec: np.ndarray, n_od: int) -> bool:
+        """Whether ``dec``, held over the horizon, is predicted to save more than ``min_gain`` of doing nothing's
+        TTS (the cooperative objective, the compliance known), both scored in one batched call."""
+        every = np.arange(self.n_decision)
+        problem = pose(every, np.ones(self.n_decision), np.full(n_od, self.eps))
+        X = np.repeat(np.tile(self._do_nothing, problem.moves)[None], max(2, self.config.particles), axis=0)
+        X[0] = np.tile(dec, problem.moves)  # (a swarm's batch: the kernel the search loaded)
+        j, j0 = problem.objective(X)[:2]
+        self.nfev += len(X)
+        return bool(j0 - j > self.config.min_gain * j0)
 
     def _search(self, key: str, problem: MPCProblem, rng, extra_seeds=()) -> np.ndarray:
         """Solve ``problem`` warm-started; return its moves [N_c, n_variables] (remembered under ``key``)."""

@@ -46,7 +46,8 @@ class Policy(Protocol):
         """Start again: forget past decisions; the route choice the policy may assume (mu, epsilon)."""
 
     def guided(self, spec: NetworkSpec) -> np.ndarray:
-        """[n_od] bool: which OD pairs receive guidance."""
+        """[n_od] bool: which OD pairs receive guidance (during the control step decided last; before the first
+        decision, the policy's own: what the run reports)."""
 
     def decide(self, spec: NetworkSpec, obs: Observation, k_ctrl: int) -> np.ndarray:
         """The control vector applied during control step ``k_ctrl``, from the observation at its start."""

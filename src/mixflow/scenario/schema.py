@@ -260,6 +260,9 @@ class MPCConfig(_Model):
     optimiser: Annotated[str, Field(pattern=r"^(pso|cmaes|de)$")] = "pso"  # mixflow.control.optim
     guidance: Annotated[str, Field(pattern=r"^(od|regional)$")] = "od"  # what the MPC decides: control/guidance.py
     terminal_cost: bool = False  # add the vehicles' expected remaining time at the horizon's end
+    # a deadband: the least relative gain in predicted TTS, of the decision over doing nothing, for which the MPC
+    # acts; below it, it does nothing (a model that cannot tell small differences apart should not act on them)
+    min_gain: Annotated[float, Field(ge=0, lt=1)] = 0.0
     forecast: Forecast = Forecast()
     measurement: Measurement = Measurement()
 
