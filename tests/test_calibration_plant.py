@@ -137,6 +137,31 @@ def test_fit_recovers_a_trapezoid_and_writes_a_valid_scenario_with_it():
     assert [r.mfd_shape for r in sc.regions] == ["trapezoid", "trapezoid"]
 
 
+def test_a_trapezoid_scenario_is_calibrated_as_one_unless_told_otherwise():
+    """Without --mfd-shape each region keeps its own MFD (a trapezoid stays one, with n_cr below n_max); eq. (13)'s
+    options or --mfd-shape exponential fit eq. (13), and the Section III-C writer turns a trapezoid region into a
+    valid eq. (13) one."""
+    from mixflow.calibration.plant import _calibrated
+    from mixflow.calibration.stats import calibrated_scenario
+    from mixflow.model.equations import trapezoid_speed
+
+    rng = np.random.default_rng(5)
+    d = scenario_to_dict(load_scenario(PAPER.parent / "paper-sumo-design-trapezoid.toml"))
+    runs = [_synthetic_run(0, 0, 0, 0, rng, speed=lambda n: trapezoid_speed(n, 10.0, 1500.0, 4000.0, 16000.0))]
+    own = _fit(d, runs, PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50))
+    assert {f["shape"] for f in own["mfd"].values()} == {"trapezoid"}
+    cal = _calibrated(d, own)
+    assert all(r["critical_accumulation_veh"] < r["max_accumulation_veh"] for r in cal["regions"])
+    parse_scenario(cal)
+    told = _fit(d, runs, PlantCalibrationOptions(scenario=PAPER, out=".", min_legs=50, mfd_shape="exponential"))
+    assert all("shape" not in f and f["xi"] == 1.0 for f in told["mfd"].values())  # (the region's xi: none, 1.0)
+    fit = {"trip_lengths_m": {}, "mfd": {"free_flow_speed_m_s": 9.0, "xi": 1.286, "gamma": 1.0,
+                                          "critical_accumulation_veh": 4650.0}}  # fmt: skip
+    out, _ = calibrated_scenario(d, fit)
+    assert all("mfd_shape" not in r and "plateau_end_veh" not in r for r in out["regions"])
+    parse_scenario(out)
+
+
 def test_calibrate_network_refuses_section_iii_options(tmp_path, capsys):
     rc = main(["calibrate", "--network", str(PAPER), "--shares", "0.1", "--out", str(tmp_path / "c")])
     err = capsys.readouterr().err

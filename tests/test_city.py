@@ -413,13 +413,38 @@ def test_regions_from_the_users_map(tmp_path, small, capsys):
 
 
 def test_the_cells_put_the_ramps_on_their_edges():
-    """A 5 km chain with ramps at 1,250 m and 2,500 m: 500 m cells would put the first mid-cell; 625 m cells (8,
-    within 20% of 500) put both on cell edges. No cell shorter than T_s v_f."""
+    """A 5 km chain with ramps at 1,250 m and 2,500 m: 500 m cells would put the first mid-cell; 417 m cells (12,
+    within 20% of 500: 9 to 12 cells) put both on cell edges. No cell shorter than T_s v_f."""
     from mixflow.city.build import _cells
     from mixflow.city.expressway import Expressway, Ramp
 
     r = Ramp("on", 0, (), (), 100.0)
     ex = Expressway((0,), 5000.0, ((r, 1250.0),), ((r, 2500.0),))
-    assert _cells(ex, 500.0, 300.0) == 8
+    assert _cells(ex, 500.0, 300.0) == 12
     assert _cells(Expressway((0,), 5000.0, (), ()), 500.0, 300.0) == 10  # no ramps: the count nearest 500 m
     assert 5000.0 / _cells(ex, 500.0, 700.0) >= 700.0  # CFL first
+
+
+def test_routes_named_by_id_flows_and_broken_routes_files(tmp_path, small, capsys):
+    """A vehicle naming a <route id>, flows by number, vehsPerHour, period and probability (their expected counts
+    over begin .. end), and a routes file that is not XML: a one-line error naming it."""
+    from mixflow.cli import main
+    from mixflow.city.importer import import_sumo
+
+    f = tmp_path / "r.xml"
+    f.write_text(
+        '<routes>\n<route id="we" edges="w0w1 w1e0 e0e1"/>\n'
+        '<vehicle id="v" depart="10" route="we"/>\n'
+        '<flow id="a" begin="0" end="600" number="6" from="w0w1" to="e1e3"/>\n'
+        '<flow id="b" begin="0" end="1800" vehsPerHour="10" from="e3e1" to="w2w0"/>\n'
+        '<flow id="c" begin="0" end="100" period="20" from="w0w2" to="w1w3"/>\n'
+        '<flow id="d" begin="0" end="1000" probability="0.004" from="w0w2" to="w1w3"/>\n</routes>\n'
+    )
+    res = import_sumo(small.path, [f], 2)
+    assert res.report["trips_read"] == pytest.approx(1 + 6 + 5 + 5 + 4)
+    assert res.report["trips_mapped"] == pytest.approx(21)
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<routes><trip id='x' depart='0' from='w0w1'</routes>")
+    rc = main(["import-sumo", small.path, "--routes", str(bad), "--regions", "2", "--out", str(tmp_path / "o.toml")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and f"{bad}: not a readable SUMO routes file" in err, err

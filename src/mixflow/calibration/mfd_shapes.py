@@ -64,6 +64,9 @@ def apply(region: dict, fit: dict) -> None:
                 region[key] = round(fit[key], 4 if other == "exponential" else 1)
             else:
                 region.pop(key, None)
+    if shape == "trapezoid":  # (rounded, the flat top keeps its length: n_cr < n_2 < n_jam)
+        region["plateau_end_veh"] = max(region["plateau_end_veh"], region["critical_accumulation_veh"] + 1.0)
+        region["jam_accumulation_veh"] = max(region["jam_accumulation_veh"], region["plateau_end_veh"] + 1.0)
     if shape == "exponential":
         region.pop("mfd_shape", None)
     else:
@@ -88,9 +91,13 @@ def _trap(x, vf, ncr, frac, njam):
     return eq.trapezoid_speed(x, vf, ncr, ncr + frac * (njam - ncr), njam)
 
 
-def fit_trapezoid(n: Sequence[float], v: Sequence[float], *, jam_min: float, min_accumulation: float = 1.0) -> dict:
+def fit_trapezoid(
+    n: Sequence[float], v: Sequence[float], *, jam_min: float, ncr_max: float | None = None,
+    min_accumulation: float = 1.0,
+) -> dict:  # fmt: skip
     """Fit the trapezoid to accumulation ``n`` (veh) and speed ``v`` (m/s) from several starting points, with
-    n_jam at least ``jam_min`` (a scenario needs n_jam above its n_max, where eq. (19) stops admitting vehicles).
+    n_jam at least ``jam_min`` (a scenario needs n_jam above its n_max, where eq. (19) stops admitting vehicles)
+    and n_cr at most ``ncr_max`` (a scenario needs it below n_max).
 
     Least squares in the production n v, the quantity the model's outflows are proportional to (eqs.
     (14)-(18)): in v, the points of an almost empty region (v near v_f, widely scattered) outweigh the
@@ -109,12 +116,12 @@ def fit_trapezoid(n: Sequence[float], v: Sequence[float], *, jam_min: float, min
     w = n / n.mean()  # residuals in n v (scaled)
     v0 = float(np.median(v[np.argsort(n)[: max(3, n.size // 10)]]))
     lo = np.array([0.01, 1.0, 1e-3, jam_min])
-    hi = np.array([100.0, jam_min * (1 - 1e-6), 1 - 1e-3, 50.0 * max(jam_min, n_obs)])
+    hi = np.array([100.0, min(jam_min, ncr_max or jam_min) * (1 - 1e-6), 1 - 1e-3, 50.0 * max(jam_min, n_obs)])
     best = None
     for c in (0.15, 0.3, 0.5):
         for e in (0.6, 0.9, 1.2):
             for j in (1.05, 2.0):
-                ncr = min(c * n_obs, 0.9 * jam_min)
+                ncr = min(c * n_obs, 0.9 * min(jam_min, ncr_max or jam_min))
                 njam = max(jam_min * 1.001, j * max(jam_min, n_obs))
                 frac = np.clip((e * n_obs - ncr) / (njam - ncr), 0.01, 0.99)
                 x0 = np.clip([v0, ncr, frac, njam], lo, hi)

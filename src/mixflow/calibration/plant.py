@@ -78,7 +78,7 @@ class PlantCalibrationOptions:
     horizon_s: float | None = None  # None: the scenario's
     n_cr: float | None = None
     free_shape: bool = False  # True: fit xi and gamma too (xi = 1 / gamma); False: keep the scenario's
-    mfd_shape: str = "exponential"  # or "trapezoid": fit mixflow.calibration.mfd_shapes.fit_trapezoid instead
+    mfd_shape: str | None = None  # "exponential" (eq. (13)) or "trapezoid"; None: each region's own
     fit_speeds: bool = False  # True: the expressways' free-flow speeds fitted to SUMO (mixflow.calibration.speeds)
     min_legs: int = MIN_LEGS
     write_as: Path | None = None  # default: out / "calibrated.toml"
@@ -154,14 +154,23 @@ def _run_all(jobs, mode: str, out: Path, n_jobs: int, log, executor: str = "proc
     return [{**summaries[name], **store.arrays(name)} for name, _, _ in jobs]
 
 
+def _shape(rd: dict, opts: PlantCalibrationOptions) -> str:
+    """The MFD a region is fitted with: ``opts.mfd_shape``, else eq. (13) where its options are given, else the
+    region's own."""
+    if opts.mfd_shape is not None:
+        return opts.mfd_shape
+    return "exponential" if (opts.free_shape or opts.n_cr is not None) else rd.get("mfd_shape", "exponential")
+
+
 def _fit_region(n, v, rd: dict, opts: PlantCalibrationOptions) -> dict:
     """A region's MFD fitted to (n, v): the trapezoid with n_jam above n_max (where eq. (19) stops admitting
     vehicles), or eq. (13) with the scenario's xi and gamma (unless ``free_shape`` or ``n_cr``)."""
     from mixflow.calibration.mfd_shapes import fit_trapezoid
     from mixflow.calibration.stats import fit_mfd
 
-    if opts.mfd_shape == "trapezoid":
-        return fit_trapezoid(n, v, jam_min=float(rd["max_accumulation_veh"]) * (1 + 1e-3))
+    if _shape(rd, opts) == "trapezoid":
+        n_max = float(rd["max_accumulation_veh"])
+        return fit_trapezoid(n, v, jam_min=n_max * (1 + 1e-3), ncr_max=n_max * (1 - 1e-3))
     shape = None if (opts.free_shape or opts.n_cr is not None) else (rd.get("xi", 1.0), rd.get("gamma", 1.0))
     return fit_mfd(n, v, n_cr=opts.n_cr, shape=shape).to_dict()
 
@@ -371,7 +380,8 @@ def calibrate_to_plant(opts: PlantCalibrationOptions, log: Callable[[str], None]
     cal_data = _calibrated(base, fit)
     if opts.fit_speeds:
         cal_data, fit["expressway_speeds"] = fit_speeds(cal_data, fit_runs, opts.scales, opts.horizon_s)
-    what = "a trapezoidal MFD" if opts.mfd_shape == "trapezoid" else "eq. (13)"
+    shapes = {_shape(r, opts) for r in base["regions"]}
+    what = "a trapezoidal MFD" if shapes == {"trapezoid"} else "eq. (13)" if shapes == {"exponential"} else "the MFDs"
     what += [" and the trip lengths", ", the trip lengths and the expressways' speeds"][opts.fit_speeds]
     meta = cal_data.setdefault("meta", {})  # named as the file it is written to (--as), else NAME-sumo-MODE
     stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(opts.write_as).stem)[:64] if opts.write_as is not None else ""

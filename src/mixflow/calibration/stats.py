@@ -351,6 +351,11 @@ def calibrated_scenario(data: dict, calibration: dict) -> tuple[dict, ScenarioCh
                 tl[key] = new
             else:
                 ch.kept.append(f"regions[{i}].trip_lengths_m.{key}")
+        if reg.get("mfd_shape", "exponential") != "exponential":  # eq. (13) in place of the region's other MFD
+            for key in ("mfd_shape", "plateau_end_veh", "jam_accumulation_veh"):
+                if key in reg:
+                    ch.changed.append(f"regions[{i}].{key}: removed (eq. (13) calibrated)")
+                    reg.pop(key)
         for key in MFD_KEYS:
             new = float(mfd[key])
             new = round(new, 1) if key == "critical_accumulation_veh" else round(new, 4)

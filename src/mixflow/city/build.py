@@ -26,6 +26,8 @@ upstream of its on-ramp; a ramp that breaks this is left out and listed (``repor
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from mixflow.city.network import StreetNetwork
@@ -112,7 +114,7 @@ def _cells(ex, cell_m: float, min_m: float) -> int:
     (the largest distance smallest), the count nearest ``cell_m`` where they tie."""
     pos = [p for _, p in (*ex.on_ramps, *ex.off_ramps)]
     near = max(1, int(round(ex.length_m / cell_m)))
-    ok = [n for n in range(max(1, int(ex.length_m / (1.2 * cell_m))), int(ex.length_m / (0.8 * cell_m)) + 1)
+    ok = [n for n in range(max(1, math.ceil(ex.length_m / (1.2 * cell_m))), int(ex.length_m / (0.8 * cell_m)) + 1)
           if ex.length_m / n >= min_m] or [max(1, int(ex.length_m // min_m))]  # fmt: skip
 
     def worst(n: int) -> float:
@@ -186,7 +188,9 @@ def build_scenario(net, part, exps, ramps, demand, *, name: str, cell_m: float =
         "simulation": {"time_step_s": ts, "control_step_s": 60.0, "horizon_s": float(horizon)},
         "behaviour": {"logit_mu_per_min": 0.5, "compliance": 0.5, "travel_time": "queue_aware"},
         "regions": _regions(net, part, names, ramp_ends, ts, rng),
-        "boundaries": [{"regions": [names[a], names[b]]} for a, b in part.boundaries if a < b],
+        "boundaries": [
+            {"regions": [names[a], names[b]]} for a, b in sorted({tuple(sorted(ab)) for ab in part.boundaries})
+        ],
         "expressways": [
             _expressway(net, nm, ex, ramp_region, cell_m, ts, report) for nm, ex in zip(chain_names, exps, strict=True)
         ],  # fmt: skip

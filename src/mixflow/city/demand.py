@@ -1,8 +1,9 @@
 """A SUMO routes or trips file read as OD demand between an imported network's regions and expressway ends.
 
-Every ``<trip>``, ``<vehicle>`` (with its ``<route>`` or ``route`` attribute's first and last edge) and
-``<flow>`` (its ``number``, or ``vehsPerHour`` / ``period`` over ``begin`` .. ``end``, spread evenly) counts
-where it departs and where it ends:
+Every ``<trip>``, ``<vehicle>`` (with its ``<route>``, or the ``<route id>`` its ``route`` attribute names: the
+first and last edge) and ``<flow>`` (its ``number``, or ``vehsPerHour`` / ``period`` / ``probability`` (the
+expected count) over ``begin`` .. ``end``, SUMO's default end 24 h; spread evenly) counts where it departs and
+where it ends:
 
 * on a street: its region;
 * on a motorway edge: that direction chain, as an origin its upstream end and as a destination its downstream
@@ -91,50 +92,81 @@ def _float(el, key: str, path: str, default=None) -> float | None:
 
 def read_demand(paths, net: StreetNetwork, places, bin_s: float = 300.0, horizon_s: float | None = None) -> OdDemand:
     """The departures of the routes / trips files ``paths`` by OD pair and ``bin_s`` bin (see the module)."""
-    import xml.sax
-
-    import sumolib
-
     origin, dest = places
     at = net.index
     events: list[tuple[float, str, str, float]] = []
     for path in paths:
-        shown = str(path)
-        if not Path(path).is_file():
-            raise CityError(f"{shown}: no such file")
-        try:
-            for el in sumolib.xml.parse(str(path), ["trip", "vehicle", "flow"]):
-                frm, to = _attr(el, "from"), _attr(el, "to")
-                if el.hasChild("route"):
-                    edges = (_attr(el.getChild("route")[0], "edges") or "").split()
-                    if edges:
-                        frm, to = edges[0], edges[-1]
-                if frm is None or to is None:
-                    raise CityError(f"{shown}: {el.name} {_attr(el, 'id')!r} has no from/to edges")
-                for e in (frm, to):
-                    if e not in at:
-                        raise CityError(f"{shown}: {el.name} {_attr(el, 'id')!r} uses edge {e!r}, "
-                                        f"which {net.path} does not have")  # fmt: skip
-                if el.name == "flow":
-                    t0, t1 = _float(el, "begin", shown, 0.0), _float(el, "end", shown, 3600.0)
-                    number = _float(el, "number", shown)
-                    if number is None:
-                        vph, period = _float(el, "vehsPerHour", shown), _float(el, "period", shown)
-                        number = (t1 - t0) * (vph / 3600.0 if vph is not None else 1.0 / period if period else 0.0)
-                    k = max(1, int(np.ceil(number)))
-                    for j in range(k):
-                        events.append((t0 + (j + 0.5) * (t1 - t0) / k, frm, to, number / k))
-                else:
-                    events.append((_float(el, "depart", shown, 0.0), frm, to, 1.0))
-        except xml.sax.SAXException as exc:
-            raise CityError(f"{shown}: not a readable SUMO routes file ({exc})") from None
+        events += _events(path, net, at)
     end = max([t for t, *_ in events] + [0.0]) if horizon_s is None else horizon_s
     d = OdDemand(bin_s, max(1, int(np.ceil((end + 1e-9) / bin_s))), files=tuple(str(p) for p in paths))
     for t, frm, to, n in events:
-        d.trips += 1
+        d.trips += n
         o, ds = origin[at[frm]], dest[at[to]]
         if o is None or ds is None:
-            d.unmapped += 1
+            d.unmapped += n
             continue
         d.add((o, ds), t, n)
     return d
+
+
+#: a flow's end where it gives none (SUMO's default: 24 h)
+FLOW_END_S = 86400.0
+
+
+def _events(path, net: StreetNetwork, at: dict) -> list[tuple[float, str, str, float]]:
+    """(departure s, from edge, to edge, vehicles) of every trip, vehicle and flow of one file (see the module)."""
+    import xml.etree.ElementTree as ET
+    import xml.sax
+
+    import sumolib
+
+    shown = str(path)
+    if not Path(path).is_file():
+        raise CityError(f"{shown}: no such file")
+    routes: dict[str, list[str]] = {}
+    out = []
+    try:
+        for el in sumolib.xml.parse(str(path), ["route", "trip", "vehicle", "flow"]):
+            if el.name == "route":  # a route of its own, for the vehicles that name it (route="ID")
+                if _attr(el, "id") is not None:
+                    routes[_attr(el, "id")] = (_attr(el, "edges") or "").split()
+                continue
+            frm, to = _attr(el, "from"), _attr(el, "to")
+            ref = _attr(el, "route")
+            edges = (_attr(el.getChild("route")[0], "edges") or "").split() if el.hasChild("route") else None
+            if edges is None and ref is not None:
+                if ref not in routes:
+                    raise CityError(
+                        f"{shown}: {el.name} {_attr(el, 'id')!r} names route {ref!r}, not defined before it"
+                    )
+                edges = routes[ref]
+            if edges:
+                frm, to = edges[0], edges[-1]
+            if frm is None or to is None:
+                raise CityError(f"{shown}: {el.name} {_attr(el, 'id')!r} has no from/to edges")
+            for e in (frm, to):
+                if e not in at:
+                    raise CityError(f"{shown}: {el.name} {_attr(el, 'id')!r} uses edge {e!r}, "
+                                    f"which {net.path} does not have")  # fmt: skip
+            if el.name == "flow":
+                out += _flow(el, shown, frm, to)
+            else:
+                out.append((_float(el, "depart", shown, 0.0), frm, to, 1.0))
+    except (xml.sax.SAXException, ET.ParseError) as exc:
+        raise CityError(f"{shown}: not a readable SUMO routes file ({exc})") from None
+    return out
+
+
+def _flow(el, shown: str, frm: str, to: str) -> list[tuple[float, str, str, float]]:
+    """A flow's vehicles, spread evenly over begin .. end: ``number``, or ``vehsPerHour``, ``period`` or
+    ``probability`` (its expected count) over the interval."""
+    t0, t1 = _float(el, "begin", shown, 0.0), _float(el, "end", shown, FLOW_END_S)
+    number = _float(el, "number", shown)
+    if number is None:
+        vph, period, prob = (_float(el, k, shown) for k in ("vehsPerHour", "period", "probability"))
+        rate = vph / 3600.0 if vph is not None else 1.0 / period if period else prob
+        if rate is None:
+            raise CityError(f"{shown}: flow {_attr(el, 'id')!r} gives no number, vehsPerHour, period or probability")
+        number = (t1 - t0) * rate
+    k = max(1, int(np.ceil(number)))
+    return [(t0 + (j + 0.5) * (t1 - t0) / k, frm, to, number / k) for j in range(k)]

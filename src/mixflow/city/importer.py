@@ -15,9 +15,14 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from mixflow.city.network import CityError
 
-__all__ = ["ImportResult", "import_sumo", "write_import"]
+__all__ = ["ImportResult", "import_sumo", "write_import", "TIME_STEP_S"]
+
+#: the imported scenario's T_s (the paper's)
+TIME_STEP_S = 10.0
 
 
 @dataclass
@@ -42,9 +47,14 @@ def import_sumo(net_path, routes, k: int | None, *, cell_m: float = 500.0, bin_s
     from mixflow.city.partition import partition_from_map, partition_streets, read_region_map
 
     net = read_network(net_path)
-    exps = expressways(net)
+    exps, short = [], []
+    for e in expressways(net):  # a chain no car takes a whole step to cross has no cell (CFL): left out
+        vf = float(np.average(net.speed_m_s[list(e.edges)], weights=net.length_m[list(e.edges)]))
+        (exps if e.length_m >= vf * TIME_STEP_S else short).append(e)
     if not exps:
         what = "highway.motorway edges" if net.rule == "highway types" else "edges of at least 80 km/h and 2 lanes"
+        if short:
+            raise CityError(f"{net.path}: every motorway chain is shorter than a car drives in T_s = {TIME_STEP_S:g} s")
         raise CityError(f"{net.path}: no motorway (no {what}): nothing to import as an expressway")
     ramps, inter = find_ramps(net)
     if not ramps:
@@ -60,7 +70,8 @@ def import_sumo(net_path, routes, k: int | None, *, cell_m: float = 500.0, bin_s
     places = edge_places(net, part.region, names, [e.edges for e in exps], ramps, chain_names)
     demand = read_demand(routes, net, places, bin_s=bin_s)
     stem = name or re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(net_path).name.split(".")[0])[:64] or "city"
-    data, report = build_scenario(net, part, exps, ramps, demand, name=stem, cell_m=cell_m)
+    data, report = build_scenario(net, part, exps, ramps, demand, name=stem, cell_m=cell_m, ts=TIME_STEP_S)
+    report["chains_left_out"] = [[net.edges[i] for i in e.edges] for e in short]
     report["unroutable"] = _validated(data, net.path)
     report.update(
         motorway_rule=net.rule,

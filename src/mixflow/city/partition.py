@@ -98,9 +98,7 @@ def street_components(net: StreetNetwork) -> tuple[np.ndarray, np.ndarray]:
     return streets, rank[lab]
 
 
-def partition_streets(net: StreetNetwork, k: int) -> Partition:
-    """K connected regions of the streets (see the module); :class:`CityError` where K cannot be had."""
-    streets, comp = street_components(net)
+def _check_left_out(net: StreetNetwork, streets: np.ndarray, comp: np.ndarray) -> None:
     if len(streets) == 0:
         raise CityError(f"{net.path}: no arterial streets (every car edge is a motorway or a ramp)")
     length = net.length_m[streets]
@@ -110,6 +108,12 @@ def partition_streets(net: StreetNetwork, k: int) -> Partition:
             f"{net.path}: the street graph is disconnected: {100 * out_share:.1f}% of the street length lies outside "
             f"its largest connected part (at most {100 * MAX_LEFT_OUT_SHARE:g}% is left out)"
         )
+
+
+def partition_streets(net: StreetNetwork, k: int) -> Partition:
+    """K connected regions of the streets (see the module); :class:`CityError` where K cannot be had."""
+    streets, comp = street_components(net)
+    _check_left_out(net, streets, comp)
     main = streets[comp == 0]
     left_out = tuple(int(e) for e in streets[comp > 0])
     if not (isinstance(k, int) and k >= 1):
@@ -151,7 +155,10 @@ def read_region_map(path) -> dict[str, str]:
     p = Path(path)
     if not p.is_file():
         raise CityError(f"{path}: no such file")
-    text = p.read_text(errors="replace")
+    try:
+        text = p.read_text(errors="replace")
+    except OSError as exc:
+        raise CityError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     if p.suffix == ".json":
         try:
             data = json.loads(text)
@@ -182,6 +189,7 @@ def partition_from_map(net: StreetNetwork, mapping: dict[str, str], path) -> Par
     """The user's regions (``mapping``: edge -> region, :func:`read_region_map`): every street edge of the largest
     connected part in one, each region connected; the boundaries as for :func:`partition_streets`."""
     streets, comp = street_components(net)
+    _check_left_out(net, streets, comp)
     main = streets[comp == 0]
     at = net.index
     bad = [e for e in mapping if e not in at]

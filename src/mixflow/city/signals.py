@@ -63,6 +63,11 @@ def add_signals(res, out: Path, timeout_s: float = 300.0) -> dict:
                                 **procs.popen_kwargs())  # fmt: skip
     try:
         text, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        tmp.unlink(missing_ok=True)
+        raise CityError(f"{res.net.path}: netconvert did not add the traffic lights within {timeout_s:g} s") from None
     except BaseException:
         proc.kill()
         tmp.unlink(missing_ok=True)

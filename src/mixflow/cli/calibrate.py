@@ -91,8 +91,9 @@ def add_calibrate_parser(sub) -> None:
         "--mfd-shape",
         choices=("exponential", "trapezoid"),
         default=None,
-        help="with --network: the regions' MFD to fit: eq. (13) (exponential, the default) or a trapezoid (a flat "
-        "top from n_cr to n_2, the production falling to 0 at n_jam above n_max)",
+        help="with --network: the regions' MFD to fit: eq. (13) (exponential) or a trapezoid (a flat top from n_cr "
+        "to n_2, the production falling to 0 at n_jam above n_max); default: each region's own (eq. (13) unless "
+        "the scenario's region says mfd_shape = trapezoid)",
     )
     p.add_argument(
         "--speeds",
@@ -399,7 +400,7 @@ def _calibrate_network(args) -> int:
         horizon_s=horizon,
         n_cr=args.n_cr,
         free_shape=args.free_shape,
-        mfd_shape=args.mfd_shape or "exponential",
+        mfd_shape=args.mfd_shape,
         fit_speeds=args.speeds == "fit",
         write_as=None if args.write_as is None else Path(args.write_as),
     )
@@ -414,9 +415,9 @@ def _calibrate_network(args) -> int:
     import json
 
     cmp = json.loads((opts.out / "model_vs_sumo.json").read_text())
-    print(f"{'the trapezoidal MFD' if opts.mfd_shape == 'trapezoid' else 'eq. (13)'} per region (fitted to SUMO):")
+    print("the MFD per region (fitted to SUMO):")
     for name, f in cal["mfd"].items():
-        if opts.mfd_shape == "trapezoid":
+        if f.get("shape") == "trapezoid":
             print(f"  {name}: v_f {f['free_flow_speed_m_s']:.2f} m/s, flat top {f['critical_accumulation_veh']:.0f} .. "
                   f"{f['plateau_end_veh']:.0f} veh at {f['production_peak_veh_m_s']:.0f} veh m/s, n_jam "
                   f"{f['jam_accumulation_veh']:.0f} veh, R2 {f['r2']:.2f}")  # fmt: skip

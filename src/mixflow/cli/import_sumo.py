@@ -40,7 +40,7 @@ def cmd_import_sumo(args) -> int:
     from mixflow.city.network import CityError
     from mixflow.errors import UsageError
 
-    for flag, v, low in (("--cell-length", args.cell_length, 10.0), ("--bin", args.bin, 1.0)):
+    for flag, v, low in (("--cell-length", args.cell_length, 10.0), ("--bin", args.bin, 10.0)):
         if not (math.isfinite(v) and v >= low):
             raise UsageError(f"{flag}: must be at least {low:g} (got {v:g})")
     if (args.regions is None) == (args.regions_from is None):
@@ -70,9 +70,11 @@ def cmd_import_sumo(args) -> int:
           f"links; {res.part.k} regions by {r['regions_method']}, {len(res.data['boundaries'])} boundaries; "
           f"{r['street_edges_left_out']} street edges left out (not connected to the rest)")  # fmt: skip
     gone = sum(r["unroutable"].values())
-    print(f"demand: {r['trips_read']} trips read, {r['trips_mapped']:.0f} mapped to {len(res.data['demand'])} OD "
-          f"pairs, {r['trips_unmapped']} on left-out streets, {gone:.0f} between expressways (no route in the model: "
-          f"{', '.join(r['unroutable']) or 'none'})")  # fmt: skip
+    print(f"demand: {r['trips_read']:.0f} trips read, {r['trips_mapped']:.0f} mapped to {len(res.data['demand'])} "
+          f"OD pairs, {r['trips_unmapped']:.0f} on left-out streets or chains, {gone:.0f} between expressways (no "
+          f"route in the model: {', '.join(r['unroutable']) or 'none'})")  # fmt: skip
+    for ch in r["chains_left_out"]:
+        print(f"left out: the motorway chain {ch[0]} .. {ch[-1]}, shorter than a car drives in one time step")
     for x in r["ramps_left_out"]:
         print(f"left out: the {x['kind']}-ramp {x['ramp_edges'][0]} on {x['expressway']}: {x['why']}")
     sig = res.layout.get("signals")
