@@ -428,8 +428,8 @@ def test_the_cells_put_the_ramps_on_their_edges():
 def test_routes_named_by_id_flows_and_broken_routes_files(tmp_path, small, capsys):
     """A vehicle naming a <route id>, flows by number, vehsPerHour, period and probability (their expected counts
     over begin .. end), and a routes file that is not XML: a one-line error naming it."""
-    from mixflow.cli import main
     from mixflow.city.importer import import_sumo
+    from mixflow.cli import main
 
     f = tmp_path / "r.xml"
     f.write_text(
