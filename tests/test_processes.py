@@ -371,6 +371,24 @@ def test_an_interrupt_during_an_import_is_delivered_after_it_whole(tmp_path, ato
     assert (r.stdout, r.stderr, r.returncode) == (first + "\n", "", 0)
 
 
+def test_a_handler_installed_by_an_import_stays_and_gets_what_arrived(tmp_path):
+    (tmp_path / "installs.py").write_text(
+        "import os, signal\n"
+        "GOT = []\n"
+        "signal.signal(signal.SIGTERM, lambda s, f: GOT.append(s))\n"
+        "os.kill(os.getpid(), signal.SIGTERM)\n"
+    )
+    code = (
+        "import signal, sys; from mixflow import procs\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        "with procs.atomic_imports():\n"
+        "    import installs\n"
+        "print(installs.GOT == [signal.SIGTERM], signal.getsignal(signal.SIGTERM).__module__ == 'installs')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    assert (r.stdout, r.returncode) == ("True True\n", 0), r.stderr
+
+
 def test_atomic_imports_leave_a_module_its_own_loader_and_go_when_done():
     code = (
         "import sys; from mixflow import procs\n"

@@ -209,9 +209,9 @@ def _unblock() -> None:
 def interrupts_deferred():
     """Hold SIGINT and SIGTERM (in the main thread) until the block is done, then deliver what arrived.
 
-    What arrived meanwhile goes, when the block ends, to the handler in force outside it, as if it had arrived
-    then: a Python handler is called (the default one raises KeyboardInterrupt; :func:`terms_as_exception`'s
-    raises :class:`Terminated`), an ignored signal is dropped and a default one takes its default action (a pool
+    What arrived meanwhile goes, when the block ends, to the handler in force outside it (or to the one the block
+    installed, which then stays), as if it had arrived then: a Python handler is called (the default one raises
+    KeyboardInterrupt; :func:`terms_as_exception`'s raises :class:`Terminated`), an ignored signal is dropped and a default one takes its default action (a pool
     worker's SIGTERM ends it). A pool worker must not get an exception instead: the pool would send it back
     as the task's result and the worker would wait for more work, outliving a parent killed outright.
 
@@ -243,7 +243,10 @@ def interrupts_deferred():
         if mask is not None:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # what arrived meanwhile is delivered to hold now
         for s, h in old.items():
-            signal.signal(s, h)
+            if signal.getsignal(s) is hold:
+                signal.signal(s, h)
+            else:  # the block installed a handler of its own (a module imported in it): it stays, and gets it
+                old[s] = signal.getsignal(s)
     for s in sorted(set(got), key=lambda s: s != signal.SIGTERM):  # SIGTERM first: it ends more
         _deliver(s, old[s])
 
