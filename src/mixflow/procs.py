@@ -211,9 +211,10 @@ def interrupts_deferred():
 
     What arrived meanwhile goes, when the block ends, to the handler in force outside it (or to the one the block
     installed, which then stays), as if it had arrived then: a Python handler is called (the default one raises
-    KeyboardInterrupt; :func:`terms_as_exception`'s raises :class:`Terminated`), an ignored signal is dropped and a default one takes its default action (a pool
-    worker's SIGTERM ends it). A pool worker must not get an exception instead: the pool would send it back
-    as the task's result and the worker would wait for more work, outliving a parent killed outright.
+    KeyboardInterrupt; :func:`terms_as_exception`'s raises :class:`Terminated`), an ignored signal is dropped and a
+    default one takes its default action (a pool worker's SIGTERM ends it). A pool worker must not get an exception
+    instead: the pool would send it back as the task's result and the worker would wait for more work, outliving a
+    parent killed outright.
 
     A process started meanwhile (a pool worker, before its initializer has run) must not be interrupted
     either: a spawned worker is a new interpreter that would print a traceback for a Ctrl-C that reached it
