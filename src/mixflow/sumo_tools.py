@@ -18,7 +18,16 @@ from pathlib import Path
 import mixflow.procs as procs
 from mixflow.errors import install_hint
 
-__all__ = ["INSTALL_HINT", "SumoMissing", "SumoTools", "find_sumo", "netconvert", "run_with_limit", "RunTimeout"]
+__all__ = [
+    "INSTALL_HINT",
+    "SumoMissing",
+    "SumoTools",
+    "find_sumo",
+    "netconvert",
+    "run_netconvert",
+    "run_with_limit",
+    "RunTimeout",
+]
 
 INSTALL_HINT = (
     f"SUMO is not installed: install the optional extra sumo with {install_hint('sumo')} (eclipse-sumo, sumolib)"
@@ -142,29 +151,50 @@ def netconvert(
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    cmd = [tools.netconvert]
+    args = []
     for suffix, text in files.items():
         (folder / f"{stem}.{suffix}.xml").write_text(text)
-        cmd += [_PLAIN[suffix], f"{stem}.{suffix}.xml"]
-    net = folder / f"{stem}.net.xml"
-    tmp = folder / f".{stem}.net.xml.tmp"
-    cmd += [*NETCONVERT_OPTIONS, *options, "-o", tmp.name]
+        args += [_PLAIN[suffix], f"{stem}.{suffix}.xml"]
+    return run_netconvert(tools, [*args, *NETCONVERT_OPTIONS, *options], folder / f"{stem}.net.xml", cwd=folder,
+                          timeout_s=timeout_s)  # fmt: skip
+
+
+def run_netconvert(tools: SumoTools, args, out: Path, *, cwd: Path | None = None, timeout_s: float = 120.0,
+                   check=None) -> Path:  # fmt: skip
+    """Run netconvert with ``args`` (in ``cwd``), writing ``out`` (gzipped where its name ends in ``.gz``) through a
+    file beside it that is renamed into place once netconvert succeeded and ``check(that file)``, where given,
+    returned; return ``out``.
+
+    netconvert runs as a child that ends with this process (:func:`mixflow.procs.popen_kwargs`); on a failure
+    (a non-zero status, or an error in its output), an interrupt, the timeout (``subprocess.TimeoutExpired``) or
+    an exception of ``check`` it is killed and no half-written network is left behind. Raises ``RuntimeError``
+    with the tail of its output if it fails.
+    """
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp" + (".gz" if out.name.endswith(".gz") else ""))
+    cmd = [tools.netconvert, *args, "-o", str(tmp.resolve())]
     with procs.interrupts_deferred():
         proc = subprocess.Popen(
-            cmd, cwd=folder, env=tools.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **procs.popen_kwargs()
+            cmd, cwd=cwd, env=tools.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **procs.popen_kwargs()
         )
     try:
-        out, _ = proc.communicate(timeout=timeout_s)
+        text, _ = proc.communicate(timeout=timeout_s)
     except BaseException:  # the timeout or an interrupt: end the child, leave nothing half-written
         _kill(proc)
         tmp.unlink(missing_ok=True)
         raise
-    text = out.decode("utf-8", "replace")
+    text = text.decode("utf-8", "replace")
     if proc.returncode != 0 or not tmp.exists() or "Error" in text:
         tmp.unlink(missing_ok=True)
         raise RuntimeError(f"netconvert failed (exit {proc.returncode}): {text[-2000:]}")
-    tmp.replace(net)
-    return net
+    try:
+        if check is not None:
+            check(tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    tmp.replace(out)
+    return out
 
 
 def _kill(proc: subprocess.Popen) -> None:

@@ -42,7 +42,6 @@ def add_signals(res, out: Path, timeout_s: float = 300.0) -> dict:
     import sumolib
 
     import mixflow.sumo_tools as st
-    from mixflow import procs
 
     try:
         tools = st.find_sumo()
@@ -53,40 +52,30 @@ def add_signals(res, out: Path, timeout_s: float = 300.0) -> dict:
     want = signal_junctions(res)
     have = res.net.signalised
     new = sorted({n for ns in want.values() for n in ns} - set(have))
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp.net.xml.gz")
-    cmd = [tools.netconvert, "-s", str(Path(res.net.path).resolve()), "-o", str(tmp), "--no-warnings", "true"]
-    if new:
-        cmd += ["--tls.set", ",".join(new)]
-    with procs.interrupts_deferred():
-        proc = subprocess.Popen(cmd, env=tools.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                **procs.popen_kwargs())  # fmt: skip
-    try:
-        text, _ = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-        tmp.unlink(missing_ok=True)
-        raise CityError(f"{res.net.path}: netconvert did not add the traffic lights within {timeout_s:g} s") from None
-    except BaseException:
-        proc.kill()
-        tmp.unlink(missing_ok=True)
-        raise
-    if proc.returncode != 0 or not tmp.exists():
-        tmp.unlink(missing_ok=True)
-        tail = text.decode("utf-8", "replace")[-300:].strip().replace("\n", " | ")
-        raise CityError(f"{res.net.path}: netconvert could not add the traffic lights: {tail}")
     before = {e.getID(): e.getLength() for e in sumolib.net.readNet(res.net.path).getEdges()}
-    after = sumolib.net.readNet(str(tmp))
-    changed = {e.getID(): [round(before[e.getID()], 2), round(e.getLength(), 2)] for e in after.getEdges()
-               if e.getID() in before and abs(e.getLength() - before[e.getID()]) > 0.01}  # fmt: skip
-    lights = {n.getID() for n in after.getNodes() if n.getType() == "traffic_light"}
-    missing = [n for n in new if n not in lights]
-    if missing or set(before) != {e.getID() for e in after.getEdges()}:
-        tmp.unlink(missing_ok=True)
-        raise CityError(f"{res.net.path}: netconvert changed more than the traffic lights (junctions without one: "
-                        f"{missing[:3]}, or edges added or removed)")  # fmt: skip
-    tmp.replace(out)
+    changed: dict[str, list[float]] = {}
+
+    def only_the_lights(tmp: Path) -> None:
+        after = sumolib.net.readNet(str(tmp))
+        changed.update({e.getID(): [round(before[e.getID()], 2), round(e.getLength(), 2)] for e in after.getEdges()
+                        if e.getID() in before and abs(e.getLength() - before[e.getID()]) > 0.01})  # fmt: skip
+        lights = {n.getID() for n in after.getNodes() if n.getType() == "traffic_light"}
+        missing = [n for n in new if n not in lights]
+        if missing or set(before) != {e.getID() for e in after.getEdges()}:
+            raise CityError(f"{res.net.path}: netconvert changed more than the traffic lights (junctions without "
+                            f"one: {missing[:3]}, or edges added or removed)")  # fmt: skip
+
+    args = ["-s", str(Path(res.net.path).resolve()), "--no-warnings", "true"]
+    if new:
+        args += ["--tls.set", ",".join(new)]
+    out = Path(out)
+    try:
+        st.run_netconvert(tools, args, out, timeout_s=timeout_s, check=only_the_lights)
+    except subprocess.TimeoutExpired:
+        raise CityError(f"{res.net.path}: netconvert did not add the traffic lights within {timeout_s:g} s") from None
+    except RuntimeError as exc:
+        tail = str(exc)[-300:].strip().replace("\n", " | ")
+        raise CityError(f"{res.net.path}: netconvert could not add the traffic lights: {tail}") from None
     return {"network": out.name, "added": new, "gates": want["gates"], "meters": want["meters"],
             "already_signalised": sorted(set(have) & {n for ns in want.values() for n in ns}),
             "edge_lengths_changed_m": changed}  # fmt: skip
