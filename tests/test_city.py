@@ -240,6 +240,12 @@ TRIPS = [  # (from edge, to edge, count, depart of the first, spacing s): W -> E
 ]
 
 
+def _vehicles(d: dict) -> float:
+    """A demand entry's vehicles: its piecewise-linear rate integrated by hand (trapezoids) over its points."""
+    t, v = d["times_s"], d["rates_veh_s"]
+    return sum(0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1))
+
+
 def _trips_file(path, extra=""):
     rows = []
     k = 0
@@ -274,10 +280,7 @@ def test_import_of_the_hand_made_network_is_the_known_scenario(tmp_path, small):
     assert res.data["boundaries"] == [{"regions": sorted(regions)}]
     totals = {}
     for d in res.data["demand"]:
-        t, v = d["times_s"], d["rates_veh_s"]
-        totals[(d["origin"], d["destination"])] = sum(
-            0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1)
-        )
+        totals[(d["origin"], d["destination"])] = _vehicles(d)
     want = {(by["w"], by["e"]): 6, (by["e"], by["w"]): 4, ("E1", by["e"]): 3, (by["w"], "E1"): 2, (by["w"], by["w"]): 5}
     assert totals.keys() == want.keys()
     for od, n in want.items():
@@ -362,8 +365,7 @@ def test_brunswick_imports_into_k_regions(brunswick, k, tmp_path):
     assert rep["ramps_left_out"] == []  # every ramp assigned to a region
     assert sum(len(e["on_ramps"]) + len(e["off_ramps"]) for e in res.data["expressways"]) == 8
     assert rep["trips_read"] == 2725 + 322
-    total = sum(sum(0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1))
-                for dd in res.data["demand"] for t, v in [(dd["times_s"], dd["rates_veh_s"])])  # fmt: skip
+    total = sum(_vehicles(dd) for dd in res.data["demand"])
     assert total == pytest.approx(rep["trips_mapped"] - sum(rep["unroutable"].values()), rel=1e-9)
     assert rep["trips_mapped"] + rep["trips_unmapped"] == rep["trips_read"]
     sc = parse_scenario(res.data)

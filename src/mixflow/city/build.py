@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from mixflow.city.network import StreetNetwork
+from mixflow.scenario.schema import TRIP_LENGTH_KEYS
 
 __all__ = ["build_scenario", "VEH_SPACE_M", "LANE_CAP_VEH_H"]
 
@@ -84,17 +85,14 @@ def _regions(net, part, names, ramp_ends, ts, rng) -> list[dict]:
         entering |= set(ramp_ends.get((r, "off"), ()))
         cmax = max(1.0, float(sum(net.lanes[list(entering)]))) * STREET_LANE_CAP_VEH_H / 3600.0
         here = _mid(net, e)
-        places = {
+        places = {  # (none: no point, and no trip length of that type)
             "interior": here,
-            "boundary": _mid(net, [i for (a, b), es in part.boundaries.items() if r in (a, b) for i in es])
-            if any(r in ab for ab in part.boundaries)
-            else np.zeros((0, 2)),  # fmt: skip
-            "onramp": _mid(net, ramp_ends.get((r, "on"), ())) if ramp_ends.get((r, "on")) else np.zeros((0, 2)),
-            "offramp": _mid(net, ramp_ends.get((r, "off"), ())) if ramp_ends.get((r, "off")) else np.zeros((0, 2)),
+            "boundary": _mid(net, [i for (a, b), es in part.boundaries.items() if r in (a, b) for i in es]),
+            "onramp": _mid(net, ramp_ends.get((r, "on"), ())),
+            "offramp": _mid(net, ramp_ends.get((r, "off"), ())),
         }
         tl = {}
-        for key in ("interior_interior", "interior_boundary", "interior_onramp", "boundary_interior",
-                    "boundary_boundary", "boundary_onramp", "offramp_interior", "offramp_boundary"):  # fmt: skip
+        for key in TRIP_LENGTH_KEYS:
             a, b = key.split("_")
             d = _mean_dist(places[a], places[b], rng)
             if np.isfinite(d):
@@ -168,20 +166,19 @@ def _expressway(net, name, ex, ramp_region, cell_m, ts, report) -> dict:
     }  # fmt: skip
 
 
-def build_scenario(net, part, exps, ramps, demand, *, name: str, cell_m: float = 500.0, ts: float = 10.0,
-                   drain_s: float = 1800.0, seed: int = 0) -> tuple[dict, dict]:  # fmt: skip
-    """The scenario dict and a report of what was taken, estimated and left out (see the module)."""
+def build_scenario(net, part, exps, chain_names, ramps, demand, *, name: str, cell_m: float = 500.0,
+                   ts: float = 10.0, drain_s: float = 1800.0, seed: int = 0) -> tuple[dict, dict]:  # fmt: skip
+    """The scenario dict and a report of what was taken, estimated and left out (see the module); ``exps`` the
+    direction chains, named ``chain_names``."""
     rng = np.random.default_rng(seed)
     names = list(part.names)
     ramp_region, ramp_ends = {}, {}
     for r in ramps:
-        reg = [part.region[s] for s in r.street_edges if part.region[s] >= 0]
-        if reg:
-            ri = int(np.bincount(reg).argmax())
+        ri = part.region_of(r.street_edges)
+        if ri is not None:
             ramp_region[(r.kind, r.motorway_edge)] = names[ri]
             ramp_ends.setdefault((ri, r.kind), []).extend(int(s) for s in r.street_edges if part.region[s] == ri)
     report = {"ramps_left_out": [], "ramp_position_error_m": []}
-    chain_names = [f"E{i + 1}" for i in range(len(exps))]
     horizon = np.ceil((demand.n_bins * demand.bin_s + drain_s) / 60.0) * 60.0
     data = {
         "meta": {"name": name, "description": f"imported from {net.path} by mixflow import-sumo"},

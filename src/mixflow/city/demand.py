@@ -48,9 +48,10 @@ class OdDemand:
         return float(sum(c.sum() for c in self.counts.values()))
 
 
-def edge_places(net: StreetNetwork, region: np.ndarray, region_names, chains, ramps, chain_names):
+def edge_places(net: StreetNetwork, part, chains, ramps, chain_names):
     """Per car edge: (the place a trip departing there starts from, the place one ending there ends at), None
-    where it is left out (see the module)."""
+    where it is left out (see the module); ``part`` the regions (:class:`~mixflow.city.partition.Partition`)."""
+    region, region_names = part.region, part.names
     chain_of = {e: chain_names[c] for c, ch in enumerate(chains) for e in ch}
     origin: list[str | None] = [None] * len(net.edges)
     dest: list[str | None] = [None] * len(net.edges)
@@ -59,9 +60,9 @@ def edge_places(net: StreetNetwork, region: np.ndarray, region_names, chains, ra
             origin[i] = dest[i] = region_names[region[i]]
         elif net.kind[i] == MOTORWAY:
             origin[i] = dest[i] = chain_of.get(i)
-    for r in ramps:  # a ramp's edges: the region at its street end (by the street length there)
-        reg = [region[s] for s in r.street_edges if region[s] >= 0]
-        name = region_names[int(np.bincount(reg).argmax())] if reg else None
+    for r in ramps:  # a ramp's edges: the region most of its street end's edges lie in
+        ri = part.region_of(r.street_edges)
+        name = None if ri is None else region_names[ri]
         for e in r.ramp_edges:
             origin[e] = origin[e] or name
             dest[e] = dest[e] or name

@@ -35,9 +35,9 @@ def regions_figure(res, path: Path) -> Path:
         ax.add_collection(LineCollection(seg[bnd], colors="k", lw=2.5, label="boundary approaches"))
     ax.add_collection(LineCollection(seg[net.kind == MOTORWAY], colors="k", lw=1.8, label="motorway"))
     ax.add_collection(LineCollection(seg[net.kind == RAMP], colors="tab:red", lw=1.5, label="ramps"))
-    for i, e in enumerate(res.exps):
+    for e, d in zip(res.exps, res.data["expressways"], strict=True):
         a = net.node_xy[net.from_node[e.edges[0]]]
-        ax.annotate(f"E{i + 1}", a, fontsize=8, color="k", xytext=(3, 3), textcoords="offset points")
+        ax.annotate(d["name"], a, fontsize=8, color="k", xytext=(3, 3), textcoords="offset points")
     ax.autoscale()
     ax.set_aspect("equal")
     ax.set(title=f"{res.data['meta']['name']}: {part.k} regions", xlabel="x (m)", ylabel="y (m)")

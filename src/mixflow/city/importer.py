@@ -67,10 +67,11 @@ def import_sumo(net_path, routes, k: int | None, *, cell_m: float = 500.0, bin_s
         raise CityError(f"{net.path}: give the demand: --routes FILE[,FILE] (SUMO trips or routes)")
     names = list(part.names)
     chain_names = [f"E{i + 1}" for i in range(len(exps))]
-    places = edge_places(net, part.region, names, [e.edges for e in exps], ramps, chain_names)
+    places = edge_places(net, part, [e.edges for e in exps], ramps, chain_names)
     demand = read_demand(routes, net, places, bin_s=bin_s)
     stem = name or re.sub(r"[^A-Za-z0-9_.\-]", "_", Path(net_path).name.split(".")[0])[:64] or "city"
-    data, report = build_scenario(net, part, exps, ramps, demand, name=stem, cell_m=cell_m, ts=TIME_STEP_S)
+    data, report = build_scenario(net, part, exps, chain_names, ramps, demand, name=stem, cell_m=cell_m,
+                                  ts=TIME_STEP_S)  # fmt: skip
     report["chains_left_out"] = [[net.edges[i] for i in e.edges] for e in short]
     report["unroutable"] = _validated(data, net.path)
     report.update(
@@ -111,6 +112,7 @@ def _validated(data: dict, shown: str) -> dict:
     import warnings
 
     from mixflow.errors import ScenarioError
+    from mixflow.model.spec_parts import antiderivative
     from mixflow.scenario import parse_scenario
 
     dropped: dict[str, float] = {}
@@ -127,8 +129,7 @@ def _validated(data: dict, shown: str) -> dict:
                 for i in sorted(gone):
                     d = data["demand"][i]
                     t, v = d["times_s"], d["rates_veh_s"]
-                    dropped[f"{d['origin']}->{d['destination']}"] = float(sum(
-                        0.5 * (v[j] + v[j + 1]) * (t[j + 1] - t[j]) for j in range(len(t) - 1)))  # fmt: skip
+                    dropped[f"{d['origin']}->{d['destination']}"] = float(antiderivative(t, v, [t[-1]])[0])
                 data["demand"] = [d for i, d in enumerate(data["demand"]) if i not in gone]
                 continue
         unused = [m.groups() for w in said if (m := re.search(

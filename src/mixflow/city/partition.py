@@ -57,6 +57,11 @@ class Partition:
         if not self.names:
             object.__setattr__(self, "names", tuple(f"R{i + 1}" for i in range(self.k)))
 
+    def region_of(self, edges) -> int | None:
+        """The region most of ``edges`` lie in (the lowest of a tie), None where none lies in one."""
+        reg = [self.region[e] for e in edges if self.region[e] >= 0]
+        return int(np.bincount(reg).argmax()) if reg else None
+
 
 def _street_links(net: StreetNetwork, streets: np.ndarray) -> dict[tuple[int, int], int]:
     """Undirected links between street edges (local indices) with their weights."""
