@@ -44,11 +44,12 @@ def speed(params: dict, n) -> np.ndarray:
 def peak(params: dict) -> tuple[float, float]:
     """(n*, P(n*)) of a fit or a region: the largest accumulation at peak production (eq. (13): n_cr (xi
     gamma)^(-1/gamma); the trapezoid: its flat top's end n_2) and the production there."""
-    if _shape(params) == "trapezoid":
-        n_star = float(params["plateau_end_veh"])
-    else:
-        xg = float(params.get("xi", 1.0)) * float(params.get("gamma", 1.0))
-        n_star = float(params["critical_accumulation_veh"]) * xg ** (-1.0 / float(params.get("gamma", 1.0)))
+    if _shape(params) != "trapezoid":
+        from mixflow.calibration.stats import production_peak
+
+        return production_peak(float(params["free_flow_speed_m_s"]), float(params.get("xi", 1.0)),
+                               float(params.get("gamma", 1.0)), float(params["critical_accumulation_veh"]))  # fmt: skip
+    n_star = float(params["plateau_end_veh"])
     return n_star, float(n_star * speed(params, n_star))
 
 

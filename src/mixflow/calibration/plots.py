@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixflow.calibration.mfd_shapes import label
 from mixflow.calibration.stats import mfd_points, mfd_speed, run_first_trips
 from mixflow.plotting import save_figure
 
-__all__ = ["fig6", "fig7", "fig_mfd", "fit_label", "mark_accumulations", "plant_figures", "write_figures"]
+__all__ = ["fig6", "fig7", "fig_mfd", "mark_accumulations", "plant_figures", "write_figures"]
 
 
 def _plt():
@@ -103,14 +104,6 @@ def fig7(runs: list[dict], n_first: int, means: dict[str, float] | None = None):
     return fig
 
 
-def fit_label(fit: dict) -> str:
-    """The parameters of an eq. (13) fit, in the paper's symbols."""
-    return (
-        f"eq. (13): v_f = {fit['free_flow_speed_m_s']:.2f} m/s, ξ = {fit['xi']:.3f}, "
-        f"γ = {fit['gamma']:.3f}, n_cr = {fit['critical_accumulation_veh']:.0f} veh"
-    )
-
-
 def mark_accumulations(ax, fit: dict, colour="tab:red") -> None:
     """Vertical lines, in the legend with their values, at the fit's critical accumulation n_cr and at the
     accumulation of peak production n* = n_cr (ξ γ)^(-1/γ) (the two coincide where ξ γ = 1)."""
@@ -130,7 +123,7 @@ def fig_mfd(runs: list[dict], fit: dict | None):
     if fit is not None and n.size:
         x = np.linspace(0, max(float(n.max()), fit["critical_accumulation_veh"]) * 1.1, 200)
         y = mfd_speed(x, fit["free_flow_speed_m_s"], fit["xi"], fit["gamma"], fit["critical_accumulation_veh"])
-        axes[0].plot(x, y, color="tab:red", lw=2, label=fit_label(fit))
+        axes[0].plot(x, y, color="tab:red", lw=2, label=label(fit))
         axes[1].plot(x, x * y, color="tab:red", lw=2)
         mark_accumulations(axes[1], fit)
         axes[1].legend(fontsize=7)
@@ -161,7 +154,7 @@ def plant_figures(out, base, points, fit, held, model_cal, model_raw, regions, e
     """``mfd_fit.png`` (each region's production n v_G in SUMO, the eq. (13) fit with its parameters and n_cr, the
     scenario's MFD, SUMO's measured production peak and the scenario's) and ``model_vs_sumo.png`` (accumulations
     in SUMO and in the model, calibrated or not)."""
-    from mixflow.calibration.mfd_shapes import label, speed
+    from mixflow.calibration.mfd_shapes import speed
     from mixflow.plotting import legend_below, pyplot, save_figure
 
     plt = pyplot()
