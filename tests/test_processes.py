@@ -318,6 +318,13 @@ def test_kill_9_of_reproduce_ends_its_workers(tmp_path):
 # --------------------------------------------------------------------------- procs.interrupts_deferred in this process
 
 
+def _python(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """``python -c code`` in a fresh interpreter, its output captured as text."""
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=timeout
+    )
+
+
 def test_a_held_signal_goes_to_the_handler_outside_the_block():
     from mixflow import procs
 
@@ -366,7 +373,7 @@ def test_an_interrupt_during_an_import_is_delivered_after_it_whole(tmp_path, ato
         "    except ImportError as e:\n"
         "        print('ImportError', e)\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    r = _python(code)
     first = "interrupted True" if atomic else "ImportError selfint failed to import"
     assert (r.stdout, r.stderr, r.returncode) == (first + "\n", "", 0)
 
@@ -385,7 +392,7 @@ def test_a_handler_installed_by_an_import_stays_and_gets_what_arrived(tmp_path):
         "    import installs\n"
         "print(installs.GOT == [signal.SIGTERM], signal.getsignal(signal.SIGTERM).__module__ == 'installs')\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    r = _python(code)
     assert (r.stdout, r.returncode) == ("True True\n", 0), r.stderr
 
 
@@ -397,7 +404,7 @@ def test_atomic_imports_leave_a_module_its_own_loader_and_go_when_done():
         "print(type(fractions.__loader__).__name__, fractions.__spec__.loader is fractions.__loader__)\n"
         "print(any(type(f).__name__ == '_AtomicImports' for f in sys.meta_path))\n"
     )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    r = _python(code)
     assert (r.stdout, r.returncode) == ("SourceFileLoader True\nFalse\n", 0), r.stderr
 
 
@@ -410,7 +417,7 @@ def test_a_held_sigterm_with_its_default_action_ends_the_process():
         "    print('held', flush=True)\n"
         "print('survived', flush=True)\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    done = _python(code)
     assert done.returncode == -signal.SIGTERM and done.stdout == "held\n" and done.stderr == ""
 
 
@@ -426,7 +433,7 @@ def test_the_program_ends_though_a_thread_would_not():
         "c.entry()\n"
     )
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=60)
+    r = _python(code)
     assert time.monotonic() - t0 < 30
     assert r.returncode == 7  # the command's status, not the thread's
     assert r.stderr == "mixflow: warning: ended without waiting for thread stuck-manager, which did not finish\n"
@@ -485,7 +492,7 @@ except SystemExit:
     sys.exit(143)
 print("ran to the end", flush=True)
 """
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=SUBPROCESS_ENV, timeout=120)
+    r = _python(code, timeout=120)
     assert r.returncode == 143, (r.stdout, r.stderr)
     assert r.stdout.startswith("unwound after ") and float(r.stdout.split()[2]) < 10, r.stdout
     assert "Exception ignored" not in r.stderr, r.stderr
