@@ -222,14 +222,10 @@ def _fit(data: dict, runs: list[dict], opts: PlantCalibrationOptions) -> dict:
             n_all.append(n[keep])
             v_all.append(p[keep] / n[keep])
         rd = data["regions"][i]
-
-        def fit(n, v, rd=rd):
-            return _fit_region(n, v, rd, opts)
-
-        fits[name] = fit(np.concatenate(n_pts), np.concatenate(vg_pts))
         points[name] = (np.concatenate(n_pts), np.concatenate(vg_pts))
+        fits[name] = _fit_region(*points[name], rd, opts)
         try:  # for the record only: in meso the speeds may hardly vary
-            speed_fits[name] = fit(np.concatenate(n_all), np.concatenate(v_all))
+            speed_fits[name] = _fit_region(np.concatenate(n_all), np.concatenate(v_all), rd, opts)
         except ValueError as exc:
             speed_fits[name] = {"error": str(exc)}
     return {"mfd": fits, "mfd_space_mean_speed": speed_fits, "trip_lengths_m": lengths, "points": points}
